@@ -7,7 +7,7 @@ keeps only a bounded number in memory. :class:`MatchedShapes` is what a matcher'
 ``Pipeline``), their per-vertex features, and the maps between them.
 
 Convention (see ``DEVELOPERS.md``): ``maps[(s, t)]`` is the map *from* shape ``s`` *to*
-shape ``t``, an int64 array of length ``n_s`` with values in ``[0, n_t)`` (``p2p_ts`` in the
+shape ``t``, an int64 array of length ``n_s`` with values in ``[0, n_t)`` (``p2p_st`` in the
 ``p2p_21`` notation).
 """
 
@@ -28,7 +28,7 @@ Pair = tuple[int, int]
 
 
 class PairMaps(Mapping):
-    """A read-only mapping ``{(s, t): p2p_ts}`` computed on demand.
+    """A read-only mapping ``{(s, t): p2p_st}`` computed on demand.
 
     Parameters
     ----------
@@ -36,7 +36,7 @@ class PairMaps(Mapping):
         The collection the indices refer to.
     pairs : iterable of (int, int), optional
         The pairs this mapping holds; all ordered pairs ``s != t`` by default.
-    compute : callable ``(s, t) -> p2p_ts``
+    compute : callable ``(s, t) -> p2p_st``
         Computes one map; called at most once per pair while the pair stays cached.
     max_cached : int or None, default=64
         How many computed maps to keep (least recently used are dropped). ``None`` keeps
@@ -140,7 +140,7 @@ class MatchedShapes(Sequence):
     features : list of ndarray of shape (n_i, d)
         The matcher's per-vertex features of each shape.
     maps : PairMaps
-        Lazily computed maps between all ordered pairs (``maps[(s, t)]`` is ``p2p_ts``).
+        Lazily computed maps between all ordered pairs (``maps[(s, t)]`` is ``p2p_st``).
     source : str
         Which estimator made them (for reports).
     """

@@ -98,10 +98,10 @@ def check_pairs(pairs: Optional[Iterable[Any]], n_shapes: int, *,
 
 
 def check_maps(maps: Any, shapes: Sequence[Shape]) -> dict[tuple[int, int], np.ndarray]:
-    """Normalise the ``maps`` given to a stage-2 fit into ``{(s, t): p2p_ts}``.
+    """Normalise the ``maps`` given to a stage-2 fit into ``{(s, t): p2p_st}``.
 
-    Accepted: a Mapping ``{(s, t): p2p_ts}`` (e.g. :class:`ncpkit.maps.PairMaps`), or an
-    iterable of ``(s, t, p2p_ts)`` triples. Each map is checked against the shapes it joins.
+    Accepted: a Mapping ``{(s, t): p2p_st}`` (e.g. :class:`ncpkit.maps.PairMaps`), or an
+    iterable of ``(s, t, p2p_st)`` triples. Each map is checked against the shapes it joins.
     """
     if maps is None:
         raise ValueError("maps is None: pass the (noisy) maps to fit on, or put a stage-1 "

@@ -6,7 +6,7 @@ three small methods; the base class turns them into the public API:
 ========================  ===========================================================
 subclass implements       ``fit(shapes, y=None)``, ``embed(shapes)`` (per-vertex
                           features), ``_map_pair(shape_s, shape_t, feat_s, feat_t)``
-                          (returns ``p2p_ts``)
+                          (returns ``p2p_st``)
 base provides             ``match(shapes, pairs)`` (lazy :class:`~ncpkit.maps.PairMaps`),
                           ``transform(shapes)`` (:class:`~ncpkit.maps.MatchedShapes`, the
                           input of the next stage of a ``Pipeline``), ``score``
@@ -49,7 +49,7 @@ class BaseMatcher(TransformerMixin, BaseEstimator):
 
     def _map_pair(self, shape_s: Shape, shape_t: Shape, feat_s: np.ndarray,
                   feat_t: np.ndarray) -> np.ndarray:  # pragma: no cover
-        """The map from ``shape_s`` to ``shape_t`` (``p2p_ts``, length ``n_s``)."""
+        """The map from ``shape_s`` to ``shape_t`` (``p2p_st``, length ``n_s``)."""
         raise NotImplementedError
 
     # ------------------------------------------------------------------ provided
