@@ -1,0 +1,180 @@
+"""Stage 1 of NCP-UN: an unsupervised deep functional-map matcher.
+
+A siamese DiffusionNet gives per-vertex features ``F``; their spectral projections give a
+functional map per pair through the regularised least-squares solve (supplement eq.
+``fmap_energy``), and the network is trained without labels by asking those maps to be
+bijective and orthogonal (Roufosse et al. 2019, Sharma & Ovsjanikov 2020, Sharp et al.
+2022). Maps are read off the fmap (supplement eq. ``p2p_fmap``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional, Sequence
+
+import numpy as np
+from sklearn.utils import check_random_state
+
+from ..shape import Shape
+from ..validation import check_shapes
+from ._network import NetworkMatcher
+
+__all__ = ["UnsupervisedFMapMatcher"]
+
+
+class UnsupervisedFMapMatcher(NetworkMatcher):
+    """Unsupervised deep functional maps (stage 1): DiffusionNet + bijectivity/orthogonality.
+
+    Parameters
+    ----------
+    n_fmap : int, default=30
+        Size of the functional maps (eigenpairs used in the fmap solve).
+    lam : float, default=1e-3
+        Weight of the Laplacian-commutativity regulariser in the fmap solve (the paper uses
+        1e-3 on SMAL and 0 on SHREC'20); ``0`` disables it.
+    mask : {"resolvent", "squared_difference"}, default="resolvent"
+        Which regulariser mask: the resolvent mask of DPFM/ULRSSM or the squared
+        eigenvalue-difference mask of GeomFMaps (their ``lam`` scales differ).
+    w_bij, w_orth, w_lap : float, default=(1.0, 1.0, 0.0)
+        Weights of the bijectivity ``||C_12 C_21 - I||^2``, orthogonality
+        ``||C^T C - I||^2`` and Laplacian-commutativity losses.
+    k : int, default=128
+        Eigenpairs of the operators used by the network's diffusion.
+    width, n_blocks, out_channels : int, default=(128, 4, 128)
+        DiffusionNet size (NCP supplement defaults).
+    input_features : {"xyz", "hks", "wks"}, default="xyz"
+    n_iter : int, default=1000
+        Training steps (one random pair per step).
+    max_time : float, optional
+        Stop training after this many seconds.
+    lr : float, default=1e-3
+        Adam learning rate.
+    train_vertices : int, optional
+        Train on simplified copies of the shapes with about this many vertices (fast on a
+        CPU); features and maps are always computed on the full shapes.
+    augment : bool, default=True
+        Random rotation, scaling in [0.9, 1.1] and jitter (sigma 0.01) during training.
+    zoomout : int, optional
+        Refine every predicted map with ZoomOut up to this spectral size.
+    device : str, default="cpu"
+    random_state : int, RandomState or None
+    verbose : bool, default=False
+        Progress bars.
+    n_jobs : int, optional
+        Parallel operator precomputation.
+
+    Attributes
+    ----------
+    network_ : torch.nn.Module
+    n_iter_ : int
+        Steps actually run.
+    loss_curve_ : list of float
+    fit_time_ : float
+        Seconds spent training.
+
+    Examples
+    --------
+    >>> from ncpkit.datasets import make_creatures
+    >>> shapes = make_creatures(3, 300, random_state=0)
+    >>> m = UnsupervisedFMapMatcher(n_iter=2, width=16, n_blocks=1, k=20, n_fmap=10,
+    ...                             random_state=0).fit(shapes)
+    >>> maps = m.predict(shapes, pairs=[(0, 1)])
+    >>> maps[(0, 1)].shape == (shapes[0].n_vertices,)
+    True
+    """
+
+    def __init__(self, n_fmap: int = 30, lam: float = 1e-3, mask: str = "resolvent",
+                 w_bij: float = 1.0, w_orth: float = 1.0, w_lap: float = 0.0, k: int = 128,
+                 width: int = 128, n_blocks: int = 4, out_channels: int = 128,
+                 input_features: str = "xyz", n_iter: int = 1000,
+                 max_time: Optional[float] = None, lr: float = 1e-3,
+                 train_vertices: Optional[int] = None, augment: bool = True,
+                 zoomout: Optional[int] = None, device: str = "cpu", random_state: Any = None,
+                 verbose: bool = False, n_jobs: Optional[int] = None) -> None:
+        self.n_fmap = n_fmap
+        self.lam = lam
+        self.mask = mask
+        self.w_bij = w_bij
+        self.w_orth = w_orth
+        self.w_lap = w_lap
+        self.k = k
+        self.width = width
+        self.n_blocks = n_blocks
+        self.out_channels = out_channels
+        self.input_features = input_features
+        self.n_iter = n_iter
+        self.max_time = max_time
+        self.lr = lr
+        self.train_vertices = train_vertices
+        self.augment = augment
+        self.zoomout = zoomout
+        self.device = device
+        self.random_state = random_state
+        self.verbose = verbose
+        self.n_jobs = n_jobs
+
+    def _validate_params(self) -> None:
+        if self.n_fmap > self.k:
+            raise ValueError(f"n_fmap={self.n_fmap} must be <= k={self.k}")
+        if self.mask not in ("resolvent", "squared_difference"):
+            raise ValueError(f"mask must be 'resolvent' or 'squared_difference', got {self.mask!r}")
+        if self.n_iter < 0:
+            raise ValueError(f"n_iter must be >= 0, got {self.n_iter}")
+
+    def fit(self, shapes: Sequence[Shape], y: Any = None) -> "UnsupervisedFMapMatcher":
+        """Train the network on a collection, without labels.
+
+        Parameters
+        ----------
+        shapes : sequence of Shape
+            At least two triangle meshes (normalised to unit area, as the loaders and
+            :func:`~ncpkit.datasets.make_creatures` give them).
+        y : ignored
+            Unsupervised: ground truth on the shapes is never read.
+        """
+        import torch
+
+        from ..fmaps import bijectivity_loss, laplacian_commutativity_loss, orthogonality_loss
+        from ..fmaps import solve_fmap_torch
+        from ..nn import torch_generator
+
+        self._validate_params()
+        shapes = check_shapes(shapes, min_shapes=2, allow_point_clouds=False)
+        rng = check_random_state(self.random_state)
+        seed = int(rng.randint(0, 2**31 - 1))
+        gen = torch_generator(seed)
+        train = self._prepare_training(shapes, rng)
+        self.network_ = self._make_network(seed)
+        k = self.n_fmap
+        n = len(train)
+
+        def step(_: int):
+            s, t = rng.choice(n, size=2, replace=False)
+            ts, tt = train[s].tensors, train[t].tensors
+            F_s = self.network_(self._input(ts, self.augment, gen), ts)
+            F_t = self.network_(self._input(tt, self.augment, gen), tt)
+            A_s = ts.evecs_trans[:k] @ F_s
+            A_t = tt.evecs_trans[:k] @ F_t
+            # both directions in one batched solve: C_st (k_t, k_s) and C_ts (k_s, k_t)
+            C = solve_fmap_torch(torch.stack([A_s, A_t]), torch.stack([A_t, A_s]),
+                                 torch.stack([ts.evals[:k], tt.evals[:k]]),
+                                 torch.stack([tt.evals[:k], ts.evals[:k]]),
+                                 lam=self.lam, mask=self.mask)
+            C_st, C_ts = C[0], C[1]
+            loss = self.w_bij * (bijectivity_loss(C_st, C_ts) + bijectivity_loss(C_ts, C_st))
+            loss = loss + self.w_orth * (orthogonality_loss(C_st) + orthogonality_loss(C_ts))
+            if self.w_lap:
+                loss = loss + self.w_lap * (
+                    laplacian_commutativity_loss(C_st, ts.evals[:k], tt.evals[:k])
+                    + laplacian_commutativity_loss(C_ts, tt.evals[:k], ts.evals[:k]))
+            return loss
+
+        self.loss_curve_ = self._run_training(step, self.n_iter, "stage 1")
+        self.n_iter_ = len(self.loss_curve_)
+        return self
+
+    def _map_pair(self, shape_s, shape_t, feat_s, feat_t) -> np.ndarray:
+        return self._map_from_features(shape_s, shape_t, feat_s, feat_t, "fmap")
+
+    def predict(self, shapes: Sequence[Shape], pairs: Any = None):
+        """Maps between the shapes asked (lazy): same as :meth:`match`."""
+        return self.match(shapes, pairs)
