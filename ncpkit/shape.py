@@ -456,6 +456,8 @@ def load_shape(path: "str | os.PathLike[str]", *, name: Optional[str] = None,
         if len(geoms) != 1:
             raise ShapeError(f"{path} holds {len(geoms)} geometries; expected one shape")
         obj = geoms[0]
+    if path.lower().endswith(".stl") and hasattr(obj, "merge_vertices"):
+        obj.merge_vertices()  # STL stores a triangle soup: weld coincident corners
     vertices = np.asarray(getattr(obj, "vertices", np.empty((0, 3))))
     faces = getattr(obj, "faces", None)
     faces = None if faces is None or len(faces) == 0 else np.asarray(faces)
