@@ -1,0 +1,175 @@
+"""Stage 1 / stage 2 estimators: the NCP effect, the scikit-learn contract, persistence."""
+
+import pickle
+import subprocess
+import sys
+
+import joblib
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+from sklearn.base import clone
+from sklearn.model_selection import GridSearchCV, KFold
+from sklearn.pipeline import Pipeline
+
+from ncpkit.datasets import make_creatures
+from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher
+from ncpkit.metrics import evaluate_maps
+
+TINY = dict(k=30, width=32, n_blocks=2, out_channels=32, random_state=0)
+
+
+@pytest.fixture(scope="module")
+def creatures():
+    return make_creatures(6, 400, random_state=0)
+
+
+def template_map(shape_s, shape_t):
+    """A dense map s -> t through the ground-truth template (nearest template point on s)."""
+    cs, ct = shape_s.correspondence, shape_t.correspondence
+    nearest = cKDTree(shape_s.vertices[cs]).query(shape_s.vertices)[1]
+    return ct[nearest]
+
+
+def noisy_maps(shapes, fraction, seed=0):
+    rng = np.random.default_rng(seed)
+    maps = {}
+    for s in range(len(shapes)):
+        for t in range(len(shapes)):
+            if s == t:
+                continue
+            p2p = template_map(shapes[s], shapes[t]).copy()
+            bad = rng.random(len(p2p)) < fraction
+            p2p[bad] = rng.integers(0, shapes[t].n_vertices, bad.sum())
+            maps[(s, t)] = p2p
+    return maps
+
+
+def test_ncp_effect_stage2_beats_its_noisy_input(creatures):
+    maps = noisy_maps(creatures, fraction=0.3)
+    from ncpkit.maps import PairMaps
+
+    input_error = evaluate_maps(PairMaps.from_dict(creatures, maps), creatures)
+    ncp = NCPRefiner(n_iter=150, lr=3e-3, augment=False, n_samples=400, **TINY)
+    ncp.fit(creatures, maps)
+    output_error = evaluate_maps(ncp.match(creatures), creatures)
+    assert output_error < 0.8 * input_error, (input_error, output_error)
+    assert ncp.n_iter_ == 150 and len(ncp.loss_curve_) == 150
+    assert ncp.loss_curve_[-1] < ncp.loss_curve_[0]
+
+
+def test_fit_predict_reads_like_the_docs(creatures):
+    maps = noisy_maps(creatures[:3], 0.2)
+    feats = NCPRefiner(n_iter=3, **TINY).fit(creatures[:3], maps).predict(creatures[3:])
+    assert [f.shape for f in feats] == [(s.n_vertices, 32) for s in creatures[3:]]
+
+
+def test_pipeline_stage1_then_stage2_and_repeat(creatures):
+    pipe = Pipeline([("stage1", UnsupervisedFMapMatcher(n_iter=5, n_fmap=20, **TINY)),
+                     ("stage2", NCPRefiner(n_iter=5, **TINY)),
+                     ("again", NCPRefiner(n_iter=5, **TINY))])  # "repeat stage 2"
+    pipe.fit(creatures[:4])
+    out = pipe.transform(creatures[4:])
+    p2p = out.maps[(0, 1)]
+    assert p2p.shape == (creatures[4].n_vertices,) and p2p.max() < creatures[5].n_vertices
+    assert pipe[-1].n_train_pairs_ == 12
+
+
+def test_reproducible_with_random_state(creatures):
+    maps = noisy_maps(creatures[:3], 0.2)
+    a = NCPRefiner(n_iter=4, **TINY).fit(creatures[:3], maps).predict(creatures[3:4])[0]
+    b = NCPRefiner(n_iter=4, **TINY).fit(creatures[:3], maps).predict(creatures[3:4])[0]
+    np.testing.assert_array_equal(a, b)
+    c = NCPRefiner(n_iter=4, **{**TINY, "random_state": 1}).fit(
+        creatures[:3], maps).predict(creatures[3:4])[0]
+    assert not np.allclose(a, c)
+
+
+def test_clone_params_and_grid_search(creatures):
+    est = NCPRefiner(n_iter=2, **TINY)
+    assert clone(est).get_params() == est.get_params()
+    est.set_params(lr=0.01)
+    assert est.lr == 0.01
+    pipe = Pipeline([("stage1", UnsupervisedFMapMatcher(n_iter=2, n_fmap=10, **TINY)),
+                     ("stage2", NCPRefiner(n_iter=2, **TINY))])
+    grid = GridSearchCV(pipe, {"stage2__loss": ["lie", "nce"]}, cv=KFold(2), error_score="raise")
+    grid.fit(creatures)
+    assert set(grid.cv_results_["param_stage2__loss"]) == {"lie", "nce"}
+    assert np.all(np.isfinite(grid.cv_results_["mean_test_score"]))
+    assert grid.best_score_ <= 0  # minus a geodesic error
+
+
+def test_pickle_joblib_and_fresh_process(creatures, tmp_path):
+    maps = noisy_maps(creatures[:3], 0.2)
+    est = NCPRefiner(n_iter=3, **TINY).fit(creatures[:3], maps)
+    ref = est.predict(creatures[3:4])[0]
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(est)).predict(creatures[3:4])[0], ref)
+    path = tmp_path / "est.joblib"
+    joblib.dump(est, path)
+    np.save(tmp_path / "ref.npy", ref)
+    code = (
+        "import joblib, numpy as np\n"
+        "from ncpkit.datasets import make_creatures\n"
+        f"est = joblib.load({str(path)!r})\n"
+        "shape = make_creatures(6, 400, random_state=0)[3]\n"
+        f"ref = np.load({str(tmp_path / 'ref.npy')!r})\n"
+        "np.testing.assert_allclose(est.predict([shape])[0], ref, rtol=0, atol=1e-6)\n"
+        "print('same')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and "same" in out.stdout, out.stderr
+
+
+def test_model_file_round_trip_and_tampering(creatures, tmp_path):
+    from ncpkit.io import ModelFileError, load_model, save_model
+
+    maps = noisy_maps(creatures[:3], 0.2)
+    est = NCPRefiner(n_iter=3, **TINY).fit(creatures[:3], maps)
+    path = save_model(est, tmp_path / "m.ncp")
+    with pytest.raises(FileExistsError):
+        save_model(est, path)
+    back = load_model(path)
+    assert back.get_params() == est.get_params()
+    np.testing.assert_allclose(back.predict(creatures[3:4])[0], est.predict(creatures[3:4])[0],
+                               atol=1e-6)
+    # a file that would run code on load is refused
+    import torch
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    bad = tmp_path / "evil.ncp"
+    torch.save({"format": "ncpkit-model", "payload": Evil()}, bad)
+    with pytest.raises(ModelFileError, match="refused"):
+        load_model(bad)
+    (tmp_path / "junk.ncp").write_bytes(b"not a model")
+    with pytest.raises(ModelFileError):
+        load_model(tmp_path / "junk.ncp")
+
+
+@pytest.mark.parametrize("maps, match", [
+    ({(0, 1): np.zeros(3, int)}, "entries but"),
+    ({(0, 1): None}, "1-D"),
+    ({(0, 9): np.zeros(400, int)}, "names shape 9"),
+    ({(0, 1): np.full(400, 10**6)}, r"\[0, "),
+])
+def test_bad_maps_get_clear_errors(creatures, maps, match):
+    with pytest.raises(ValueError, match=match):
+        NCPRefiner(n_iter=1, **TINY).fit(creatures[:2], maps)
+
+
+def test_other_bad_inputs(creatures):
+    with pytest.raises(ValueError, match="needs maps"):
+        NCPRefiner(n_iter=1, **TINY).fit(creatures[:2])
+    with pytest.raises(ValueError, match="at least 2"):
+        UnsupervisedFMapMatcher(n_iter=1, **TINY).fit(creatures[:1])
+    with pytest.raises(ValueError, match="empty"):
+        UnsupervisedFMapMatcher(n_iter=1, **TINY).fit([])
+    with pytest.raises(ValueError, match="loss must be"):
+        NCPRefiner(loss="bogus", **TINY).fit(creatures[:2], {(0, 1): np.zeros(400, int)})
+    from sklearn.exceptions import NotFittedError
+
+    with pytest.raises(NotFittedError):
+        NCPRefiner().predict(creatures[:1])
+    with pytest.raises(ValueError, match="needs more than k"):
+        NCPRefiner(n_iter=1, **{**TINY, "k": 500}).fit(creatures[:2], {(0, 1): np.zeros(400, int)})
