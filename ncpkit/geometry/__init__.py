@@ -1,6 +1,38 @@
 """Geometry core: Laplacian and mass, spectra, gradients, descriptors, geodesics,
-simplification and the per-shape operator cache."""
+simplification and the per-shape operator cache.
 
+See ``doc/operators.md`` for a user guide.
+"""
+
+from .descriptors import hks, hks_times, wks, wks_energies
+from .geodesics import GEODESIC_METHODS, GeodesicSolver, geodesic_distances
+from .gradients import gradient_operators, tangent_frames, vertex_normals
 from .laplacian import eigendecomposition, laplacian_and_mass, spectral_projection
+from .operators import (
+    ShapeOperators,
+    clear_operator_cache,
+    compute_operators,
+    precompute_operators,
+    shape_descriptors,
+)
 
-__all__ = ["laplacian_and_mass", "eigendecomposition", "spectral_projection"]
+__all__ = [
+    "laplacian_and_mass",
+    "eigendecomposition",
+    "spectral_projection",
+    "vertex_normals",
+    "tangent_frames",
+    "gradient_operators",
+    "hks",
+    "wks",
+    "hks_times",
+    "wks_energies",
+    "GeodesicSolver",
+    "geodesic_distances",
+    "GEODESIC_METHODS",
+    "ShapeOperators",
+    "compute_operators",
+    "precompute_operators",
+    "shape_descriptors",
+    "clear_operator_cache",
+]

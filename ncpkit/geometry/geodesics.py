@@ -1,0 +1,263 @@
+"""Geodesic distances on meshes and point clouds.
+
+Three methods, one interface (:class:`GeodesicSolver`):
+
+``"heat"`` (default)
+    The heat method of Crane et al. (2013) through :mod:`potpourri3d`
+    (``MeshHeatMethodDistanceSolver`` on the intrinsic Delaunay "robust" Laplacian for
+    meshes, ``PointCloudHeatSolver`` for clouds). One sparse factorisation per shape,
+    then two back-substitutions per source. On a unit icosphere with 2562 vertices the
+    median relative error against great-circle distances is about 0.2 % (see
+    ``benchmarks/operators.py`` and ``doc/operators.md``). Not exactly symmetric:
+    :meth:`GeodesicSolver.matrix` symmetrises.
+``"dijkstra"``
+    Shortest paths along mesh edges (``scipy.sparse.csgraph.dijkstra``; kNN graph for
+    clouds). Exact on the graph, an over-estimate of the surface distance (a few %
+    on regular meshes).
+``"exact"``
+    The exact polyhedral geodesics of Mitchell-Mount-Papadimitriou through the optional
+    ``tvb-gdist`` package (``pip install tvb-gdist``); meshes only, slowest.
+
+Memory is bounded: :meth:`GeodesicSolver.pairwise` only keeps ``chunk_size`` distance
+rows at a time, and :meth:`GeodesicSolver.matrix` refuses shapes above
+``max_matrix_vertices`` vertices.
+"""
+
+from __future__ import annotations
+
+from typing import Iterator, Optional, Tuple
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..shape import Shape, ShapeError
+
+__all__ = ["GeodesicSolver", "geodesic_distances", "GEODESIC_METHODS"]
+
+GEODESIC_METHODS = ("heat", "dijkstra", "exact")
+
+
+class GeodesicSolver:
+    """Geodesic distances from vertices of one shape.
+
+    Parameters
+    ----------
+    shape : Shape
+        A mesh, or a point cloud (``"heat"`` and ``"dijkstra"`` only).
+    method : {"heat", "dijkstra", "exact"}, default="heat"
+        See the module docstring.
+    t_coef : float, default=1.0
+        Heat-method time step as a multiple of the squared mean edge length.
+    n_neighbors : int, default=10
+        Graph degree for ``"dijkstra"`` on point clouds.
+    chunk_size : int, default=256
+        Number of distance rows held at once by :meth:`pairwise`.
+    max_matrix_vertices : int, default=15000
+        Size above which :meth:`matrix` refuses to build a dense n x n matrix.
+
+    Attributes
+    ----------
+    method : str
+    shape : Shape
+    n_vertices : int
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> from ncpkit import Shape
+    >>> m = trimesh.creation.icosphere(3)
+    >>> solver = GeodesicSolver(Shape(m.vertices, m.faces, name="sphere"))
+    >>> solver.rows([0, 1]).shape
+    (2, 642)
+    """
+
+    def __init__(self, shape: Shape, method: str = "heat", *, t_coef: float = 1.0,
+                 n_neighbors: int = 10, chunk_size: int = 256,
+                 max_matrix_vertices: int = 15000) -> None:
+        if not isinstance(shape, Shape):
+            raise TypeError(f"GeodesicSolver expects a Shape, got {type(shape).__name__}")
+        if method not in GEODESIC_METHODS:
+            raise ValueError(f"method must be one of {GEODESIC_METHODS}, got {method!r}")
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        self.shape = shape
+        self.method = method
+        self.n_vertices = shape.n_vertices
+        self.t_coef = float(t_coef)
+        self.n_neighbors = int(n_neighbors)
+        self.chunk_size = int(chunk_size)
+        self.max_matrix_vertices = int(max_matrix_vertices)
+        self._solver = None
+        self._graph = None
+        if method == "exact":
+            if not shape.is_mesh:
+                raise ShapeError(f"shape {shape.name!r} is a point cloud: method='exact' "
+                                 "needs a mesh (use 'heat' or 'dijkstra')")
+            try:
+                import gdist  # noqa: F401
+            except ImportError:
+                raise ImportError("method='exact' needs the optional package tvb-gdist: "
+                                  "pip install tvb-gdist") from None
+
+    def __repr__(self) -> str:
+        return f"GeodesicSolver({self.shape.name!r}, method={self.method!r})"
+
+    # ------------------------------------------------------------------ backends
+    def _heat_solver(self):
+        if self._solver is None:
+            import potpourri3d as pp3d
+
+            v = np.ascontiguousarray(self.shape.vertices, dtype=np.float64)
+            if self.shape.is_mesh:
+                f = np.ascontiguousarray(self.shape.faces, dtype=np.int64)
+                self._solver = pp3d.MeshHeatMethodDistanceSolver(v, f, t_coef=self.t_coef)
+            else:
+                self._solver = pp3d.PointCloudHeatSolver(v, t_coef=self.t_coef)
+        return self._solver
+
+    def _edge_graph(self) -> sp.csr_matrix:
+        if self._graph is None:
+            v = self.shape.vertices
+            n = self.n_vertices
+            if self.shape.is_mesh:
+                e = self.shape.edges
+            else:
+                from scipy.spatial import cKDTree
+
+                k = min(self.n_neighbors, n - 1)
+                _, idx = cKDTree(v).query(v, k=k + 1)
+                e = np.stack([np.repeat(np.arange(n), k), idx[:, 1:].ravel()], axis=1)
+            w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+            g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+            self._graph = g.maximum(g.T).tocsr()  # symmetric, duplicates collapsed
+        return self._graph
+
+    def _rows_block(self, sources: np.ndarray) -> np.ndarray:
+        """Distances ``(len(sources), n)`` for one block of sources."""
+        n = self.n_vertices
+        if self.method == "dijkstra":
+            from scipy.sparse.csgraph import dijkstra
+
+            out = dijkstra(self._edge_graph(), directed=False, indices=sources)
+            out = np.atleast_2d(out)
+        elif self.method == "heat":
+            solver = self._heat_solver()
+            out = np.empty((len(sources), n))
+            for r, s in enumerate(sources):  # one back-substitution per source
+                out[r] = solver.compute_distance(int(s))
+        else:
+            import gdist
+
+            v = np.ascontiguousarray(self.shape.vertices, dtype=np.float64)
+            f = np.ascontiguousarray(self.shape.faces, dtype=np.int32)
+            out = np.empty((len(sources), n))
+            for r, s in enumerate(sources):
+                out[r] = gdist.compute_gdist(v, f, source_indices=np.array([s], np.int32))
+        out = np.maximum(out, 0.0)
+        out[np.arange(len(sources)), sources] = 0.0
+        return out
+
+    def _check_indices(self, idx, what: str) -> np.ndarray:
+        a = np.asarray(idx)
+        if a.ndim == 0:
+            a = a.reshape(1)
+        if a.ndim != 1:
+            raise ValueError(f"{what} must be a 1-D array of vertex indices, got shape "
+                             f"{a.shape}")
+        if a.size and not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"{what} must hold integer vertex indices, got {a.dtype}")
+        a = a.astype(np.int64)
+        if a.size and (a.min() < 0 or a.max() >= self.n_vertices):
+            raise ValueError(f"{what} of shape {self.shape.name!r} must lie in [0, "
+                             f"{self.n_vertices}), got [{a.min()}, {a.max()}]")
+        return a
+
+    def _iter_rows(self, sources: np.ndarray) -> Iterator[Tuple[int, np.ndarray]]:
+        for start in range(0, len(sources), self.chunk_size):
+            yield start, self._rows_block(sources[start:start + self.chunk_size])
+
+    # ------------------------------------------------------------------ public
+    def rows(self, sources) -> np.ndarray:
+        """Distances from each source to every vertex.
+
+        Parameters
+        ----------
+        sources : array-like of int, shape (s,)
+
+        Returns
+        -------
+        ndarray of shape (s, n_vertices), float64
+        """
+        src = self._check_indices(sources, "sources")
+        out = np.empty((len(src), self.n_vertices))
+        for start, block in self._iter_rows(src):
+            out[start:start + len(block)] = block
+        return out
+
+    def pairwise(self, a, b) -> np.ndarray:
+        """Distances ``d(a[k], b[k])`` between paired vertices.
+
+        Distances are computed from the side with fewer distinct vertices (one row per
+        distinct vertex, ``chunk_size`` rows in memory at a time), so the cost is
+        ``min(#unique(a), #unique(b))`` solves and never an ``n x n`` matrix.
+
+        Parameters
+        ----------
+        a, b : array-like of int, shape (m,)
+
+        Returns
+        -------
+        ndarray of shape (m,), float64
+        """
+        a = self._check_indices(a, "a")
+        b = self._check_indices(b, "b")
+        if a.shape != b.shape:
+            raise ValueError(f"a and b must have the same length, got {len(a)} and {len(b)}")
+        ua, inv_a = np.unique(a, return_inverse=True)
+        ub, inv_b = np.unique(b, return_inverse=True)
+        if len(ub) < len(ua):  # symmetric distance: solve from the smaller side
+            a, b, ua, inv_a = b, a, ub, inv_b
+        out = np.empty(len(a))
+        order = np.argsort(inv_a, kind="stable")
+        bounds = np.searchsorted(inv_a[order], np.arange(len(ua) + 1))
+        for start, block in self._iter_rows(ua):
+            lo, hi = bounds[start], bounds[start + len(block)]
+            sel = order[lo:hi]
+            out[sel] = block[inv_a[sel] - start, b[sel]]
+        return out
+
+    def matrix(self, dtype=np.float32) -> np.ndarray:
+        """The full symmetric ``(n, n)`` distance matrix.
+
+        ``"heat"`` distances are symmetrised as ``(D + D.T) / 2``. Refused above
+        ``max_matrix_vertices`` vertices (use :meth:`rows` or :meth:`pairwise`).
+        """
+        n = self.n_vertices
+        if n > self.max_matrix_vertices:
+            raise ValueError(
+                f"shape {self.shape.name!r} has {n} vertices: a dense geodesic matrix "
+                f"would need {n * n * np.dtype(dtype).itemsize / 2**30:.1f} GiB; the "
+                f"limit is max_matrix_vertices={self.max_matrix_vertices}. Use rows() or "
+                "pairwise() instead")
+        out = np.empty((n, n), dtype=dtype)
+        for start, block in self._iter_rows(np.arange(n)):
+            out[start:start + len(block)] = block
+        if self.method != "dijkstra":
+            # in-place symmetrisation by row blocks keeps the peak at one matrix
+            for start in range(0, n, self.chunk_size):
+                stop = min(start + self.chunk_size, n)
+                upper = out[start:stop, start:]
+                lower = out[start:, start:stop].T
+                avg = 0.5 * (upper + lower)
+                out[start:stop, start:] = avg
+                out[start:, start:stop] = avg.T
+        np.fill_diagonal(out, 0)
+        return out
+
+
+def geodesic_distances(shape: Shape, sources, method: str = "heat", **kwargs) -> np.ndarray:
+    """Geodesic distances ``(len(sources), n)`` from ``sources`` to every vertex.
+
+    Shorthand for ``GeodesicSolver(shape, method, **kwargs).rows(sources)``.
+    """
+    return GeodesicSolver(shape, method, **kwargs).rows(sources)
