@@ -211,7 +211,9 @@ def eigendecomposition(
 
 def _shift_invert(L, mass, k, sigma, tol):
     M = sp.diags(mass, format="csc")
-    evals, evecs = sla.eigsh(L.tocsc(), k=k, M=M, sigma=sigma, which="LM", tol=tol)
+    # A fixed start vector makes ARPACK (and so every result downstream) reproducible.
+    v0 = np.random.default_rng(0).uniform(0.5, 1.5, size=L.shape[0])
+    evals, evecs = sla.eigsh(L.tocsc(), k=k, M=M, sigma=sigma, which="LM", tol=tol, v0=v0)
     if not (np.all(np.isfinite(evals)) and np.all(np.isfinite(evecs))):
         raise RuntimeError("eigsh returned non-finite values")
     return evals, evecs
