@@ -1,0 +1,34 @@
+"""Functional maps: solvers, conversions, ZoomOut and structural losses.
+
+``C_12`` has shape ``(k2, k1)`` and ``p2p_21`` has length ``n2`` (see ``DEVELOPERS.md``).
+numpy functions live in :mod:`.solvers`, :mod:`.convert` and :mod:`.zoomout`; the torch
+losses in :mod:`.losses` (torch is imported lazily, inside the functions).
+"""
+
+from .convert import features_to_p2p, fmap_to_p2p, nearest_neighbors, p2p_to_fmap, soft_p2p_torch
+from .losses import (bijectivity_loss, laplacian_commutativity_loss, orthogonality_loss,
+                     spectral_chamfer_loss)
+from .solvers import (descriptor_operators, fmap_energy, laplacian_mask, orientation_operators,
+                      solve_fmap, solve_fmap_torch, spectral_descriptors)
+from .zoomout import farthest_point_sampling, zoomout
+
+__all__ = [
+    "laplacian_mask",
+    "solve_fmap",
+    "solve_fmap_torch",
+    "fmap_energy",
+    "spectral_descriptors",
+    "descriptor_operators",
+    "orientation_operators",
+    "fmap_to_p2p",
+    "p2p_to_fmap",
+    "features_to_p2p",
+    "nearest_neighbors",
+    "soft_p2p_torch",
+    "zoomout",
+    "farthest_point_sampling",
+    "bijectivity_loss",
+    "orthogonality_loss",
+    "laplacian_commutativity_loss",
+    "spectral_chamfer_loss",
+]

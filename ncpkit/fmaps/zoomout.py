@@ -1,0 +1,144 @@
+"""ZoomOut: spectral upsampling of a functional map (Melzi et al., SIGGRAPH Asia 2019).
+
+Starting from a small ``C_12`` (or a point-to-point map), alternate a conversion to a
+point-to-point map and a projection back on a basis larger by ``step`` functions, until
+``k_final``. Optionally the iterations run on a vertex subsample of both shapes (the
+projection is then a least-squares fit, since the subsampled basis is no longer
+M-orthonormal), and one final dense conversion gives the full map.
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Union
+
+import numpy as np
+
+from .convert import fmap_to_p2p, p2p_to_fmap
+
+__all__ = ["zoomout", "farthest_point_sampling"]
+
+
+def farthest_point_sampling(points: np.ndarray, n_samples: int,
+                            random_state: Union[None, int, np.random.Generator] = None
+                            ) -> np.ndarray:
+    """Indices of ``n_samples`` points chosen by greedy farthest-point sampling.
+
+    Euclidean, ``O(n_samples * n)`` time and ``O(n)`` memory; the first point is random
+    (``random_state``). Returns all indices when ``n_samples >= len(points)``.
+    """
+    P = np.asarray(points, dtype=float)
+    n = len(P)
+    if n_samples >= n:
+        return np.arange(n)
+    if n_samples < 1:
+        raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+    rng = np.random.default_rng(random_state)
+    out = np.empty(n_samples, dtype=np.int64)
+    out[0] = rng.integers(n)
+    d = np.einsum("ij,ij->i", P - P[out[0]], P - P[out[0]])
+    for s in range(1, n_samples):  # one vectorised O(n) update per sample
+        out[s] = int(np.argmax(d))
+        diff = P - P[out[s]]
+        np.minimum(d, np.einsum("ij,ij->i", diff, diff), out=d)
+    return out
+
+
+def _subsample(n: int, n_sub: int, method: str, points, rng) -> np.ndarray:
+    if n_sub >= n:
+        return np.arange(n)
+    if method == "fps":
+        if points is None:
+            raise ValueError("subsample='fps' needs the vertex positions (points1, points2)")
+        return np.sort(farthest_point_sampling(points, n_sub, rng))
+    if method == "random":
+        return np.sort(rng.choice(n, n_sub, replace=False))
+    raise ValueError(f"subsample must be 'fps' or 'random', got {method!r}")
+
+
+def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
+            k_final: int, k_init: Optional[int] = None, step: int = 1,
+            mass2: Optional[np.ndarray] = None, n_subsample: Optional[int] = None,
+            subsample: str = "fps", points1: Optional[np.ndarray] = None,
+            points2: Optional[np.ndarray] = None,
+            random_state: Union[None, int, np.random.Generator] = None,
+            return_history: bool = False, n_jobs: int = 1):
+    """Refine a map by ZoomOut; returns ``(C_12, p2p_21)``.
+
+    Parameters
+    ----------
+    init : ndarray
+        Either a functional map ``C_12`` of shape ``(k, k)`` (``k_init`` is then its size)
+        or a point-to-point map ``p2p_21`` of shape ``(n2,)`` (converted with ``k_init``
+        basis functions, default 20).
+    evecs1 : ndarray of shape (n1, >= k_final)
+        M-orthonormal eigenvectors of shape 1.
+    evecs2 : ndarray of shape (n2, >= k_final)
+    k_final : int
+        Size of the final functional map.
+    k_init : int, optional
+        Starting size (only for a ``p2p_21`` start; for a ``C_12`` start it must agree with
+        ``C_12.shape`` when given).
+    step : int, default=1
+        Basis functions added per iteration.
+    mass2 : ndarray of shape (n2,), optional
+        Vertex areas of shape 2 for the projection ``Phi2^T M2 Pi Phi1`` on dense
+        iterations; least squares without it.
+    n_subsample : int, optional
+        Iterate on this many vertices of each shape (much faster on large shapes); the
+        last conversion is always dense.
+    subsample : {"fps", "random"}, default="fps"
+        How to choose the subsample; ``"fps"`` needs ``points1`` and ``points2``.
+    points1, points2 : ndarray of shape (n, 3), optional
+        Vertex positions for farthest-point sampling.
+    random_state : int or Generator, optional
+        Seed of the subsampling.
+    return_history : bool, default=False
+        Also return the list of intermediate ``C_12``.
+    n_jobs : int, default=1
+        Passed to the nearest-neighbour searches.
+
+    Returns
+    -------
+    C_12 : ndarray of shape (k_final, k_final)
+    p2p_21 : ndarray of shape (n2,), int64
+    history : list of ndarray, only if ``return_history``
+    """
+    evecs1, evecs2 = np.asarray(evecs1), np.asarray(evecs2)
+    init = np.asarray(init)
+    if step < 1:
+        raise ValueError(f"step must be >= 1, got {step}")
+    if evecs1.shape[1] < k_final or evecs2.shape[1] < k_final:
+        raise ValueError(f"k_final={k_final} but evecs1 has {evecs1.shape[1]} and evecs2 "
+                         f"{evecs2.shape[1]} eigenvectors")
+    if init.ndim == 2:
+        if init.shape[0] != init.shape[1]:
+            raise ValueError(f"zoomout needs a square C_12 to start, got {init.shape}")
+        if k_init is not None and k_init != init.shape[0]:
+            raise ValueError(f"k_init={k_init} disagrees with C_12 of shape {init.shape}")
+        C = init.astype(float)
+    elif init.ndim == 1:
+        k0 = 20 if k_init is None else int(k_init)
+        C = p2p_to_fmap(init.astype(np.int64), evecs1[:, :k0], evecs2[:, :k0], mass2=mass2)
+    else:
+        raise ValueError(f"init must be C_12 (k, k) or p2p_21 (n2,), got shape {init.shape}")
+    k = C.shape[0]
+    if k > k_final:
+        raise ValueError(f"the starting map has size {k} > k_final={k_final}")
+
+    rng = np.random.default_rng(random_state)
+    if n_subsample is not None:
+        sub1 = _subsample(len(evecs1), int(n_subsample), subsample, points1, rng)
+        sub2 = _subsample(len(evecs2), int(n_subsample), subsample, points2, rng)
+        E1, E2, m2 = evecs1[sub1], evecs2[sub2], None  # subsampled basis: least squares
+    else:
+        E1, E2, m2 = evecs1, evecs2, mass2
+    history = [C]
+    while k < k_final:
+        new_k = min(k + step, k_final)
+        p2p = fmap_to_p2p(C, E1[:, :k], E2[:, :k], n_jobs=n_jobs)
+        C = p2p_to_fmap(p2p, E1[:, :new_k], E2[:, :new_k], mass2=m2)
+        k = new_k
+        if return_history:
+            history.append(C)
+    p2p_21 = fmap_to_p2p(C, evecs1, evecs2, n_jobs=n_jobs)
+    return (C, p2p_21, history) if return_history else (C, p2p_21)
