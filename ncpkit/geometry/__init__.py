@@ -8,6 +8,7 @@ from .descriptors import hks, hks_times, wks, wks_energies
 from .geodesics import GEODESIC_METHODS, GeodesicSolver, geodesic_distances
 from .gradients import gradient_operators, tangent_frames, vertex_normals
 from .laplacian import eigendecomposition, laplacian_and_mass, spectral_projection
+from .simplify import farthest_point_sampling, simplify
 from .operators import (
     ShapeOperators,
     clear_operator_cache,
@@ -35,4 +36,6 @@ __all__ = [
     "precompute_operators",
     "shape_descriptors",
     "clear_operator_cache",
+    "simplify",
+    "farthest_point_sampling",
 ]

@@ -1,0 +1,153 @@
+"""Shared helpers of the benchmark scripts: machine description, results JSON, tables.
+
+Every benchmark writes ``benchmarks/results/<name>.json``::
+
+    {"command": "python benchmarks/x.py --quick", "machine": "...", "date": "ISO 8601",
+     "rows": [{"dataset", "method", "metric", "value", "seconds", ...}, ...]}
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import sys
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Optional, Sequence
+
+HERE = Path(__file__).resolve().parent
+RESULTS_DIR = HERE / "results"
+DEFAULT_DATA = HERE.parent.parent / "shared" / "data"
+REQUIRED_KEYS = ("dataset", "method", "metric", "value", "seconds")
+
+__all__ = ["machine_info", "write_results", "print_table", "RESULTS_DIR", "DEFAULT_DATA"]
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _mem_gib() -> Optional[float]:
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemTotal:"):
+                    return int(line.split()[1]) / 2**20
+    except OSError:
+        pass
+    return None
+
+
+def machine_info() -> str:
+    """One line describing the machine: CPU, cores, memory, OS, Python, numpy/scipy/torch."""
+    parts = [_cpu_model(), f"{os.cpu_count()} cores"]
+    mem = _mem_gib()
+    if mem is not None:
+        parts.append(f"{mem:.0f} GiB RAM")
+    parts.append(f"{platform.system()} {platform.release()}")
+    parts.append(f"Python {platform.python_version()}")
+    for mod in ("numpy", "scipy", "torch"):
+        try:
+            parts.append(f"{mod} {__import__(mod).__version__}")
+        except ImportError:
+            pass
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            parts.append(f"GPU {torch.cuda.get_device_name(0)}")
+    except ImportError:
+        pass
+    return ", ".join(parts)
+
+
+def write_results(name: str, rows: Sequence[Mapping[str, Any]],
+                  argv: Optional[Sequence[str]] = None) -> Path:
+    """Write ``benchmarks/results/<name>.json`` and return its path.
+
+    Parameters
+    ----------
+    name : str
+        File stem, e.g. ``"operators"`` or ``"operators_quick"``.
+    rows : sequence of dict
+        Each with at least ``dataset``, ``method``, ``metric``, ``value``, ``seconds``.
+    argv : sequence of str, optional
+        The command line (default ``sys.argv``); recorded as ``python <argv...>``.
+    """
+    rows = [dict(r) for r in rows]
+    for i, r in enumerate(rows):
+        missing = [k for k in REQUIRED_KEYS if k not in r]
+        if missing:
+            raise ValueError(f"row {i} lacks {missing}: {r}")
+    argv = list(sys.argv if argv is None else argv)
+    if argv and argv[0].endswith(".py"):
+        try:
+            argv[0] = os.path.relpath(argv[0], HERE.parent)
+        except ValueError:
+            pass
+        argv = ["python"] + argv
+    payload = {
+        "command": " ".join(argv),
+        "machine": machine_info(),
+        "date": _dt.datetime.now().isoformat(timespec="seconds"),
+        "rows": rows,
+    }
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    path = RESULTS_DIR / f"{name}.json"
+    with open(path, "w") as fh:
+        json.dump(payload, fh, indent=1, default=_json_default)
+        fh.write("\n")
+    return path
+
+
+def _json_default(obj):
+    try:
+        import numpy as np
+
+        if isinstance(obj, np.generic):
+            return obj.item()
+        if isinstance(obj, np.ndarray):
+            return obj.tolist()
+    except ImportError:
+        pass
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e6):
+            return f"{v:.3e}"
+        return f"{v:.4g}"
+    return str(v)
+
+
+def print_table(rows: Iterable[Mapping[str, Any]],
+                columns: Optional[Sequence[str]] = None, file=None) -> None:
+    """Print rows as an aligned text table (columns: the required keys first, then
+    any others in order of appearance)."""
+    rows = list(rows)
+    if not rows:
+        print("(no rows)", file=file)
+        return
+    if columns is None:
+        columns = [k for k in REQUIRED_KEYS if any(k in r for r in rows)]
+        for r in rows:
+            for k in r:
+                if k not in columns:
+                    columns.append(k)
+    cells = [[_fmt(r.get(c, "")) for c in columns] for r in rows]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
+    print("  ".join(c.ljust(w) for c, w in zip(columns, widths)), file=file)
+    print("  ".join("-" * w for w in widths), file=file)
+    for row in cells:
+        print("  ".join(x.ljust(w) for x, w in zip(row, widths)), file=file)
