@@ -37,6 +37,7 @@ __all__ = [
     "pck",
     "label_transfer_iou",
     "geodesic_error_scorer",
+    "evaluate_maps",
     "cycle_consistency_scorer",
 ]
 
@@ -618,13 +619,43 @@ def geodesic_error_scorer(estimator: Any, X: Sequence[Shape], y: Any = None, *,
     """
     shapes = list(X)
     pairs = _scoring_pairs(shapes, pairs, ordered, max_pairs, require_gt=True)
-    cache = _default_cache(method) if cache is None else cache
     maps = estimator.match(shapes, pairs)
+    return -evaluate_maps(maps, shapes, pairs=pairs, method=method, cache=cache)
+
+
+def evaluate_maps(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
+                  method: str = "heat", cache: Optional[GeodesicCache] = None) -> float:
+    """Mean geodesic error (x100 on unit-area shapes) of maps against the ground truth.
+
+    Parameters
+    ----------
+    maps : Mapping {(s, t): p2p_st}
+        E.g. the :class:`~ncpkit.maps.PairMaps` of a matcher's ``match``, or a dict.
+    shapes : sequence of Shape
+        The collection the pair indices refer to; shapes need a ``correspondence``.
+    pairs : iterable of (s, t), optional
+        Which maps to evaluate (default: all of ``maps``).
+    method : str, default="heat"
+        Geodesic method.
+    cache : GeodesicCache, optional
+        Default: the process-wide cache of ``method``.
+
+    Returns
+    -------
+    float
+        The mean over pairs of :func:`mean_geodesic_error`.
+    """
+    from .validation import check_pairs
+
+    shapes = list(shapes)
+    pairs = check_pairs(list(maps) if pairs is None else pairs, len(shapes))
+    if not pairs:
+        raise ValueError("evaluate_maps: no pairs to evaluate")
+    cache = _default_cache(method) if cache is None else cache
     # group by target so each target's rows are solved while they are hot in the cache
-    errs = []
-    for s, t in sorted(pairs, key=lambda p: (p[1], p[0])):
-        errs.append(mean_geodesic_error(maps[(s, t)], shapes[s], shapes[t], solver=cache))
-    return -float(np.mean(errs))
+    errs = [mean_geodesic_error(maps[(s, t)], shapes[s], shapes[t], solver=cache)
+            for s, t in sorted(pairs, key=lambda p: (p[1], p[0]))]
+    return float(np.mean(errs))
 
 
 def cycle_consistency_scorer(estimator: Any, X: Sequence[Shape], y: Any = None, *,

@@ -60,15 +60,10 @@ class NetworkMatcher(BaseMatcher):
         raise ValueError(f"input_features must be 'xyz', 'hks' or 'wks', got {kind!r}")
 
     def _make_network(self, seed: Optional[int]):
-        import torch
-
         from ..nn import DiffusionNet
 
-        with torch.random.fork_rng(devices=[]):
-            if seed is not None:
-                torch.manual_seed(seed)
-            net = DiffusionNet(in_channels=self._in_channels(), out_channels=self.out_channels,
-                               width=self.width, n_blocks=self.n_blocks)
+        net = DiffusionNet(in_channels=self._in_channels(), out_channels=self.out_channels,
+                           width=self.width, n_blocks=self.n_blocks, random_state=seed)
         return net.to(_resolve_device(self.device))
 
     def _operators(self, shapes: Sequence[Shape]):
@@ -97,7 +92,8 @@ class NetworkMatcher(BaseMatcher):
             if target is not None and s.is_mesh and s.n_vertices > target:
                 from ..geometry import simplify
 
-                small, to_o, from_o = simplify(s, target, random_state=rng)
+                small, to_o, from_o = simplify(s, target, random_state=rng.randint(2**31 - 1),
+                                               return_from_original=True)
                 train_shapes.append(small)
                 to_orig.append(to_o)
                 from_orig.append(from_o)
@@ -115,10 +111,11 @@ class NetworkMatcher(BaseMatcher):
 
         if self.input_features == "xyz":
             x = tensors.xyz
-            if augment:
+            if augment and self.augment:
                 from ..nn import augment as _augment
 
-                x = _augment(x, generator=generator)
+                rotate = "so3" if self.augment == "so3" else "up"
+                x = _augment(x, generator=generator, rotate=rotate, up_axis=self.up_axis)
             return x
         from ..geometry import hks, wks
 

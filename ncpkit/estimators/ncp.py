@@ -51,7 +51,7 @@ class NCPRefiner(NetworkMatcher):
         Continue training the fitted network on a new ``fit`` instead of starting fresh
         ("repeat stage 2" is a second ``NCPRefiner`` in the Pipeline instead).
     k, width, n_blocks, out_channels, input_features, n_iter, max_time, lr, train_vertices,
-    augment, device, random_state, verbose, n_jobs :
+    augment, up_axis, device, random_state, verbose, n_jobs :
         As for :class:`UnsupervisedFMapMatcher`.
 
     Attributes
@@ -80,7 +80,8 @@ class NCPRefiner(NetworkMatcher):
                  warm_start: bool = False, k: int = 128, width: int = 128, n_blocks: int = 4,
                  out_channels: int = 128, input_features: str = "xyz", n_iter: int = 1000,
                  max_time: Optional[float] = None, lr: float = 1e-3,
-                 train_vertices: Optional[int] = None, augment: bool = True,
+                 train_vertices: Optional[int] = None, augment: Any = True,
+                 up_axis: str = "y",
                  device: str = "cpu", random_state: Any = None, verbose: bool = False,
                  n_jobs: Optional[int] = None) -> None:
         self.loss = loss
@@ -103,6 +104,7 @@ class NCPRefiner(NetworkMatcher):
         self.lr = lr
         self.train_vertices = train_vertices
         self.augment = augment
+        self.up_axis = up_axis
         self.device = device
         self.random_state = random_state
         self.verbose = verbose
@@ -199,8 +201,8 @@ class NCPRefiner(NetworkMatcher):
             j = int(rng.randint(len(supervision)))
             s, t, p2p = supervision[j]
             ts, tt = train[s].tensors, train[t].tensors
-            F_s = self.network_(self._input(ts, self.augment, gen), ts)
-            F_t = self.network_(self._input(tt, self.augment, gen), tt)
+            F_s = self.network_(self._input(ts, True, gen), ts)
+            F_t = self.network_(self._input(tt, True, gen), tt)
             if self.loss == "lie":
                 return lie_loss(F_s, F_t, p2p, tt.xyz, n_samples=self.n_samples, generator=gen)
             if self.loss == "nce":

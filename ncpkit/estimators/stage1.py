@@ -51,8 +51,12 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
     train_vertices : int, optional
         Train on simplified copies of the shapes with about this many vertices (fast on a
         CPU); features and maps are always computed on the full shapes.
-    augment : bool, default=True
-        Random rotation, scaling in [0.9, 1.1] and jitter (sigma 0.01) during training.
+    augment : bool or "so3", default=True
+        Data augmentation during training (supplement): random rotation about ``up_axis``
+        (``"so3"``: any rotation), scaling in [0.9, 1.1] and Gaussian jitter (sigma 0.01).
+    up_axis : {"x", "y", "z"}, default="y"
+        The vertical axis of the data ("y" for FAUST/SCAPE/SMAL, "z" for
+        :func:`~ncpkit.datasets.make_creatures`).
     zoomout : int, optional
         Refine every predicted map with ZoomOut up to this spectral size.
     device : str, default="cpu"
@@ -87,7 +91,8 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
                  width: int = 128, n_blocks: int = 4, out_channels: int = 128,
                  input_features: str = "xyz", n_iter: int = 1000,
                  max_time: Optional[float] = None, lr: float = 1e-3,
-                 train_vertices: Optional[int] = None, augment: bool = True,
+                 train_vertices: Optional[int] = None, augment: Any = True,
+                 up_axis: str = "y",
                  zoomout: Optional[int] = None, device: str = "cpu", random_state: Any = None,
                  verbose: bool = False, n_jobs: Optional[int] = None) -> None:
         self.n_fmap = n_fmap
@@ -106,6 +111,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         self.lr = lr
         self.train_vertices = train_vertices
         self.augment = augment
+        self.up_axis = up_axis
         self.zoomout = zoomout
         self.device = device
         self.random_state = random_state
@@ -150,8 +156,8 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         def step(_: int):
             s, t = rng.choice(n, size=2, replace=False)
             ts, tt = train[s].tensors, train[t].tensors
-            F_s = self.network_(self._input(ts, self.augment, gen), ts)
-            F_t = self.network_(self._input(tt, self.augment, gen), tt)
+            F_s = self.network_(self._input(ts, True, gen), ts)
+            F_t = self.network_(self._input(tt, True, gen), tt)
             A_s = ts.evecs_trans[:k] @ F_s
             A_t = tt.evecs_trans[:k] @ F_t
             # both directions in one batched solve: C_st (k_t, k_s) and C_ts (k_s, k_t)
