@@ -250,10 +250,12 @@ def make_creatures(
         flip = np.einsum("ij,ij->i", normal, tri.sum(axis=1)) < 0
         faces[flip] = faces[flip][:, [0, 2, 1]]
         x = _deform(u, _draw_params(rng, n_limbs))
+        # always drawn, so that the noise level does not change the rest of the stream
+        jitter = rng.normal(size=x.shape)
         if noise > 0:
             e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
             h = np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1).mean()
-            x = x + rng.normal(scale=noise * h, size=x.shape)
+            x = x + noise * h * jitter
         # shuffle vertex order: new vertex perm_inv[v] is old vertex v
         perm = rng.permutation(n_vertices)        # new index -> old index
         perm_inv = np.empty_like(perm)
