@@ -215,7 +215,19 @@ def _distances(shape: Shape, sources: np.ndarray, targets: np.ndarray, solver: A
     elif getattr(solver, "n_vertices", shape.n_vertices) != shape.n_vertices:
         raise ValueError(f"solver is for a shape with {solver.n_vertices} vertices, but "
                          f"shape {shape.name!r} has {shape.n_vertices}")
-    return np.asarray(solver.pairwise(sources, targets), dtype=np.float64)
+    # Solve from ``sources`` (the ground-truth side) rather than letting the solver pick
+    # the smaller side: heat distances are not exactly symmetric, and this way results
+    # do not depend on whether a cache is used.
+    u, inv = np.unique(sources, return_inverse=True)
+    order = np.argsort(inv, kind="stable")
+    bounds = np.searchsorted(inv[order], np.arange(len(u) + 1))
+    out = np.empty(len(sources))
+    chunk = int(getattr(solver, "chunk_size", 256))
+    for start in range(0, len(u), chunk):
+        block = solver.rows(u[start:start + chunk])
+        sel = order[bounds[start]:bounds[min(start + chunk, len(u))]]
+        out[sel] = block[inv[sel] - start, targets[sel]]
+    return out
 
 
 def _sqrt_area(shape: Shape) -> float:
