@@ -208,3 +208,13 @@ def test_scorers():
     # skips shapes without ground truth when pairs are not given
     assert M.geodesic_error_scorer(good, shapes + no_gt[:1]) == 0.0
     assert M.cycle_consistency_scorer(bad, no_gt) == c_bad
+
+
+def test_evaluate_maps_matches_scorer():
+    shapes = make_creatures(3, 300, random_state=2)
+    maps = {(0, 1): _gt_map(shapes[0], shapes[1]),
+            (2, 1): np.zeros(shapes[2].n_vertices, int)}
+    err = M.evaluate_maps(maps, shapes)
+    expect = np.mean([0.0, M.mean_geodesic_error(maps[(2, 1)], shapes[2], shapes[1])])
+    assert err == pytest.approx(expect)
+    assert M.evaluate_maps(maps, shapes, pairs=[(0, 1)]) == 0.0
