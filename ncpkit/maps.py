@@ -68,7 +68,7 @@ class PairMaps(Mapping):
         from .validation import check_maps
 
         checked = check_maps(maps, list(shapes))
-        out = cls(shapes, list(checked), compute=checked.__getitem__, max_cached=0)
+        out = cls(shapes, list(checked), compute=lambda s, t: checked[(s, t)], max_cached=0)
         return out
 
     def __getitem__(self, pair: Pair) -> np.ndarray:
@@ -111,7 +111,7 @@ class PairMaps(Mapping):
         missing = [p for p in pairs if p not in self._pair_set]
         if missing:
             raise KeyError(f"pairs {missing[:3]} are not in this collection of maps")
-        return PairMaps(self.shapes, pairs, compute=self.__getitem__, max_cached=0)
+        return PairMaps(self.shapes, pairs, compute=lambda s, t: self[(s, t)], max_cached=0)
 
     def to_dict(self) -> dict[Pair, np.ndarray]:
         """Compute every map and return them as a plain dict (beware: N^2 maps)."""

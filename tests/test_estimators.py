@@ -50,11 +50,11 @@ def test_ncp_effect_stage2_beats_its_noisy_input(creatures):
     from ncpkit.maps import PairMaps
 
     input_error = evaluate_maps(PairMaps.from_dict(creatures, maps), creatures)
-    ncp = NCPRefiner(n_iter=150, lr=3e-3, augment=False, n_samples=400, **TINY)
+    ncp = NCPRefiner(n_iter=50, lr=3e-3, augment=False, n_samples=400, **TINY)
     ncp.fit(creatures, maps)
     output_error = evaluate_maps(ncp.match(creatures), creatures)
     assert output_error < 0.8 * input_error, (input_error, output_error)
-    assert ncp.n_iter_ == 150 and len(ncp.loss_curve_) == 150
+    assert ncp.n_iter_ == 50 and len(ncp.loss_curve_) == 50
     assert ncp.loss_curve_[-1] < ncp.loss_curve_[0]
 
 

@@ -194,8 +194,8 @@ class NetworkMatcher(BaseMatcher):
             ops_s, ops_t = self._spectra(shape_s, self.k), self._spectra(shape_t, self.k)
             A_t = torch.as_tensor(ops_t.evecs_trans[:k] @ feat_t, dtype=torch.float64)
             A_s = torch.as_tensor(ops_s.evecs_trans[:k] @ feat_s, dtype=torch.float64)
-            C_ts = solve_fmap_torch(A_t, A_s, torch.as_tensor(ops_t.evals[:k]),
-                                    torch.as_tensor(ops_s.evals[:k]), lam=self.lam,
+            C_ts = solve_fmap_torch(A_t, A_s, torch.tensor(ops_t.evals[:k]),
+                                    torch.tensor(ops_s.evals[:k]), lam=self.lam,
                                     mask=self.mask).numpy()
             p2p_st = fmap_to_p2p(C_ts, ops_t.evecs[:, :k], ops_s.evecs[:, :k])
         else:
