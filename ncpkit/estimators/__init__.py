@@ -3,6 +3,8 @@
 =============================  ======================================================
 ``UnsupervisedFMapMatcher``    stage 1: unsupervised deep functional maps
 ``NCPRefiner``                 stage 2: a fresh network fitted on noisy maps
+``DescriptorMatcher``          axiomatic baselines: HKS / WKS / xyz + NN or FMAP
+``ZoomOutRefiner``             ZoomOut refinement of any matcher's maps
 =============================  ======================================================
 
 Every matcher has ``fit``, ``embed`` (per-vertex features), ``match`` (lazy maps),
@@ -10,7 +12,10 @@ Every matcher has ``fit``, ``embed`` (per-vertex features), ``match`` (lazy maps
 """
 
 from ._base import BaseMatcher
+from .baselines import DescriptorMatcher
 from .ncp import NCPRefiner
+from .refine import ZoomOutRefiner
 from .stage1 import UnsupervisedFMapMatcher
 
-__all__ = ["BaseMatcher", "NCPRefiner", "UnsupervisedFMapMatcher"]
+__all__ = ["BaseMatcher", "DescriptorMatcher", "NCPRefiner", "UnsupervisedFMapMatcher",
+           "ZoomOutRefiner"]
