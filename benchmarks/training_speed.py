@@ -127,41 +127,113 @@ def make_loss(kind, gen):
     return loss_fn
 
 
-def time_setup(tens, sparse="csr+T", loss="fmap", threads=2, batch="loop", steps=6,
-               warmup=2):
-    old = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        st1, st2 = (variant(t, sparse) for t in tens)
-        net = DiffusionNet(random_state=0)
-        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-        gen = torch.Generator().manual_seed(0)
-        # a fixed "map" from shape 1 to shape 2 (nearest point in xyz), for p2p losses
+class Setup:
+    """One configuration, stepped on demand (so that setups can be interleaved)."""
+
+    def __init__(self, tens, sparse="csr+T", loss="fmap", threads=2, batch="loop"):
         from scipy.spatial import cKDTree
 
-        p2p = torch.as_tensor(cKDTree(st2.xyz.numpy()).query(st1.xyz.numpy())[1])
-        loss_fn = make_loss(loss, gen)
-        rec = {"forward": [], "loss": [], "backward": [], "optimizer": [], "step": []}
-        for it in range(warmup + steps):
-            opt.zero_grad(set_to_none=True)
+        self.threads, self.batch = threads, batch
+        self.st1, self.st2 = (variant(t, sparse) for t in tens)
+        self.net = DiffusionNet(random_state=0)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=1e-3)
+        self.gen = torch.Generator().manual_seed(0)
+        # a fixed "map" from shape 1 to shape 2 (nearest point in xyz), for p2p losses
+        self.p2p = torch.as_tensor(cKDTree(self.st2.xyz.numpy()).query(self.st1.xyz.numpy())[1])
+        self.loss_fn = make_loss(loss, self.gen)
+        self.rec = {"forward": [], "loss": [], "backward": [], "optimizer": [], "step": []}
+
+    def step(self, record=True):
+        old = torch.get_num_threads()
+        torch.set_num_threads(self.threads)
+        try:
+            net, st1, st2 = self.net, self.st1, self.st2
+            self.opt.zero_grad(set_to_none=True)
             t0 = time.perf_counter()
-            if batch == "loop":
+            if self.batch == "loop":
                 F1, F2 = net(None, st1), net(None, st2)
             else:
                 F1, F2 = net.forward_many([(None, st1), (None, st2)])
             t1 = time.perf_counter()
-            L = loss_fn(F1, F2, st1, st2, p2p)
+            L = self.loss_fn(F1, F2, st1, st2, self.p2p)
             t2 = time.perf_counter()
             L.backward()
             t3 = time.perf_counter()
-            opt.step()
+            self.opt.step()
             t4 = time.perf_counter()
-            if it >= warmup:
-                for key, v in zip(rec, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)):
-                    rec[key].append(1000 * v)
-        return {k: statistics.median(v) for k, v in rec.items()}
-    finally:
-        torch.set_num_threads(old)
+        finally:
+            torch.set_num_threads(old)
+        if record:
+            for key, v in zip(self.rec, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)):
+                self.rec[key].append(1000 * v)
+
+    def summary(self):
+        return {k: statistics.median(v) for k, v in self.rec.items()}
+
+
+def time_setups(tens, configs, steps=6, warmup=1):
+    """Round-robin over the setups: step 1 of every setup, then step 2, ... so that a
+    change of machine load (other processes) affects all of them alike."""
+    setups = [Setup(tens, **cfg) for cfg in configs]
+    for _ in range(warmup):
+        for s in setups:
+            s.step(record=False)
+    for _ in range(steps):
+        for s in setups:
+            s.step()
+    return [s.summary() for s in setups]
+
+
+# ---------------------------------------------------------------------- accuracy
+def accuracy_check(data_dir: Path, iters: int, train_vertices: int, log):
+    """Train on a FAUST_r pair with the LIE loss on the ground-truth map, at full
+    resolution and on simplified copies, then evaluate both at full resolution.
+
+    Error: mean Euclidean distance x100 (unit-area shapes) between the nearest-neighbour
+    feature map and the ground truth, over the 5000 template points.
+    """
+    from ncpkit.datasets.loaders import load_faust_r
+    from ncpkit.geometry import compute_operators, simplify
+
+    shapes = load_faust_r(data_dir / "FAUST_r", split="test").shapes[:2]
+    full = [ShapeTensors.from_operators(compute_operators(s, k=128), s) for s in shapes]
+    cs, ct = (torch.as_tensor(s.correspondence) for s in shapes)
+    rows = []
+    for label, res in (("full", None), (f"simplified-{train_vertices}", train_vertices)):
+        if res is None:
+            tr, src_idx, tgt_idx = full, cs, ct
+        else:
+            small = [simplify(s, res, return_from_original=True) for s in shapes]
+            tr = [ShapeTensors.from_operators(compute_operators(sm, k=128), sm)
+                  for sm, _, _ in small]
+            src_idx = torch.as_tensor(small[0][2])[cs]
+            tgt_idx = torch.as_tensor(small[1][2])[ct]
+        net = DiffusionNet(random_state=0)
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+        gen = torch.Generator().manual_seed(0)
+        t0 = time.perf_counter()
+        for _ in range(iters):
+            opt.zero_grad(set_to_none=True)
+            F1, F2 = net(None, tr[0]), net(None, tr[1])
+            loss = lie_loss(F1[src_idx], F2, tgt_idx, tr[1].xyz, n_samples=1024, chunk=256,
+                            generator=gen)
+            loss.backward()
+            opt.step()
+        secs = time.perf_counter() - t0
+        net.eval()
+        with torch.no_grad():
+            F1, F2 = net(None, full[0]), net(None, full[1])
+            d = torch.cdist(F1[cs], F2)
+            pred = d.argmin(1)
+            X = full[1].xyz
+            err = 100 * float((X[pred] - X[ct]).norm(dim=1).mean())
+        log(f"accuracy  train={label:<16} iters={iters}  error x100 (eucl., full res) "
+            f"{err:.2f}  train time {secs:.0f} s ({1000 * secs / max(iters, 1):.0f} ms/step)")
+        rows.append({"dataset": "FAUST_r 080->081", "method": f"lie train={label}",
+                     "metric": "mean_euclidean_error_x100_full_res", "value": round(err, 3),
+                     "seconds": round(secs, 2), "iters": iters,
+                     "ms_per_step": round(1000 * secs / max(iters, 1), 1)})
+    return rows
 
 
 # ---------------------------------------------------------------------- main
@@ -198,46 +270,67 @@ def main(argv=None):
     ap.add_argument("--data", default=str(HERE.parent.parent / "shared" / "data"))
     ap.add_argument("--quick", action="store_true", help="1k shapes, few setups")
     ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--accuracy-iters", type=int, default=None,
+                    help="iterations of the full-vs-simplified accuracy check (0: skip)")
+    ap.add_argument("--only-accuracy", action="store_true")
     args = ap.parse_args(argv)
-    steps = args.steps or (3 if args.quick else 6)
+    steps = args.steps or 3
     log = lambda m: print(m, flush=True)  # noqa: E731
-    sizes = [1000] if args.quick else [1000, 2000, 5000]
+    sizes = [] if args.only_accuracy else ([1000] if args.quick else [1000, 2000, 5000])
     data = load_shapes(Path(args.data), sizes, log)
 
-    setups = []
-    for n in sizes:
-        setups.append((n, dict(sparse="coo", loss="fmap")))          # naive (reference)
-        setups.append((n, dict(sparse="coo", loss="lie-full")))      # naive soft-map loss
-        setups.append((n, dict(sparse="csr+T", loss="fmap")))
-        setups.append((n, dict(sparse="csr+T", loss="lie-sampled")))
-        if not args.quick:
-            setups.append((n, dict(sparse="csr", loss="fmap")))
-            setups.append((n, dict(sparse="csr+T", loss="lie-full")))
-            setups.append((n, dict(sparse="csr+T", loss="nce")))
-            setups.append((n, dict(sparse="csr+T", loss="fmap", threads=1)))
-            setups.append((n, dict(sparse="csr+T", loss="lie-sampled", threads=1)))
-            setups.append((n, dict(sparse="csr+T", loss="fmap", batch="many")))
+    def configs(quick, n):
+        # threads=1 by default: on a shared 2-core machine two torch threads collapse
+        # when other processes compete (see the threads=2 row)
+        c = [dict(sparse="coo", loss="fmap"),            # naive (reference code's choices)
+             dict(sparse="coo", loss="lie-full"),        # naive soft-map loss
+             dict(sparse="csr+T", loss="fmap"),
+             dict(sparse="csr+T", loss="lie-sampled")]
+        if not quick:
+            c += [dict(sparse="csr", loss="fmap"),
+                  dict(sparse="csr+T", loss="lie-full"),
+                  dict(sparse="csr+T", loss="nce"),
+                  dict(sparse="csr+T", loss="fmap", batch="many")]
+            if n <= 1000:  # slow under load: measured once, at 1k
+                c.append(dict(sparse="csr+T", loss="fmap", threads=2))
+        return [{"threads": 1, "batch": "loop", **x} for x in c]
+
     rows = []
     hdr = f"{'n':>5} {'source':<20} {'sparse':<6} {'loss':<12} {'thr':>3} {'batch':<5} " \
           f"{'step ms':>8} {'fwd':>7} {'loss':>7} {'bwd':>7} {'opt':>6}"
     log(hdr)
-    for n, cfg in setups:
+    for n in sizes:
         src, shapes, tens = data[n]
-        cfg = {"threads": 2, "batch": "loop", **cfg}
+        cfgs = configs(args.quick, n)
+        load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
-        r = time_setup(tens, steps=steps, **cfg)
+        results = time_setups(tens, cfgs, steps=steps)
         secs = time.perf_counter() - t0
-        log(f"{n:>5} {src:<20} {cfg['sparse']:<6} {cfg['loss']:<12} {cfg['threads']:>3} "
-            f"{cfg['batch']:<5} {r['step']:>8.0f} {r['forward']:>7.0f} {r['loss']:>7.0f} "
-            f"{r['backward']:>7.0f} {r['optimizer']:>6.1f}")
-        method = f"diffusionnet-w128-b4-k128 sparse={cfg['sparse']} loss={cfg['loss']} " \
-                 f"threads={cfg['threads']} batch={cfg['batch']}"
-        for metric in ("step", "forward", "loss", "backward", "optimizer"):
-            rows.append({"dataset": f"{src} n={int(np.mean([s.n_vertices for s in shapes]))}",
-                         "method": method, "metric": f"{metric}_ms",
-                         "value": round(r[metric], 2), "seconds": round(secs, 2),
-                         "n_vertices": n, "steps": steps, **cfg})
-    out = write_results("training_speed" + ("_quick" if args.quick else ""), rows, argv)
+        load1 = os.getloadavg()[0]
+        log(f"      (load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores)")
+        for cfg, r in zip(cfgs, results):
+            log(f"{n:>5} {src:<20} {cfg['sparse']:<6} {cfg['loss']:<12} {cfg['threads']:>3} "
+                f"{cfg['batch']:<5} {r['step']:>8.0f} {r['forward']:>7.0f} {r['loss']:>7.0f} "
+                f"{r['backward']:>7.0f} {r['optimizer']:>6.1f}")
+            method = f"diffusionnet-w128-b4-k128 sparse={cfg['sparse']} loss={cfg['loss']} " \
+                     f"threads={cfg['threads']} batch={cfg['batch']}"
+            for metric in ("step", "forward", "loss", "backward", "optimizer"):
+                rows.append({"dataset": f"{src} n={int(np.mean([s.n_vertices for s in shapes]))}",
+                             "method": method, "metric": f"{metric}_ms",
+                             "value": round(r[metric], 2), "seconds": round(secs, 2),
+                             "n_vertices": n, "steps": steps,
+                             "load_average": [round(load0, 2), round(load1, 2)], **cfg})
+    acc_iters = args.accuracy_iters if args.accuracy_iters is not None else \
+        (0 if args.quick else 30)
+    torch.set_num_threads(1)
+    if acc_iters and (Path(args.data) / "FAUST_r").is_dir():
+        import ncpkit.geometry as _g
+
+        if hasattr(_g, "simplify"):
+            rows += accuracy_check(Path(args.data), acc_iters, 2000, log)
+    name = "training_speed" + ("_quick" if args.quick else "") + \
+        ("_accuracy" if args.only_accuracy else "")
+    out = write_results(name, rows, argv)
     log(f"wrote {out}")
 
 

@@ -72,7 +72,7 @@ def test_lie_loss_matches_dense_formula_and_chunks():
     a = lie_loss(F, G, p2p, X, n_samples=10, generator=3)
     assert torch.equal(a, lie_loss(F, G, p2p, X, n_samples=10, generator=3))
     est = torch.stack([lie_loss(F, G, p2p, X, n_samples=10, generator=s) for s in range(300)])
-    assert abs(float(est.mean() - full.detach())) < 0.1 * float(full.detach())
+    assert abs(float((est.mean() - full).detach())) < 0.1 * float(full.detach())
 
 
 def test_lie_loss_minimal_at_ground_truth():
