@@ -224,7 +224,9 @@ class Shape:
         f = self.faces
         e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
         e.sort(axis=1)
-        return np.unique(e, axis=0)
+        n = np.int64(self.n_vertices)
+        key = np.unique(e[:, 0] * n + e[:, 1])  # 1-D unique: ~10x faster than axis=0
+        return np.column_stack([key // n, key % n])
 
     @property
     def n_components(self) -> int:
