@@ -1,5 +1,9 @@
 """Milliseconds per DiffusionNet training step, and where they go.
 
+Wall times are medians over interleaved steps; ``step_cpu`` is the process CPU time of
+a step, which stays meaningful when other processes share the machine (for the 1-thread
+setups it is the work itself; for 2 threads it includes spinning).
+
 One step = two shapes through DiffusionNet (width 128, 4 blocks, k=128, xyz input, 128-d
 output), a loss, backward and an Adam update, as in NCP training. Measured per step:
 forward, loss, backward and optimizer time (medians over the timed steps).
@@ -141,7 +145,8 @@ class Setup:
         # a fixed "map" from shape 1 to shape 2 (nearest point in xyz), for p2p losses
         self.p2p = torch.as_tensor(cKDTree(self.st2.xyz.numpy()).query(self.st1.xyz.numpy())[1])
         self.loss_fn = make_loss(loss, self.gen)
-        self.rec = {"forward": [], "loss": [], "backward": [], "optimizer": [], "step": []}
+        self.rec = {"forward": [], "loss": [], "backward": [], "optimizer": [], "step": [],
+                    "step_cpu": []}
 
     def step(self, record=True):
         old = torch.get_num_threads()
@@ -149,6 +154,7 @@ class Setup:
         try:
             net, st1, st2 = self.net, self.st1, self.st2
             self.opt.zero_grad(set_to_none=True)
+            c0 = time.process_time()
             t0 = time.perf_counter()
             if self.batch == "loop":
                 F1, F2 = net(None, st1), net(None, st2)
@@ -161,10 +167,11 @@ class Setup:
             t3 = time.perf_counter()
             self.opt.step()
             t4 = time.perf_counter()
+            c4 = time.process_time()
         finally:
             torch.set_num_threads(old)
         if record:
-            for key, v in zip(self.rec, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)):
+            for key, v in zip(self.rec, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0, c4 - c0)):
                 self.rec[key].append(1000 * v)
 
     def summary(self):
@@ -197,7 +204,7 @@ def accuracy_check(data_dir: Path, iters: int, train_vertices: int, log):
 
     shapes = load_faust_r(data_dir / "FAUST_r", split="test").shapes[:2]
     full = [ShapeTensors.from_operators(compute_operators(s, k=128), s) for s in shapes]
-    cs, ct = (torch.as_tensor(s.correspondence) for s in shapes)
+    cs, ct = (torch.as_tensor(np.array(s.correspondence)) for s in shapes)
     rows = []
     for label, res in (("full", None), (f"simplified-{train_vertices}", train_vertices)):
         if res is None:
@@ -297,7 +304,7 @@ def main(argv=None):
 
     rows = []
     hdr = f"{'n':>5} {'source':<20} {'sparse':<6} {'loss':<12} {'thr':>3} {'batch':<5} " \
-          f"{'step ms':>8} {'fwd':>7} {'loss':>7} {'bwd':>7} {'opt':>6}"
+          f"{'step ms':>8} {'cpu ms':>7} {'fwd':>7} {'loss':>7} {'bwd':>7} {'opt':>6}"
     log(hdr)
     for n in sizes:
         src, shapes, tens = data[n]
@@ -310,11 +317,11 @@ def main(argv=None):
         log(f"      (load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores)")
         for cfg, r in zip(cfgs, results):
             log(f"{n:>5} {src:<20} {cfg['sparse']:<6} {cfg['loss']:<12} {cfg['threads']:>3} "
-                f"{cfg['batch']:<5} {r['step']:>8.0f} {r['forward']:>7.0f} {r['loss']:>7.0f} "
+                f"{cfg['batch']:<5} {r['step']:>8.0f} {r['step_cpu']:>7.0f} {r['forward']:>7.0f} {r['loss']:>7.0f} "
                 f"{r['backward']:>7.0f} {r['optimizer']:>6.1f}")
             method = f"diffusionnet-w128-b4-k128 sparse={cfg['sparse']} loss={cfg['loss']} " \
                      f"threads={cfg['threads']} batch={cfg['batch']}"
-            for metric in ("step", "forward", "loss", "backward", "optimizer"):
+            for metric in ("step", "step_cpu", "forward", "loss", "backward", "optimizer"):
                 rows.append({"dataset": f"{src} n={int(np.mean([s.n_vertices for s in shapes]))}",
                              "method": method, "metric": f"{metric}_ms",
                              "value": round(r[metric], 2), "seconds": round(secs, 2),
