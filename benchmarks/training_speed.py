@@ -265,7 +265,7 @@ def write_results(name, rows, argv):
         out = HERE / "results" / f"{name}.json"
         out.parent.mkdir(exist_ok=True)
         out.write_text(json.dumps({
-            "command": " ".join(["python", "benchmarks/training_speed.py"] + list(argv)),
+            "command": " ".join(["python"] + [os.path.relpath(a, HERE.parent) if a.endswith(".py") else a for a in argv]),
             "machine": machine_info(), "date": _dt.datetime.now().isoformat(timespec="seconds"),
             "rows": rows}, indent=1))
         return out
@@ -337,7 +337,7 @@ def main(argv=None):
             rows += accuracy_check(Path(args.data), acc_iters, 2000, log)
     name = "training_speed" + ("_quick" if args.quick else "") + \
         ("_accuracy" if args.only_accuracy else "")
-    out = write_results(name, rows, argv)
+    out = write_results(name, rows, [str(HERE / "training_speed.py")] + list(argv))
     log(f"wrote {out}")
 
 
