@@ -141,6 +141,12 @@ def test_eigsh_agrees_with_dense_and_fallback(monkeypatch):
         ev_f, phi_f = eigendecomposition(L, mass, 12)
     np.testing.assert_allclose(ev_f, ev, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(phi_f, phi, atol=1e-6)
+    # large shapes fall back to LOBPCG instead of the dense solver
+    monkeypatch.setattr(lap_mod, "_DENSE_FALLBACK_MAX_N", 0)
+    with pytest.warns(RuntimeWarning, match="falling back"):
+        ev_l, phi_l = eigendecomposition(L, mass, 12)
+    np.testing.assert_allclose(ev_l, ev, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(phi_l, phi, atol=1e-5)
 
 
 def test_eigendecomposition_errors():

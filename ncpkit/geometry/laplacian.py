@@ -115,6 +115,7 @@ def _clear_laplacian_cache() -> None:
 
 # ---------------------------------------------------------------------- spectrum
 _DENSE_MAX_N = 400  # below this, a dense generalised eigh is both faster and safer
+_DENSE_FALLBACK_MAX_N = 6000  # when eigsh fails: dense up to here, LOBPCG above
 
 
 def eigendecomposition(
@@ -152,7 +153,8 @@ def eigendecomposition(
         ``M``-orthonormal eigenvectors (``evecs.T @ (mass[:, None] * evecs) = I``). The
         sign of each column is fixed so that its largest-magnitude entry is positive,
         which makes results reproducible across runs and solvers (up to rotations inside
-        repeated eigenvalues, e.g. on a sphere).
+        repeated eigenvalues, e.g. on a sphere, and up to sign where an intrinsic
+        symmetry makes two entries of opposite signs tie for the largest magnitude).
 
     Raises
     ------
@@ -201,7 +203,7 @@ def eigendecomposition(
             warnings.warn("shift-invert eigsh failed (" + "; ".join(errors)
                           + "); falling back to a slower solver", RuntimeWarning,
                           stacklevel=2)
-            if n <= 6000:
+            if n <= _DENSE_FALLBACK_MAX_N:
                 result = _dense_eigh(L, mass, k)
             else:
                 result = _lobpcg(L, mass, k, scale, tol)
@@ -231,14 +233,22 @@ def _dense_eigh(L, mass, k):
 def _lobpcg(L, mass, k, scale, tol):
     n = L.shape[0]
     M = sp.diags(mass, format="csr")
-    shifted = (L + 1e-6 * scale * M).tocsc()
-    lu = sla.splu(shifted)
-    precond = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
-    rng = np.random.default_rng(0)
-    X = rng.standard_normal((n, k))
-    evals, evecs = sla.lobpcg(L, X, B=M, M=precond, largest=False,
-                              tol=tol or 1e-9, maxiter=500)
-    return evals, evecs
+    lu = sla.splu((L + 1e-6 * scale * M).tocsc())
+    precond = sla.LinearOperator((n, n), matvec=lu.solve, matmat=lu.solve,
+                                 dtype=np.float64)
+    # A few extra block vectors keep LOBPCG's Rayleigh-Ritz step well conditioned.
+    block = min(k + 10, n - 1)
+    X = np.random.default_rng(0).standard_normal((n, block))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "not reaching tolerance"
+            evals, evecs = sla.lobpcg(L, X, B=M, M=precond, largest=False,
+                                      tol=(tol or 1e-7) * np.sqrt(scale), maxiter=1000)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise RuntimeError(f"every eigen solver failed (last: LOBPCG: {exc}); check the "
+                           "shape for degenerate geometry") from None
+    order = np.argsort(evals)[:k]
+    return evals[order], evecs[:, order]
 
 
 def _finalize(evals, evecs, mass):
