@@ -117,13 +117,17 @@ class NetworkMatcher(BaseMatcher):
                 rotate = "so3" if self.augment == "so3" else "up"
                 x = _augment(x, generator=generator, rotate=rotate, up_axis=self.up_axis)
             return x
-        from ..geometry import hks, wks
+        cached = getattr(tensors, "_ncpkit_descriptor", None)
+        if cached is None:  # computed once per shape, not at every step
+            from ..geometry import hks, wks
 
-        fn = hks if self.input_features == "hks" else wks
-        kw = {"n_times": 16} if self.input_features == "hks" else {"n_energies": 16}
-        d = fn(tensors.evals.cpu().numpy().astype(float), tensors.evecs.cpu().numpy().astype(float),
-               **kw)
-        return torch.as_tensor(d, dtype=tensors.xyz.dtype, device=tensors.xyz.device)
+            evals = tensors.evals.cpu().numpy().astype(float)
+            evecs = tensors.evecs.cpu().numpy().astype(float)
+            d = (hks(evals, evecs, n_times=16) if self.input_features == "hks"
+                 else wks(evals, evecs, n_energies=16))
+            cached = torch.as_tensor(d, dtype=tensors.xyz.dtype, device=tensors.xyz.device)
+            tensors._ncpkit_descriptor = cached
+        return cached
 
     # ---------------------------------------------------------------- training loop
     def _run_training(self, step: Callable[[int], Any], n_iter: int, desc: str) -> list[float]:

@@ -57,6 +57,10 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
     up_axis : {"x", "y", "z"}, default="y"
         The vertical axis of the data ("y" for FAUST/SCAPE/SMAL, "z" for
         :func:`~ncpkit.datasets.make_creatures`).
+    map_method : {"fmap", "nn"}, default="fmap"
+        How maps are read off the features: the fmap pipeline (stage 1's own), or nearest
+        neighbours in feature space. With ``n_iter=0`` the network is untrained: the
+        "neural bias" experiment of the paper (Fig. 2, left).
     zoomout : int, optional
         Refine every predicted map with ZoomOut up to this spectral size.
     device : str, default="cpu"
@@ -92,8 +96,8 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
                  input_features: str = "xyz", n_iter: int = 1000,
                  max_time: Optional[float] = None, lr: float = 1e-3,
                  train_vertices: Optional[int] = None, augment: Any = True,
-                 up_axis: str = "y",
-                 zoomout: Optional[int] = None, device: str = "cpu", random_state: Any = None,
+                 up_axis: str = "y", map_method: str = "fmap", zoomout: Optional[int] = None,
+                 device: str = "cpu", random_state: Any = None,
                  verbose: bool = False, n_jobs: Optional[int] = None) -> None:
         self.n_fmap = n_fmap
         self.lam = lam
@@ -112,6 +116,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         self.train_vertices = train_vertices
         self.augment = augment
         self.up_axis = up_axis
+        self.map_method = map_method
         self.zoomout = zoomout
         self.device = device
         self.random_state = random_state
@@ -123,6 +128,8 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
             raise ValueError(f"n_fmap={self.n_fmap} must be <= k={self.k}")
         if self.mask not in ("resolvent", "squared_difference"):
             raise ValueError(f"mask must be 'resolvent' or 'squared_difference', got {self.mask!r}")
+        if self.map_method not in ("fmap", "nn"):
+            raise ValueError(f"map_method must be 'fmap' or 'nn', got {self.map_method!r}")
         if self.n_iter < 0:
             raise ValueError(f"n_iter must be >= 0, got {self.n_iter}")
 
@@ -179,7 +186,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         return self
 
     def _map_pair(self, shape_s, shape_t, feat_s, feat_t) -> np.ndarray:
-        return self._map_from_features(shape_s, shape_t, feat_s, feat_t, "fmap")
+        return self._map_from_features(shape_s, shape_t, feat_s, feat_t, self.map_method)
 
     def predict(self, shapes: Sequence[Shape], pairs: Any = None):
         """Maps between the shapes asked (lazy): same as :meth:`match`."""
