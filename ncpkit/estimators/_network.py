@@ -111,11 +111,13 @@ class NetworkMatcher(BaseMatcher):
 
         if self.input_features == "xyz":
             x = tensors.xyz
-            if augment and self.augment:
+            if augment and (self.augment or self.rotate):
                 from ..nn import augment as _augment
 
-                rotate = "so3" if self.augment == "so3" else "up"
-                x = _augment(x, generator=generator, rotate=rotate, up_axis=self.up_axis)
+                x = _augment(x, generator=generator, rotate=self.rotate or False,
+                             up_axis=self.up_axis,
+                             scale=(0.9, 1.1) if self.augment else None,
+                             jitter=0.01 if self.augment else None)
             return x
         cached = getattr(tensors, "_ncpkit_descriptor", None)
         if cached is None:  # computed once per shape, not at every step

@@ -51,7 +51,7 @@ class NCPRefiner(NetworkMatcher):
         Continue training the fitted network on a new ``fit`` instead of starting fresh
         ("repeat stage 2" is a second ``NCPRefiner`` in the Pipeline instead).
     k, width, n_blocks, out_channels, input_features, n_iter, max_time, lr, train_vertices,
-    augment, up_axis, device, random_state, verbose, n_jobs :
+    augment, rotate, up_axis, device, random_state, verbose, n_jobs :
         As for :class:`UnsupervisedFMapMatcher`.
 
     Attributes
@@ -80,8 +80,8 @@ class NCPRefiner(NetworkMatcher):
                  warm_start: bool = False, k: int = 128, width: int = 128, n_blocks: int = 4,
                  out_channels: int = 128, input_features: str = "xyz", n_iter: int = 1000,
                  max_time: Optional[float] = None, lr: float = 1e-3,
-                 train_vertices: Optional[int] = None, augment: Any = True,
-                 up_axis: str = "y",
+                 train_vertices: Optional[int] = None, augment: bool = True,
+                 rotate: Optional[str] = None, up_axis: str = "y",
                  device: str = "cpu", random_state: Any = None, verbose: bool = False,
                  n_jobs: Optional[int] = None) -> None:
         self.loss = loss
@@ -104,6 +104,7 @@ class NCPRefiner(NetworkMatcher):
         self.lr = lr
         self.train_vertices = train_vertices
         self.augment = augment
+        self.rotate = rotate
         self.up_axis = up_axis
         self.device = device
         self.random_state = random_state

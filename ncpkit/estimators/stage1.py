@@ -51,11 +51,17 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
     train_vertices : int, optional
         Train on simplified copies of the shapes with about this many vertices (fast on a
         CPU); features and maps are always computed on the full shapes.
-    augment : bool or "so3", default=True
-        Data augmentation during training (supplement): random rotation about ``up_axis``
-        (``"so3"``: any rotation), scaling in [0.9, 1.1] and Gaussian jitter (sigma 0.01).
+    augment : bool, default=True
+        Data augmentation during training (supplement): random scaling in [0.9, 1.1] and
+        Gaussian jitter (sigma 0.01).
+    rotate : {None, "up", "so3"}, default=None
+        Random rotations during training: about ``up_axis``, or uniform on SO(3). The paper
+        rotates its inputs; with xyz input on consistently aligned data, rotations make the
+        network learn an invariance it does not need, and on a CPU budget of a few hundred
+        steps they cost accuracy (on the generated default, stage 2 after 100 steps:
+        1.6 without rotations, 8.1 with ``"up"``). Use them for data of mixed orientation.
     up_axis : {"x", "y", "z"}, default="y"
-        The vertical axis of the data ("y" for FAUST/SCAPE/SMAL, "z" for
+        The vertical axis for ``rotate="up"`` ("y" for FAUST_r, "z" for
         :func:`~ncpkit.datasets.make_creatures`).
     map_method : {"fmap", "nn"}, default="fmap"
         How maps are read off the features: the fmap pipeline (stage 1's own), or nearest
@@ -95,9 +101,9 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
                  width: int = 128, n_blocks: int = 4, out_channels: int = 128,
                  input_features: str = "xyz", n_iter: int = 1000,
                  max_time: Optional[float] = None, lr: float = 1e-3,
-                 train_vertices: Optional[int] = None, augment: Any = True,
-                 up_axis: str = "y", map_method: str = "fmap", zoomout: Optional[int] = None,
-                 device: str = "cpu", random_state: Any = None,
+                 train_vertices: Optional[int] = None, augment: bool = True,
+                 rotate: Optional[str] = None, up_axis: str = "y", map_method: str = "fmap",
+                 zoomout: Optional[int] = None, device: str = "cpu", random_state: Any = None,
                  verbose: bool = False, n_jobs: Optional[int] = None) -> None:
         self.n_fmap = n_fmap
         self.lam = lam
@@ -115,6 +121,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         self.lr = lr
         self.train_vertices = train_vertices
         self.augment = augment
+        self.rotate = rotate
         self.up_axis = up_axis
         self.map_method = map_method
         self.zoomout = zoomout

@@ -1,0 +1,212 @@
+"""The paper's mesh experiments on real data: neural bias and NCP-UN (stage 1 -> stage 2).
+
+Experiments (``--experiment``):
+
+* ``neural_bias``: untrained DiffusionNet features (3 seeds) + NN and + FMAP on the FAUST_r
+  test set (shapes 80-99, 190 pairs). Paper Fig. 2 left: 17.8 +- 0.1 and 8.9 +- 0.02.
+* ``smal``: NCP-UN on SMAL_r (train ``shapes_train``, test ``shapes_test``, all test pairs):
+  stage 1, stage 2 (NN), stage 2 + fmap. Paper: 7.8, 6.0, 5.8.
+* ``faust``: NCP-UN trained on FAUST_r 0-79, tested on 80-99 and on SCAPE_a: stage 1,
+  stage 2, each + ZoomOut. Paper (supplement Table ncp_faust): F on F 3.8 / 3.0, + ZoomOut
+  1.9 / 1.9; F on S 4.8 / 4.2.
+
+Errors are mean geodesic errors x100 on unit-area shapes (heat-method geodesics), over
+unordered test pairs ``s < t`` (map from s to t). Each row records wall seconds and the
+CPU minutes the process had used by then.
+
+Usage::
+
+    python benchmarks/ncp_meshes.py --experiment smal [--data ../shared/data] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import DEFAULT_DATA, print_table, write_results  # noqa: E402
+
+PAPER = {
+    ("FAUST_r", "DiffusionNet rand. init + NN"): "17.8 +- 0.1",
+    ("FAUST_r", "DiffusionNet rand. init + FMAP"): "8.9 +- 0.02",
+    ("SMAL_r", "stage 1"): 7.8, ("SMAL_r", "stage 2 (NN)"): 6.0,
+    ("SMAL_r", "stage 2 + fmap"): 5.8,
+    ("FAUST_r", "stage 1"): 3.8, ("FAUST_r", "stage 2 (NN)"): 3.0,
+    ("FAUST_r", "stage 1 + ZoomOut"): 1.9, ("FAUST_r", "stage 2 + ZoomOut"): 1.9,
+    ("SCAPE_a (trained on FAUST_r)", "stage 1"): 4.8,
+    ("SCAPE_a (trained on FAUST_r)", "stage 2 (NN)"): 4.2,
+}
+
+
+def cpu_minutes() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return (r.ru_utime + r.ru_stime) / 60.0
+
+
+def test_pairs(n: int) -> list[tuple[int, int]]:
+    return [(s, t) for s in range(n) for t in range(s + 1, n)]
+
+
+class Runner:
+    def __init__(self, args):
+        from ncpkit.metrics import GeodesicCache
+
+        self.args = args
+        self.rows: list[dict] = []
+        self.cache = GeodesicCache(max_bytes=4 * 2**30)
+
+    def evaluate(self, dataset: str, method: str, matcher, shapes, seconds_fit: float,
+                 **extra) -> float:
+        from ncpkit.metrics import evaluate_maps
+
+        pairs = test_pairs(len(shapes))
+        if self.args.max_pairs:
+            pairs = pairs[:: max(1, len(pairs) // self.args.max_pairs)][: self.args.max_pairs]
+        t0 = time.perf_counter()
+        err = evaluate_maps(matcher.match(shapes, pairs), shapes, pairs=pairs, cache=self.cache)
+        seconds = seconds_fit + time.perf_counter() - t0
+        row = {"dataset": dataset, "method": method, "metric": "geodesic_error_x100",
+               "value": round(err, 3), "seconds": round(seconds, 1), "n_pairs": len(pairs),
+               "cpu_minutes_so_far": round(cpu_minutes(), 1),
+               "paper": PAPER.get((dataset, method)), **extra}
+        self.rows.append(row)
+        print(f"  {dataset:<30} {method:<34} {err:7.2f}  ({seconds:.0f} s)", flush=True)
+        return err
+
+
+def neural_bias(run: Runner, data: Path) -> None:
+    from ncpkit.datasets import load_faust_r
+    from ncpkit.estimators import UnsupervisedFMapMatcher
+
+    test = load_faust_r(data / "FAUST_r", split="test").shapes
+    if run.args.quick:
+        test = test[:5]
+    per_method: dict[str, list[float]] = {"nn": [], "fmap": []}
+    for seed in range(3):
+        for method in ("nn", "fmap"):
+            t0 = time.perf_counter()
+            m = UnsupervisedFMapMatcher(n_iter=0, map_method=method, random_state=seed,
+                                        k=128, n_fmap=run.args.n_fmap, lam=run.args.lam)
+            m.fit(test)
+            label = f"DiffusionNet rand. init seed {seed} + {method.upper()}"
+            per_method[method].append(run.evaluate("FAUST_r", label, m, test,
+                                                   time.perf_counter() - t0, seed=seed))
+    for method, errs in per_method.items():
+        label = f"DiffusionNet rand. init + {method.upper()}"
+        run.rows.append({"dataset": "FAUST_r", "method": label, "metric": "geodesic_error_x100",
+                         "value": round(float(np.mean(errs)), 3),
+                         "std": round(float(np.std(errs)), 3), "seconds": None,
+                         "n_seeds": 3, "paper": PAPER.get(("FAUST_r", label))})
+        print(f"  FAUST_r {label}: {np.mean(errs):.2f} +- {np.std(errs):.2f}")
+
+
+def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
+    """Stage 1 on ``train``, stage 2 on its maps, evaluated on every test collection."""
+    from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher
+
+    a = run.args
+    common = dict(k=128, train_vertices=a.train_vertices, random_state=a.seed, verbose=a.verbose,
+                  augment=a.augment, rotate=a.rotate, up_axis=a.up_axis, input_features=a.input)
+    t0 = time.perf_counter()
+    stage1 = UnsupervisedFMapMatcher(n_iter=a.n_iter1, lam=a.lam, n_fmap=a.n_fmap,
+                                     max_time=a.max_time, **common).fit(train)
+    t_stage1 = time.perf_counter() - t0
+    print(f"stage 1 trained: {stage1.n_iter_} steps in {t_stage1:.0f} s", flush=True)
+    for name, shapes in tests.items():
+        run.evaluate(name, "stage 1", stage1, shapes, t_stage1, n_iter=stage1.n_iter_)
+        if extra_rows:
+            stage1.set_params(zoomout=a.zoomout)
+            run.evaluate(name, "stage 1 + ZoomOut", stage1, shapes, t_stage1)
+            stage1.set_params(zoomout=None)
+    t0 = time.perf_counter()
+    supervision = stage1.transform(train)
+    stage2 = NCPRefiner(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
+                        max_train_pairs=a.max_train_pairs, n_fmap=a.n_fmap, lam=a.lam,
+                        **common).fit(supervision)
+    t_stage2 = time.perf_counter() - t0
+    print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
+          f"{t_stage2:.0f} s", flush=True)
+    for name, shapes in tests.items():
+        run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, n_iter=stage2.n_iter_)
+        stage2.set_params(map_method="fmap")
+        run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2)
+        stage2.set_params(map_method="nn")
+        if extra_rows:
+            stage2.set_params(zoomout=a.zoomout)
+            run.evaluate(name, "stage 2 + ZoomOut", stage2, shapes, t_stage2)
+            stage2.set_params(zoomout=None)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--experiment", choices=("neural_bias", "smal", "faust"), required=True)
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    p.add_argument("--quick", action="store_true", help="few shapes and steps (a smoke run)")
+    p.add_argument("--n-iter1", type=int, default=2000)
+    p.add_argument("--n-iter2", type=int, default=2000)
+    p.add_argument("--max-time", type=float, default=None, help="seconds per stage")
+    p.add_argument("--train-vertices", type=int, default=2000)
+    p.add_argument("--n-fmap", type=int, default=30)
+    p.add_argument("--lam", type=float, default=1e-3)
+    p.add_argument("--loss", default="lie")
+    p.add_argument("--input", default="xyz", choices=("xyz", "hks", "wks"))
+    p.add_argument("--no-augment", dest="augment", action="store_false")
+    p.add_argument("--rotate", default=None, choices=("up", "so3"))
+    p.add_argument("--up-axis", default="y")
+    p.add_argument("--zoomout", type=int, default=100)
+    p.add_argument("--max-train-pairs", type=int, default=None)
+    p.add_argument("--max-pairs", type=int, default=None, help="evaluate a subset of pairs")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--verbose", action="store_true")
+    args = p.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    if not args.data.is_dir():
+        print(f"data folder {args.data} not found (pass --data)")
+        return 2
+    if args.quick:
+        args.n_iter1 = min(args.n_iter1, 20)
+        args.n_iter2 = min(args.n_iter2, 20)
+    run = Runner(args)
+    t0 = time.perf_counter()
+    if args.experiment == "neural_bias":
+        neural_bias(run, args.data)
+    elif args.experiment == "smal":
+        from ncpkit.datasets import load_smal_r
+
+        train = load_smal_r(args.data / "SMAL_r", split="train").shapes
+        test = load_smal_r(args.data / "SMAL_r", split="test").shapes
+        if args.quick:
+            train, test = train[:4], test[:3]
+        ncp_un(run, train, {"SMAL_r": test}, extra_rows=False)
+    else:
+        from ncpkit.datasets import load_faust_r, load_scape_a
+
+        train = load_faust_r(args.data / "FAUST_r", split="train").shapes
+        tests = {"FAUST_r": load_faust_r(args.data / "FAUST_r", split="test").shapes,
+                 "SCAPE_a (trained on FAUST_r)": load_scape_a(args.data / "SCAPE_a").shapes}
+        if args.quick:
+            train = train[:4]
+            tests = {k: v[:3] for k, v in tests.items()}
+        ncp_un(run, train, tests, extra_rows=True)
+    total = time.perf_counter() - t0
+    print(f"total {total / 60:.1f} min wall, {cpu_minutes():.1f} CPU min")
+    name = f"ncp_{args.experiment}" + ("_quick" if args.quick else "")
+    for r in run.rows:
+        r.setdefault("total_wall_minutes", round(total / 60, 1))
+    print_table(run.rows)
+    print(write_results(name, run.rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
