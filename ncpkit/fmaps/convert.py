@@ -3,12 +3,12 @@
 Conventions (``DEVELOPERS.md``): ``p2p_21[i]`` sends vertex ``i`` of shape 2 to a vertex
 of shape 1; ``C_12`` is ``(k2, k1)`` with ``C_12 = Phi2^+ Pi_21 Phi1``.
 
-Every nearest-neighbour search here is memory-bounded: a KD-tree by default, and
-chunked brute force (``||x||^2 - 2 x.y + ||y||^2`` on blocks of rows, one BLAS product
-per block) for very high dimensions. Spectral embeddings and descriptors of a surface
-have a low *intrinsic* dimension (2), so KD-trees stay fast up to ``d ~ 100`` (10x faster
-than brute force at ``k = 60`` on a 2.5k-vertex mesh). No ``n x n`` matrix is ever
-formed, so 20k-vertex shapes work in a few hundred MB at most.
+Every nearest-neighbour search here is memory-bounded: a KD-tree in low dimension, and
+blocked brute force (``||x||^2 - 2 x.y`` on blocks of rows, one float32 GEMM per block)
+above. KD-trees on spectral embeddings (d = 30..100) were measured anywhere from 10x
+faster to 6x slower than brute force depending on the map, so brute force, whose cost is
+predictable, is the default there. No ``n x n`` matrix is ever formed, so 20k-vertex
+shapes work in a few MB of scratch memory.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ __all__ = [
     "soft_p2p_torch",
 ]
 
-_KDTREE_MAX_DIM = 160
+_KDTREE_MAX_DIM = 8
 _BLOCK_ELEMENTS = 1 << 18  # 256k distances (2 MB in float64, cache-sized) per block
 
 
@@ -40,23 +40,25 @@ def nearest_neighbors(X: np.ndarray, Y: np.ndarray, *, method: str = "auto",
     Y : ndarray of shape (n_y, d)
         Query points.
     method : {"auto", "kdtree", "brute"}, default="auto"
-        ``"kdtree"``: :class:`scipy.spatial.cKDTree` (exact; fast for data of low
-        intrinsic dimension such as surface embeddings, even when ``d`` is large);
-        ``"brute"``: blocked matrix products (exact up to rounding, memory
-        ``O(block * n_x)``, best for unstructured high-dimensional data);
-        ``"auto"``: KD-tree for ``d <= 160``, brute force above.
+        ``"kdtree"``: :class:`scipy.spatial.cKDTree` (exact in float64; fast in low
+        dimension, erratic above ~20 dimensions: from 10x faster to 6x slower than brute
+        force on 100-d spectral embeddings, depending on the map).
+        ``"brute"``: blocked matrix products in float32 on centred data (one GEMM per
+        block of ``Y`` rows, memory ``O(block * n_x)``); the winner can differ from the
+        float64 one only between near-ties (relative distance gap ~1e-6).
+        ``"auto"``: KD-tree for ``d <= 8``, brute force above.
     return_distance : bool, default=False
-        Also return the distances.
+        Also return the distances (float64, recomputed exactly for the winners).
     n_jobs : int, default=1
-        Workers of the KD-tree query (``-1``: all cores).
+        Workers of the KD-tree query (``-1``: all cores); BLAS threads for brute force.
 
     Returns
     -------
     idx : ndarray of shape (n_y,), int64
     dist : ndarray of shape (n_y,), only if ``return_distance``
     """
-    X = np.ascontiguousarray(X, dtype=float)
-    Y = np.ascontiguousarray(Y, dtype=float)
+    X = np.asarray(X)
+    Y = np.asarray(Y)
     if X.ndim != 2 or Y.ndim != 2 or X.shape[1] != Y.shape[1]:
         raise ValueError(f"nearest_neighbors: X (n, d) and Y (m, d) must share d, got "
                          f"{X.shape} and {Y.shape}")
@@ -69,25 +71,30 @@ def nearest_neighbors(X: np.ndarray, Y: np.ndarray, *, method: str = "auto",
     if method == "kdtree":
         from scipy.spatial import cKDTree
 
-        dist, idx = cKDTree(X).query(Y, k=1, workers=n_jobs)
+        dist, idx = cKDTree(np.asarray(X, float)).query(np.asarray(Y, float), k=1,
+                                                        workers=n_jobs)
         idx = idx.astype(np.int64)
         return (idx, dist) if return_distance else idx
-    x2 = np.einsum("ij,ij->i", X, X)
+    # argmin_j ||y - x_j||^2 = argmin_j (-2 y.x_j + ||x_j||^2): append a column so that
+    # one GEMM gives the whole expression. Centring first keeps float32 accurate.
+    center = X.mean(axis=0, dtype=float)
+    Xc = np.asarray(X, float) - center
+    Xa = np.empty((X.shape[1] + 1, len(X)), dtype=np.float32)
+    Xa[:-1] = -2.0 * Xc.T
+    Xa[-1] = np.einsum("ij,ij->i", Xc, Xc)
     block = max(1, _BLOCK_ELEMENTS // len(X))
     idx = np.empty(len(Y), dtype=np.int64)
-    dist = np.empty(len(Y)) if return_distance else None
-    XT = X.T.copy()
+    Ya = np.empty((min(block, len(Y)), X.shape[1] + 1), dtype=np.float32)
+    Ya[:, -1] = 1.0
     for s in range(0, len(Y), block):
         yb = Y[s:s + block]
-        d2 = yb @ XT
-        d2 *= -2.0
-        d2 += x2[None, :]  # ||y||^2 is constant per row: not needed for the argmin
-        j = np.argmin(d2, axis=1)
-        idx[s:s + block] = j
-        if return_distance:
-            dd = d2[np.arange(len(yb)), j] + np.einsum("ij,ij->i", yb, yb)
-            dist[s:s + block] = np.sqrt(np.clip(dd, 0, None))
-    return (idx, dist) if return_distance else idx
+        nb = len(yb)
+        Ya[:nb, :-1] = yb - center
+        idx[s:s + nb] = np.argmin(Ya[:nb] @ Xa, axis=1)
+    if return_distance:
+        dist = np.linalg.norm(np.asarray(Y, float) - np.asarray(X, float)[idx], axis=1)
+        return idx, dist
+    return idx
 
 
 def fmap_to_p2p(C_12: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,

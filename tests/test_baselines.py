@@ -1,0 +1,136 @@
+"""DescriptorMatcher (axiomatic baselines) and ZoomOutRefiner."""
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+from sklearn.exceptions import NotFittedError
+from sklearn.pipeline import make_pipeline
+
+from ncpkit import Shape
+from ncpkit.estimators.baselines import DescriptorMatcher
+from ncpkit.estimators.refine import ZoomOutRefiner, zoomout_refine
+from ncpkit.maps import MatchedShapes, PairMaps
+
+
+@pytest.fixture(scope="module")
+def twins():
+    """A bumpy sphere and its vertex-permuted copy: ``perm`` is the map from 1 to 0."""
+    import trimesh
+
+    m = trimesh.creation.icosphere(3)
+    v = np.asarray(m.vertices)
+    v = v * np.array([1.0, 0.7, 0.5]) + 0.15 * np.sin(3 * v[:, [1]] + 1) * v + 0.1 * v[:, [0]] ** 2
+    f = np.asarray(m.faces)
+    rng = np.random.default_rng(0)
+    perm = rng.permutation(len(v))
+    s0 = Shape(v, f, name="bumpy", correspondence=np.arange(len(v)))
+    s1 = Shape(v[perm], np.argsort(perm)[f], name="bumpy-perm", correspondence=np.argsort(perm))
+    return [s0, s1], perm
+
+
+def test_xyz_nearest_neighbours_follow_the_pair_convention(twins):
+    shapes, perm = twins
+    m = DescriptorMatcher("xyz", method="nn").fit(shapes)
+    maps = m.match(shapes)
+    # maps[(s, t)] has length n_s and values in t: vertex i of shape 1 is vertex perm[i] of 0
+    np.testing.assert_array_equal(maps[(1, 0)], perm)
+    np.testing.assert_array_equal(maps[(0, 1)], np.argsort(perm))
+
+
+@pytest.mark.parametrize("descriptor", ["wks", "hks"])
+def test_fmap_and_zoomout_recover_an_isometric_copy(twins, descriptor):
+    shapes, perm = twins
+    m = DescriptorMatcher(descriptor, k=40, n_fmap=15, zoomout=40).fit(shapes)
+    np.testing.assert_array_equal(m.match(shapes, [(1, 0)])[(1, 0)], perm)
+    C = m.fmap(shapes[1], shapes[0])
+    assert C.shape == (15, 15)
+    np.testing.assert_allclose(np.abs(np.diag(C)), 1.0, atol=0.05)
+    # the scorer sees an exact map: zero error
+    assert m.score(shapes) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_descriptor_nn_and_commutativity_variants(twins):
+    shapes, perm = twins
+    nn = DescriptorMatcher("wks", k=40, method="nn", zoomout=40, zoomout_init=10).fit(shapes)
+    np.testing.assert_array_equal(nn.match(shapes, [(1, 0)])[(1, 0)], perm)
+    dc = DescriptorMatcher("wks", k=40, n_fmap=12, descr_step=10, lam_desc_comm=1e-1,
+                           zoomout=40).fit(shapes)
+    np.testing.assert_array_equal(dc.match(shapes, [(1, 0)])[(1, 0)], perm)
+
+
+def test_embed_is_permutation_equivariant_and_clone(twins):
+    shapes, perm = twins
+    m = DescriptorMatcher("hks", n_descr=16, k=30, n_fmap=20)
+    feats = m.fit(shapes).embed(shapes)
+    assert [f.shape for f in feats] == [(s.n_vertices, 16) for s in shapes]
+    # intrinsic descriptors move with the vertices
+    np.testing.assert_allclose(feats[1], feats[0][perm], rtol=1e-6, atol=1e-9)
+    assert clone(m).get_params() == m.get_params()
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(descriptor="shot"), "descriptor"),
+    (dict(method="lbfgs"), "method"),
+    (dict(n_fmap=200, k=100), "n_fmap"),
+    (dict(zoomout=300), "zoomout"),
+    (dict(n_descr=0), "n_descr"),
+    (dict(lam=-1.0), "lam"),
+])
+def test_bad_parameters(twins, kw, match):
+    with pytest.raises(ValueError, match=match):
+        DescriptorMatcher(**kw).fit(twins[0])
+
+
+def test_unfitted():
+    with pytest.raises(NotFittedError):
+        DescriptorMatcher().match([])
+    with pytest.raises(NotFittedError):
+        ZoomOutRefiner().match([])
+
+
+def _noisy(perm, n_target, frac=0.3, seed=1):
+    rng = np.random.default_rng(seed)
+    out = perm.copy()
+    bad = rng.random(len(out)) < frac
+    out[bad] = rng.integers(0, n_target, bad.sum())
+    return out
+
+
+def test_zoomout_refine_function(twins):
+    shapes, perm = twins
+    noisy = _noisy(perm, shapes[0].n_vertices)
+    out = zoomout_refine(shapes[1], shapes[0], noisy, k_init=10, k_final=40)
+    assert np.mean(out == perm) > 0.98 > np.mean(noisy == perm)
+    with pytest.raises(ValueError, match="entries"):
+        zoomout_refine(shapes[1], shapes[0], noisy[:-1], k_final=40)
+    with pytest.raises(ValueError, match="k_init"):
+        zoomout_refine(shapes[1], shapes[0], noisy, k_init=50, k_final=40)
+
+
+def test_zoomout_refiner_on_given_maps_and_in_a_pipeline(twins):
+    shapes, perm = twins
+    noisy = _noisy(perm, shapes[0].n_vertices)
+    ref = ZoomOutRefiner(k_init=10, k_final=40).fit(shapes)
+    maps = ref.match(shapes, maps={(1, 0): noisy})
+    assert isinstance(maps, PairMaps) and list(maps) == [(1, 0)]
+    assert np.mean(maps[(1, 0)] == perm) > 0.98
+    with pytest.raises(ValueError, match="needs maps"):
+        ref.match(shapes)
+    np.testing.assert_array_equal(ref.refine(shapes[1], shapes[0], noisy), maps[(1, 0)])
+
+    # a coarse first stage (xyz nearest neighbours on a copy rotated by 0.3 rad), refined
+    c, s_ = np.cos(0.3), np.sin(0.3)
+    R = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]])
+    shapes = [shapes[0], shapes[1].with_vertices(shapes[1].vertices @ R.T)]
+    pipe = make_pipeline(DescriptorMatcher("xyz", method="nn"),
+                         ZoomOutRefiner(k_init=10, k_final=40))
+    out = pipe.fit(shapes).transform(shapes)
+    assert isinstance(out, MatchedShapes) and "ZoomOut" in out.source
+    assert out.features[0].shape == (shapes[0].n_vertices, 3)
+    raw = pipe[0].match(shapes, [(1, 0)])[(1, 0)]
+    assert np.mean(raw == perm) < 0.5
+    assert np.mean(out.maps[(1, 0)] == perm) > max(0.98, np.mean(raw == perm))
+    # score of the pipeline: refined maps on shapes with ground truth
+    assert pipe.score(shapes) > -1.0
+    with pytest.raises(ValueError, match="k_init"):
+        ZoomOutRefiner(k_init=50, k_final=40).fit(shapes)
