@@ -306,8 +306,12 @@ def precompute_operators(
             from .._config import get_cache_dir
 
             cache_dir = get_cache_dir()
-            todo = Parallel(n_jobs=n_jobs, return_as="generator")(
-                delayed(_precompute_worker)(s, k, cache_dir, kw) for s in shapes)
+            jobs = (delayed(_precompute_worker)(s, k, cache_dir, kw) for s in shapes)
+            try:  # results as they come (joblib >= 1.3), so that the bar moves
+                todo = Parallel(n_jobs=n_jobs, return_as="generator")(jobs)
+            except TypeError:
+                todo = Parallel(n_jobs=n_jobs)(
+                    delayed(_precompute_worker)(s, k, cache_dir, kw) for s in shapes)
             for s, ops in zip(shapes, todo):
                 if kw.get("cache", True):
                     key = (s.content_hash(), int(k), float(kw.get("mollify_factor", 1e-5)),

@@ -50,10 +50,14 @@ def _decimate(v: np.ndarray, f: np.ndarray, target_faces: int):
         return fast_simplification.simplify(np.array(v, dtype=np.float64, order="C"),
                                             np.array(f, dtype=np.int32, order="C"),
                                             target_count=target_faces)
-    import trimesh  # trimesh's quadric decimation wraps fast_simplification as well
+    import trimesh  # older trimesh versions decimate without fast_simplification
 
-    m = trimesh.Trimesh(v, f, process=False).simplify_quadric_decimation(
-        face_count=target_faces)
+    try:
+        m = trimesh.Trimesh(v, f, process=False).simplify_quadric_decimation(
+            face_count=target_faces)
+    except ImportError:
+        raise ImportError("simplify() of a mesh needs the fast-simplification package: "
+                          "pip install fast-simplification") from None
     return np.asarray(m.vertices), np.asarray(m.faces)
 
 
