@@ -37,12 +37,16 @@ class DescriptorMatcher(BaseMatcher):
         ``"nn"``: nearest neighbour in descriptor space. ``"fmap"``: solve the functional map
         of the supplement's eq. ``fmap_energy`` from the projected descriptors and convert
         it to a point-to-point map (eq. ``p2p_fmap``).
-    n_fmap : int, default=50
+    n_fmap : int, default=30
         Size of the functional map (``method="fmap"``).
-    lam : float, default=1e-3
+    lam : float, default=0.1
         Laplacian-commutativity weight of the fmap solve (its meaning depends on ``mask``).
-    mask : {"resolvent", "squared_difference"}, default="resolvent"
-        See :func:`ncpkit.fmaps.laplacian_mask`.
+        The defaults (``n_fmap=30``, squared-difference mask, ``lam=0.1``) were chosen on
+        five FAUST_r *training* pairs with WKS (``doc/functional_maps.md``); they assume
+        unit-area shapes, since the squared-difference mask scales like area^-2.
+    mask : {"squared_difference", "resolvent"}, default="squared_difference"
+        See :func:`ncpkit.fmaps.laplacian_mask`. With 100 unit-norm descriptors the
+        resolvent mask (bounded by 2) needs a much larger ``lam`` to have an effect.
     descr_step : int, default=1
         Use every ``descr_step``-th descriptor channel in the fmap solve (pyFM uses 5 of
         100); nearest neighbours always use them all.
@@ -79,8 +83,8 @@ class DescriptorMatcher(BaseMatcher):
     """
 
     def __init__(self, descriptor: str = "wks", n_descr: int = 100, k: int = 128,
-                 method: str = "fmap", n_fmap: int = 50, lam: float = 1e-3,
-                 mask: str = "resolvent", descr_step: int = 1, normalize_descr: bool = True,
+                 method: str = "fmap", n_fmap: int = 30, lam: float = 0.1,
+                 mask: str = "squared_difference", descr_step: int = 1, normalize_descr: bool = True,
                  lam_desc_comm: float = 0.0, zoomout: Optional[int] = None,
                  zoomout_init: int = 20, zoomout_step: int = 1,
                  zoomout_subsample: Optional[int] = None, random_state: Any = 0) -> None:
