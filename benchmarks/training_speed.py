@@ -46,8 +46,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 import ncpkit  # noqa: E402
-from ncpkit.nn import (DiffusionNet, ShapeTensors, bijectivity_loss, lie_loss,  # noqa: E402
-                       orthogonality_loss, point_info_nce_loss, solve_fmap)
+from ncpkit.fmaps import bijectivity_loss, orthogonality_loss, solve_fmap_torch  # noqa: E402
+from ncpkit.nn import DiffusionNet, ShapeTensors, lie_loss, point_info_nce_loss  # noqa: E402
 from ncpkit.nn.tensors import SparseOperator  # noqa: E402
 
 
@@ -115,8 +115,8 @@ def make_loss(kind, gen):
     def loss_fn(F1, F2, st1, st2, p2p_12):
         if kind == "fmap":
             A1, A2 = st1.evecs_trans[:k] @ F1, st2.evecs_trans[:k] @ F2
-            C12 = solve_fmap(A1, A2, st1.evals[:k], st2.evals[:k], lam=1e-3)
-            C21 = solve_fmap(A2, A1, st2.evals[:k], st1.evals[:k], lam=1e-3)
+            C12 = solve_fmap_torch(A1, A2, st1.evals[:k], st2.evals[:k], lam=1e-3)
+            C21 = solve_fmap_torch(A2, A1, st2.evals[:k], st1.evals[:k], lam=1e-3)
             return (bijectivity_loss(C12, C21) + bijectivity_loss(C21, C12)
                     + orthogonality_loss(C12) + orthogonality_loss(C21))
         if kind == "lie-full":

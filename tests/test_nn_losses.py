@@ -5,9 +5,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from ncpkit.nn import (bijectivity_loss, cycle_loss, fmap_from_p2p,  # noqa: E402
-                       laplacian_commutativity_loss, lie_loss, orthogonality_loss,
-                       pairwise_distances, point_info_nce_loss, soft_map_rows, solve_fmap,
+from ncpkit.nn import (cycle_loss, lie_loss, pairwise_distances,  # noqa: E402
+                       point_info_nce_loss, soft_map_rows,
                        supervised_fmap_loss)
 
 
@@ -122,48 +121,30 @@ def test_cycle_loss():
     assert torch.allclose(gF, rF, atol=1e-8) and torch.allclose(gG, rG, atol=1e-8)
 
 
-def test_fmap_losses():
-    rng = np.random.RandomState(0)
-    n, k = 50, 6
-    # an orthonormal basis for the uniform mass 1/n: Phi^T M Phi = I
-    Q, _ = np.linalg.qr(rng.randn(n, k))
-    mass = np.full(n, 1.0 / n)
-    Phi = torch.as_tensor(Q * np.sqrt(n))
-    Phi_t = (Phi * torch.as_tensor(mass)[:, None]).T
-    C = fmap_from_p2p(torch.arange(n), Phi, Phi_t)
-    assert torch.allclose(C, torch.eye(k, dtype=C.dtype), atol=1e-10)
+def test_supervised_fmap_loss():
+    k = 6
+    C = torch.eye(k, dtype=torch.float64)
     assert supervised_fmap_loss(C, torch.eye(k, dtype=C.dtype)) < 1e-18
     D = torch.randn(3, k, k, dtype=torch.float64)
     assert torch.allclose(supervised_fmap_loss(D, torch.zeros_like(D)), (D ** 2).sum() / 3)
-    # a permutation map: C = Phi^+ Pi Phi, consistent with transferring functions
-    perm = torch.as_tensor(rng.permutation(n))
-    C = fmap_from_p2p(perm, Phi, Phi_t)
-    a1 = torch.randn(k, dtype=torch.float64)
-    f2 = (Phi @ a1)[perm]  # f2 = f1[p2p_21]
-    assert torch.allclose(C @ a1, Phi_t @ f2, atol=1e-10)
-    R, _ = torch.linalg.qr(torch.randn(k, k, dtype=torch.float64))
-    assert orthogonality_loss(R) < 1e-20 and bijectivity_loss(R, R.T) < 1e-20
-    assert orthogonality_loss(2 * R) > 1
-    e = torch.arange(k, dtype=torch.float64)
-    assert laplacian_commutativity_loss(torch.diag(torch.randn(k, dtype=torch.float64)), e, e) \
-        < 1e-20
-    with pytest.raises(ValueError, match="p2p_21"):
-        fmap_from_p2p(perm[:10], Phi, Phi_t)
+    with pytest.raises(ValueError, match="same shape"):
+        supervised_fmap_loss(D, torch.zeros(k, k + 1, dtype=D.dtype))
 
 
-def test_solve_fmap_recovers_a_map():
+def test_fmap_solver_used_for_training_recovers_a_map():
+    from ncpkit.fmaps import solve_fmap_torch
+
     k1, k2, d = 6, 5, 20
     A = torch.randn(k1, d, dtype=torch.float64)
     C_true = torch.randn(k2, k1, dtype=torch.float64)
-    C = solve_fmap(A, C_true @ A)
+    C = solve_fmap_torch(A, C_true @ A, lam=0.0)
     assert torch.allclose(C, C_true, atol=1e-8)
-    # with the Laplacian term, a diagonal map between equal spectra commutes: still exact
+    # with the Laplacian term, the solution is a stationary point of the energy
     e = torch.linspace(0, 5, 6, dtype=torch.float64)
-    Cd = torch.diag(torch.randn(6, dtype=torch.float64))
-    assert torch.allclose(solve_fmap(A, Cd @ A, e, e, lam=10.0), Cd, atol=1e-8)
-    # and matches a direct minimisation of the energy on noisy data
     B = torch.randn(k2, d, dtype=torch.float64)
-    C = solve_fmap(A, B, e, e[:k2] + 0.3, lam=0.5).requires_grad_()
-    energy = ((C @ A - B) ** 2).sum() + 0.5 * ((C * ((e[:k2] + 0.3)[:, None] - e[None])) ** 2).sum()
+    e2 = e[:k2] + 0.3
+    C = solve_fmap_torch(A, B, e, e2, lam=0.5, mask="squared_difference").requires_grad_()
+    energy = ((C @ A - B) ** 2).sum() + 0.5 * ((C * (e2[:, None] - e[None])) ** 2).sum()
     (grad,) = torch.autograd.grad(energy, C)
     assert grad.abs().max() < 1e-8
+

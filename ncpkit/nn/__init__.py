@@ -7,9 +7,8 @@ device) is changed at import.
 from .augment import augment, random_rotation
 from .diffusion_net import (DiffusionNet, DiffusionNetBlock, LearnedTimeDiffusion, MiniMLP,
                             SpatialGradientFeatures)
-from .losses import (bijectivity_loss, cycle_loss, fmap_from_p2p, laplacian_commutativity_loss,
-                     lie_loss, orthogonality_loss, pairwise_distances, point_info_nce_loss,
-                     soft_map_rows, solve_fmap, supervised_fmap_loss)
+from .losses import (cycle_loss, lie_loss, pairwise_distances, point_info_nce_loss,
+                     soft_map_rows, supervised_fmap_loss)
 from .tensors import ShapeBatch, ShapeTensors, SparseOperator, as_seed, sparse_mm, torch_generator
 
 __all__ = [
@@ -18,6 +17,5 @@ __all__ = [
     "ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "as_seed", "torch_generator",
     "augment", "random_rotation",
     "point_info_nce_loss", "lie_loss", "cycle_loss", "soft_map_rows", "pairwise_distances",
-    "supervised_fmap_loss", "fmap_from_p2p", "solve_fmap", "bijectivity_loss",
-    "orthogonality_loss", "laplacian_commutativity_loss",
+    "supervised_fmap_loss",
 ]

@@ -28,11 +28,6 @@ __all__ = [
     "cycle_loss",
     "soft_map_rows",
     "supervised_fmap_loss",
-    "fmap_from_p2p",
-    "solve_fmap",
-    "bijectivity_loss",
-    "orthogonality_loss",
-    "laplacian_commutativity_loss",
 ]
 
 
@@ -293,75 +288,3 @@ def supervised_fmap_loss(C_pred: torch.Tensor, C_gt: torch.Tensor) -> torch.Tens
         raise ValueError(f"C_pred and C_gt must be matrices of the same shape, got "
                          f"{tuple(C_pred.shape)} and {tuple(C_gt.shape)}")
     return ((C_pred - C_gt) ** 2).sum((-2, -1)).mean()
-
-
-def fmap_from_p2p(p2p_21: Any, evecs_1: torch.Tensor, evecs_trans_2: torch.Tensor
-                  ) -> torch.Tensor:
-    """Functional map ``C_12 = Phi2^+ Pi_21 Phi1`` (k2, k1) of a point-to-point map.
-
-    Parameters
-    ----------
-    p2p_21 : int array of length n2
-        ``p2p_21[i]`` is the vertex of shape 1 matched to vertex ``i`` of shape 2.
-    evecs_1 : torch.Tensor of shape (n1, k1)
-        ``Phi1``.
-    evecs_trans_2 : torch.Tensor of shape (k2, n2)
-        ``Phi2^+ = Phi2^T M2`` (``ShapeTensors.evecs_trans``).
-
-    Returns
-    -------
-    torch.Tensor of shape (k2, k1)
-    """
-    p = _as_index(p2p_21, evecs_trans_2.shape[1], evecs_1.shape[0], "p2p_21", evecs_1.device)
-    return evecs_trans_2 @ evecs_1[p]
-
-
-def solve_fmap(A: torch.Tensor, B: torch.Tensor, evals_1: Optional[torch.Tensor] = None,
-               evals_2: Optional[torch.Tensor] = None, lam: float = 0.0) -> torch.Tensor:
-    """Differentiable fmap ``C_12 = argmin ||C A - B||^2 + lam ||C D1 - D2 C||^2``.
-
-    ``A = Phi1^+ F`` (k1, d) and ``B = Phi2^+ G`` (k2, d) are the spectral features,
-    ``D1, D2`` the diagonal eigenvalue matrices (NCP supplement eq. 1). The problem splits
-    into one ``k1 x k1`` system per row ``r`` of ``C``:
-    ``(A A^T + lam diag((evals_2[r] - evals_1)^2)) c_r = A b_r``.
-
-    Returns
-    -------
-    torch.Tensor of shape (k2, k1)
-    """
-    if A.dim() != 2 or B.dim() != 2 or A.shape[1] != B.shape[1]:
-        raise ValueError(f"A (k1, d) and B (k2, d) must share d, got {tuple(A.shape)} "
-                         f"and {tuple(B.shape)}")
-    AAt = A @ A.T  # (k1, k1)
-    rhs = B @ A.T  # (k2, k1): row r is (A b_r)^T
-    if lam == 0:
-        return torch.linalg.solve(AAt, rhs.T).T
-    if evals_1 is None or evals_2 is None:
-        raise ValueError("lam > 0 needs evals_1 and evals_2")
-    e1 = evals_1[: A.shape[0]].to(A)
-    e2 = evals_2[: B.shape[0]].to(A)
-    D = lam * (e2[:, None] - e1[None, :]) ** 2  # (k2, k1)
-    systems = AAt[None] + torch.diag_embed(D)  # (k2, k1, k1)
-    return torch.linalg.solve(systems, rhs[..., None])[..., 0]
-
-
-def bijectivity_loss(C_12: torch.Tensor, C_21: torch.Tensor) -> torch.Tensor:
-    """``||C_12 C_21 - I||_F^2`` (the ``C_MN C_NM - I`` of the supplement)."""
-    k = C_12.shape[-2]
-    return ((C_12 @ C_21 - torch.eye(k, device=C_12.device, dtype=C_12.dtype)) ** 2
-            ).sum((-2, -1)).mean()
-
-
-def orthogonality_loss(C: torch.Tensor) -> torch.Tensor:
-    """``||C^T C - I||_F^2``."""
-    k = C.shape[-1]
-    return ((C.transpose(-2, -1) @ C - torch.eye(k, device=C.device, dtype=C.dtype)) ** 2
-            ).sum((-2, -1)).mean()
-
-
-def laplacian_commutativity_loss(C_12: torch.Tensor, evals_1: torch.Tensor,
-                                 evals_2: torch.Tensor) -> torch.Tensor:
-    """``||C_12 D1 - D2 C_12||_F^2`` with ``D`` the diagonal eigenvalue matrices."""
-    k2, k1 = C_12.shape[-2:]
-    D = (evals_2[:k2, None] - evals_1[None, :k1]).to(C_12)
-    return ((C_12 * D) ** 2).sum((-2, -1)).mean()
