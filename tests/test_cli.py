@@ -1,0 +1,53 @@
+import numpy as np
+import pytest
+
+from ncpkit.cli import main
+from ncpkit.datasets import make_creatures
+from ncpkit.io import load_map
+
+
+@pytest.fixture(scope="module")
+def mesh_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("meshes")
+    for s in make_creatures(3, 300, random_state=1):
+        s.save(d / f"{s.name}.off")
+    return d
+
+
+def test_info_reports_facts_and_problems(mesh_dir, tmp_path, capsys):
+    assert main(["info", str(mesh_dir / "creature_000.off")]) == 0
+    out = capsys.readouterr().out
+    assert "vertices    300" in out and "components  1" in out and "problems    none" in out
+    bad = tmp_path / "bad.off"
+    bad.write_text("OFF\n4 1 0\n0 0 0\n1 0 0\n0 1 0\n5 5 5\n3 0 1 2\n")
+    assert main(["info", str(bad)]) == 1
+    assert "unreferenced" in capsys.readouterr().out
+
+
+def test_fit_then_match_and_never_overwrite(mesh_dir, tmp_path, capsys):
+    model = tmp_path / "model.ncp"
+    args = ["fit", str(mesh_dir), "--out", str(model), "--n-iter-stage1", "2",
+            "--n-iter-stage2", "2", "--k", "40", "--train-vertices", "200"]
+    assert main(args) == 0 and model.is_file()
+    with pytest.raises(SystemExit, match="--force"):
+        main(args)
+    out = tmp_path / "map.txt"
+    a, b = mesh_dir / "creature_000.off", mesh_dir / "creature_001.off"
+    assert main(["match", str(model), str(a), str(b), "--out", str(out)]) == 0
+    p2p = load_map(out)
+    assert p2p.shape == (300,) and p2p.min() >= 0 and p2p.max() < 300
+    assert "0-based" in out.read_text().splitlines()[3]
+    before = out.read_text()
+    with pytest.raises(SystemExit, match="exists"):
+        main(["match", str(model), str(a), str(b), "--out", str(out)])
+    assert out.read_text() == before
+    assert main(["match", str(model), str(a), str(b), "--out", str(out), "--force",
+                 "--one-based"]) == 0
+    np.testing.assert_array_equal(load_map(out), p2p)
+
+
+def test_demo_runs_small(capsys):
+    assert main(["demo", "--n-train", "3", "--n-test", "2", "--n-vertices", "300",
+                 "--n-iter", "2", "--k", "40", "--width", "16"]) == 0
+    out = capsys.readouterr().out
+    assert "stage 1" in out and "stage 2" in out and "geodesic error" in out
