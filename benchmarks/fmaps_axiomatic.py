@@ -8,12 +8,15 @@ averaged over pairs; the paper's numbers (FAUST column of Figure 2) are printed 
 Operators are computed once per shape (and cached on disk by ncpkit), geodesic rows once
 per target (one :class:`ncpkit.metrics.GeodesicCache`), descriptors once per shape.
 ``seconds`` is the matching time of all pairs (descriptors excluded, they are shared),
-not the evaluation.
+not the evaluation. ZoomOut goes from the fmap size (or 30 for NN starts) to 100 in steps
+of 5 on 1000 farthest-point samples per shape, then one dense conversion: the dense
+step-1 variant costs ~20x more and does not fit 2 cores in 20 minutes per dataset.
 
 Usage::
 
     python benchmarks/fmaps_axiomatic.py [--data ../shared/data] [--quick]
         [--datasets faust smal] [--k 128] [--n-fmap 30] [--zoomout 100]
+        [--zoomout-step 5] [--zoomout-subsample 1000]
 """
 
 from __future__ import annotations
@@ -105,7 +108,7 @@ def main(argv=None) -> int:
     p.add_argument("--lam", type=float, default=1e-1)
     p.add_argument("--mask", default="squared_difference")
     p.add_argument("--zoomout", type=int, default=100, help="ZoomOut final size")
-    p.add_argument("--zoomout-step", type=int, default=1)
+    p.add_argument("--zoomout-step", type=int, default=5)
     p.add_argument("--zoomout-subsample", type=int, default=1000)
     args = p.parse_args(argv)
     if not args.data.is_dir():

@@ -88,6 +88,14 @@ def main(argv=None) -> int:
                               "conv_ours", "conv_pyfm")}
     err = {"ours_fmap": [], "pyfm_fmap": [], "ours_zo": [], "pyfm_zo": []}
     agree = []
+    # warm-up (imports, first-call costs) on the first pair, untimed
+    s0, t0_ = pairs[0]
+    ours.fmap(shapes[s0], shapes[t0_], feats[s0], feats[t0_], ops_s=ops[s0], ops_t=ops[t0_])
+    warm = FunctionalMapping(_pyfm_mesh(shapes[t0_], ops[t0_]), _pyfm_mesh(shapes[s0], ops[s0]))
+    warm.add_descriptors(feats[t0_].copy(), feats[s0].copy(), normalize=True)
+    warm.fit(K=(K_FMAP, K_FMAP), w_descr=1e0, w_lap=1e-2, w_dcomm=1e-1, w_orient=0)
+    pyfm_fm_to_p2p(np.eye(K_FMAP), ops[t0_].evecs, ops[s0].evecs, n_jobs=1)
+    fmap_to_p2p(np.eye(K_FMAP), ops[t0_].evecs, ops[s0].evecs)
     for s, t in pairs:
         S, Tt, os_, ot = shapes[s], shapes[t], ops[s], ops[t]
         # ---- solve (shape 1 = t, shape 2 = s: C_ts and p2p_st = p2p_21)
