@@ -10,7 +10,7 @@ from .losses import (bijectivity_loss, laplacian_commutativity_loss, orthogonali
                      spectral_chamfer_loss)
 from .solvers import (descriptor_operators, fmap_energy, laplacian_mask, orientation_operators,
                       solve_fmap, solve_fmap_torch, spectral_descriptors)
-from .zoomout import farthest_point_sampling, zoomout
+from .zoomout import zoomout
 
 __all__ = [
     "laplacian_mask",
@@ -26,7 +26,6 @@ __all__ = [
     "nearest_neighbors",
     "soft_p2p_torch",
     "zoomout",
-    "farthest_point_sampling",
     "bijectivity_loss",
     "orthogonality_loss",
     "laplacian_commutativity_loss",

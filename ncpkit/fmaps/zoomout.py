@@ -13,34 +13,10 @@ from typing import Optional, Union
 
 import numpy as np
 
+from ..geometry.simplify import farthest_point_sampling
 from .convert import fmap_to_p2p, p2p_to_fmap
 
-__all__ = ["zoomout", "farthest_point_sampling"]
-
-
-def farthest_point_sampling(points: np.ndarray, n_samples: int,
-                            random_state: Union[None, int, np.random.Generator] = None
-                            ) -> np.ndarray:
-    """Indices of ``n_samples`` points chosen by greedy farthest-point sampling.
-
-    Euclidean, ``O(n_samples * n)`` time and ``O(n)`` memory; the first point is random
-    (``random_state``). Returns all indices when ``n_samples >= len(points)``.
-    """
-    P = np.asarray(points, dtype=float)
-    n = len(P)
-    if n_samples >= n:
-        return np.arange(n)
-    if n_samples < 1:
-        raise ValueError(f"n_samples must be >= 1, got {n_samples}")
-    rng = np.random.default_rng(random_state)
-    out = np.empty(n_samples, dtype=np.int64)
-    out[0] = rng.integers(n)
-    d = np.einsum("ij,ij->i", P - P[out[0]], P - P[out[0]])
-    for s in range(1, n_samples):  # one vectorised O(n) update per sample
-        out[s] = int(np.argmax(d))
-        diff = P - P[out[s]]
-        np.minimum(d, np.einsum("ij,ij->i", diff, diff), out=d)
-    return out
+__all__ = ["zoomout"]
 
 
 def _subsample(n: int, n_sub: int, method: str, points, rng) -> np.ndarray:
@@ -49,7 +25,7 @@ def _subsample(n: int, n_sub: int, method: str, points, rng) -> np.ndarray:
     if method == "fps":
         if points is None:
             raise ValueError("subsample='fps' needs the vertex positions (points1, points2)")
-        return np.sort(farthest_point_sampling(points, n_sub, rng))
+        return np.sort(farthest_point_sampling(points, n_sub, random_state=rng))
     if method == "random":
         return np.sort(rng.choice(n, n_sub, replace=False))
     raise ValueError(f"subsample must be 'fps' or 'random', got {method!r}")

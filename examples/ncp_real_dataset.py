@@ -1,0 +1,73 @@
+"""NCP-UN on a real dataset: stage 1, stage 2, their maps and Princeton curves.
+
+Trains stage 1 (unsupervised deep functional maps) and stage 2 (NCP) on the training split
+of SMAL_r or FAUST_r, evaluates both on test pairs, and saves
+
+* ``<out>_maps_stage1.png`` and ``<out>_maps_stage2.png``: one test pair, the target
+  coloured by its coordinates and the colours pulled back to the source through the
+  stage-1 and the stage-2 maps;
+* ``<out>_princeton.png``: the Princeton curves (fraction of correspondences within each
+  geodesic error) of both stages.
+
+Usage::
+
+    python examples/ncp_real_dataset.py --data ../shared/data/SMAL_r [--n-iter 500]
+
+The dataset folder is never written to; the outputs go to the current folder (existing
+files are not overwritten unless ``--force``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", type=Path, required=True, help="a SMAL_r or FAUST_r folder")
+    p.add_argument("--n-iter", type=int, default=500, help="training steps per stage")
+    p.add_argument("--n-train", type=int, default=None, help="use only this many train shapes")
+    p.add_argument("--n-test", type=int, default=6, help="test shapes to evaluate")
+    p.add_argument("--out", default="ncp_example")
+    p.add_argument("--force", action="store_true")
+    args = p.parse_args()
+
+    from ncpkit.datasets import load_faust_r, load_smal_r
+    from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher
+    from ncpkit.metrics import GeodesicCache, geodesic_errors
+    from ncpkit.viz import plot_map, plot_princeton, save_figure
+
+    loader = load_faust_r if "faust" in args.data.name.lower() else load_smal_r
+    train = loader(args.data, split="train").shapes[: args.n_train]
+    test = loader(args.data, split="test").shapes[: args.n_test]
+    print(f"{len(train)} training shapes, {len(test)} test shapes from {args.data}")
+
+    common = dict(n_iter=args.n_iter, train_vertices=2000, random_state=0, verbose=True)
+    stage1 = UnsupervisedFMapMatcher(**common).fit(train)
+    stage2 = NCPRefiner(**common).fit(stage1.transform(train))
+
+    pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]
+    cache = GeodesicCache()
+    errors, maps = {}, {}
+    for label, model in (("stage 1", stage1), ("stage 2 (NCP)", stage2)):
+        maps[label] = model.match(test, pairs)
+        errs = [geodesic_errors(maps[label][(s, t)], test[s], test[t], solver=cache)
+                for s, t in pairs]
+        errors[label] = np.concatenate(errs)
+        print(f"{label:<14} mean geodesic error x100: {100 * errors[label].mean():.2f}")
+
+    s, t = pairs[0]
+    for label in maps:
+        fig = plot_map(test[s], test[t], maps[label][(s, t)],
+                       titles=(f"{test[s].name}: {label}", test[t].name))
+        tag = "stage1" if label == "stage 1" else "stage2"
+        print("saved", save_figure(fig, f"{args.out}_maps_{tag}.png", overwrite=args.force))
+    fig = plot_princeton(errors)
+    print("saved", save_figure(fig, f"{args.out}_princeton.png", overwrite=args.force))
+
+
+if __name__ == "__main__":
+    main()
