@@ -59,20 +59,9 @@ def _check_map(p2p: Any, shape_s: Shape, shape_t: Shape) -> np.ndarray:
 
 
 def _check_index_array(idx: Any, n: int, what: str, shape_name: str) -> np.ndarray:
-    a = np.asarray(idx)
-    if a.ndim == 0:
-        a = a.reshape(1)
-    if a.ndim != 1:
-        raise ValueError(f"{what}: expected a 1-D array of vertex indices of shape "
-                         f"{shape_name!r}, got shape {a.shape}")
-    if a.size and not np.issubdtype(a.dtype, np.integer):
-        if not np.all(np.isfinite(a)) or np.any(a != np.round(a)):
-            raise ValueError(f"{what}: entries must be integer vertex indices")
-    a = a.astype(np.int64)
-    if a.size and (a.min() < 0 or a.max() >= n):
-        raise ValueError(f"{what}: indices must lie in [0, {n}) (vertices of shape "
-                         f"{shape_name!r}), got [{a.min()}, {a.max()}]")
-    return a
+    from .validation import check_indices
+
+    return check_indices(idx, n, name=what, shape_name=shape_name)
 
 
 # ---------------------------------------------------------------------- geodesics

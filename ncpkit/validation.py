@@ -13,7 +13,8 @@ import numpy as np
 
 from .shape import Shape, ShapeError
 
-__all__ = ["check_shapes", "check_p2p", "check_pairs", "check_maps", "check_features"]
+__all__ = ["check_shapes", "check_indices", "check_p2p", "check_pairs", "check_maps",
+           "check_features"]
 
 
 def check_shapes(shapes: Any, *, min_shapes: int = 1, what: str = "shapes",
@@ -54,6 +55,29 @@ def check_shapes(shapes: Any, *, min_shapes: int = 1, what: str = "shapes",
     return out
 
 
+def check_indices(idx: Any, n: int, *, name: str = "indices",
+                  shape_name: Optional[str] = None) -> np.ndarray:
+    """Validate vertex indices into a shape with ``n`` vertices; returns 1-D int64.
+
+    A scalar is accepted as one index. Raises ValueError naming ``name`` (and the shape).
+    """
+    a = np.asarray(idx)
+    if a.ndim == 0:
+        a = a.reshape(1)
+    of = f" of shape {shape_name!r}" if shape_name else ""
+    if a.ndim != 1:
+        raise ValueError(f"{name}: expected a 1-D array of vertex indices{of}, got shape "
+                         f"{a.shape}")
+    if a.size and not np.issubdtype(a.dtype, np.integer):
+        if a.dtype == object or not np.all(np.isfinite(a)) or np.any(a != np.round(a)):
+            raise ValueError(f"{name}: entries must be integer vertex indices")
+    a = a.astype(np.int64)
+    if a.size and (a.min() < 0 or a.max() >= n):
+        raise ValueError(f"{name}: entries must lie in [0, {n}) (vertex indices{of}), got "
+                         f"[{a.min()}, {a.max()}]")
+    return a
+
+
 def check_p2p(p2p: Any, n_source: int, n_target: int, *, name: str = "map") -> np.ndarray:
     """Validate a point-to-point map from a source with ``n_source`` vertices to a target
     with ``n_target`` vertices (an int array of length ``n_source`` in ``[0, n_target)``)."""
@@ -63,14 +87,7 @@ def check_p2p(p2p: Any, n_source: int, n_target: int, *, name: str = "map") -> n
     if a.shape[0] != n_source:
         raise ValueError(f"{name}: has {a.shape[0]} entries but the source shape has "
                          f"{n_source} vertices")
-    if not np.issubdtype(a.dtype, np.integer):
-        if a.size and (not np.all(np.isfinite(a)) or np.any(a != np.round(a))):
-            raise ValueError(f"{name}: entries must be integer vertex indices")
-    a = a.astype(np.int64)
-    if a.size and (a.min() < 0 or a.max() >= n_target):
-        raise ValueError(f"{name}: entries must lie in [0, {n_target}) (target vertex "
-                         f"indices), got [{a.min()}, {a.max()}]")
-    return a
+    return check_indices(a, n_target, name=name, shape_name=None)
 
 
 def check_pairs(pairs: Optional[Iterable[Any]], n_shapes: int, *,

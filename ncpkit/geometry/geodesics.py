@@ -158,19 +158,9 @@ class GeodesicSolver:
         return out
 
     def _check_indices(self, idx, what: str) -> np.ndarray:
-        a = np.asarray(idx)
-        if a.ndim == 0:
-            a = a.reshape(1)
-        if a.ndim != 1:
-            raise ValueError(f"{what} must be a 1-D array of vertex indices, got shape "
-                             f"{a.shape}")
-        if a.size and not np.issubdtype(a.dtype, np.integer):
-            raise ValueError(f"{what} must hold integer vertex indices, got {a.dtype}")
-        a = a.astype(np.int64)
-        if a.size and (a.min() < 0 or a.max() >= self.n_vertices):
-            raise ValueError(f"{what} of shape {self.shape.name!r} must lie in [0, "
-                             f"{self.n_vertices}), got [{a.min()}, {a.max()}]")
-        return a
+        from ..validation import check_indices
+
+        return check_indices(idx, self.n_vertices, name=what, shape_name=self.shape.name)
 
     def _iter_rows(self, sources: np.ndarray) -> Iterator[Tuple[int, np.ndarray]]:
         for start in range(0, len(sources), self.chunk_size):
