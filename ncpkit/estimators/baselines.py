@@ -186,12 +186,33 @@ class DescriptorMatcher(BaseMatcher):
             raise ValueError(f"zoomout={k_final} needs {k_final} eigenpairs but shapes "
                              f"{shape_s.name!r} / {shape_t.name!r} have {ops_s.k} / {ops_t.k}")
         init = C_ts if C_ts is not None else p2p_st
+        sub = self.zoomout_subsample
+        if sub is not None:  # one farthest-point subsample per shape, reused by its pairs
+            sub = (self._fps(shape_t), self._fps(shape_s))
         _, p2p_st = zoomout(init, ops_t.evecs, ops_s.evecs, k_init=(
             None if C_ts is not None else min(int(self.zoomout_init), k_final)),
             k_final=k_final, step=int(self.zoomout_step), mass2=ops_s.mass,
-            n_subsample=self.zoomout_subsample, points1=shape_t.vertices,
-            points2=shape_s.vertices, random_state=self.random_state)
+            n_subsample=sub, random_state=self.random_state)
         return p2p_st
+
+    def _per_shape(self, kind: str, shape: Shape, compute):
+        """Small per-shape memo (FPS samples, descriptor operators) keyed by content."""
+        memo = self.__dict__.setdefault("_memo", {})
+        key = (kind, shape.content_hash())
+        if key not in memo:
+            if len(memo) >= 256:  # bound the memory: drop the oldest entry
+                memo.pop(next(iter(memo)))
+            memo[key] = compute()
+        return memo[key]
+
+    def _fps(self, shape: Shape) -> np.ndarray:
+        from ..geometry.simplify import farthest_point_sampling
+
+        n_sub = int(self.zoomout_subsample)
+        if n_sub >= shape.n_vertices:
+            return np.arange(shape.n_vertices)
+        return self._per_shape(("fps", n_sub, self.random_state), shape, lambda: np.sort(
+            farthest_point_sampling(shape.vertices, n_sub, random_state=self.random_state)))
 
     def fmap(self, shape_s: Shape, shape_t: Shape, feat_s: Optional[np.ndarray] = None,
              feat_t: Optional[np.ndarray] = None, *, ops_s=None, ops_t=None) -> np.ndarray:

@@ -33,12 +33,18 @@ __all__ = [
     "solve_fmap_torch",
     "solve_fmap",
     "fmap_energy",
+    "energy_normalizers",
+    "effective_n_descriptors",
+    "constant_coefficient",
     "descriptor_operators",
     "orientation_operators",
     "spectral_descriptors",
 ]
 
 MaskLike = Union[str, np.ndarray, None]
+# L-BFGS evaluates the energy from its dense Hessian up to this many unknowns (k1 k2):
+# 4096 unknowns = 134 MB; beyond, from the operators directly
+_MAX_HESSIAN_UNKNOWNS = 4096
 _MASK_KINDS = ("squared_difference", "resolvent")
 
 
@@ -268,8 +274,29 @@ def descriptor_operators(F: np.ndarray, evecs: np.ndarray, evecs_trans: np.ndarr
     if not (Phi.shape[0] == F.shape[0] == Pt.shape[1]):
         raise ValueError("descriptor_operators: F, evecs and evecs_trans disagree on the "
                          f"number of vertices ({F.shape[0]}, {Phi.shape[0]}, {Pt.shape[1]})")
-    # one (k, n) @ (n, k) product per descriptor: memory stays O(n k), not O(d n k)
-    return np.stack([Pt @ (F[:, p, None] * Phi) for p in range(F.shape[1])])
+    n, k = Phi.shape
+    if Pt.shape[0] != k:
+        raise ValueError(f"descriptor_operators: evecs has {k} columns but evecs_trans has "
+                         f"{Pt.shape[0]} rows")
+    # O_p[i, j] = sum_v F[v, p] Pt[i, v] Phi[v, j]: one GEMM F^T @ Q with the products
+    # Q[v, (i, j)] = Pt[i, v] Phi[v, j], built in blocks of vertices (memory ~32 MB).
+    # When Pt = Phi^T M for a diagonal M the operators are symmetric and only i <= j is
+    # computed: check that Pt is Phi^T scaled per vertex (least-squares scale, O(n k)).
+    den = np.einsum("vi,vi->v", Phi, Phi)
+    m_est = np.einsum("iv,vi->v", Pt, Phi) / np.where(den > 0, den, 1.0)
+    sym = bool(np.allclose(Pt, Phi.T * m_est, rtol=1e-10, atol=1e-12 * np.abs(Pt).max()))
+    iu, ju = np.triu_indices(k) if sym else np.indices((k, k)).reshape(2, -1)
+    out = np.zeros((F.shape[1], len(iu)))
+    step = max(1, int(4e6 // max(len(iu), 1)))
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        Q = Pt[iu, a:b].T * Phi[a:b, ju]  # (block, pairs)
+        out += F[a:b].T @ Q
+    ops = np.empty((F.shape[1], k, k))
+    ops[:, iu, ju] = out
+    if sym:  # Phi^T M diag(f) Phi is symmetric when Phi is M-orthonormal and Pt = Phi^T M
+        ops[:, ju, iu] = out
+    return ops
 
 
 def orientation_operators(vertices: np.ndarray, faces: np.ndarray, F: np.ndarray,
@@ -332,7 +359,11 @@ def fmap_energy(C: np.ndarray, A: np.ndarray, B: np.ndarray, mask: Optional[np.n
                 ops2: Optional[np.ndarray] = None, lam_desc_comm: float = 0.0,
                 orient1: Optional[np.ndarray] = None, orient2: Optional[np.ndarray] = None,
                 lam_orient: float = 0.0, w_descr: float = 1.0) -> float:
-    """Value of the energy minimised by :func:`solve_fmap` (each term with a factor 1/2)."""
+    """Value of the energy minimised by :func:`solve_fmap` (each term with a factor 1/2).
+
+    The weights are used as given: to evaluate the energy of a ``normalize_weights=True``
+    solve, pass the effective weights ``w / tau`` (see :func:`energy_normalizers`).
+    """
     return float(_energy_grad(np.asarray(C, float), A, B, mask, lam_lap, ops1, ops2,
                               lam_desc_comm, orient1, orient2, lam_orient, w_descr)[0])
 
@@ -352,21 +383,160 @@ def _energy_grad(C, A, B, mask, lam_lap, ops1, ops2, lam_dc, or1, or2, lam_or, w
     return E, G
 
 
+def effective_n_descriptors(*spectral_descr: np.ndarray) -> float:
+    """Effective number of independent descriptors, ``(tr G)^2 / ||G||_F^2``.
+
+    ``G = A[1:]^T A[1:]`` is the Gram matrix of the spectral descriptors without the
+    constant mode; the value is averaged over the arrays given (one per shape). It is ``p``
+    for ``p`` orthogonal descriptors of equal norm and ``1`` for ``p`` copies of one.
+
+    Parameters
+    ----------
+    *spectral_descr : ndarray of shape (k, p)
+        Spectral descriptors (``A`` and ``B`` of :func:`solve_fmap`).
+    """
+    vals = []
+    for F in spectral_descr:
+        F = np.asarray(F, float)[1:]
+        gram = F.T @ F
+        den = float(np.sum(gram * gram))
+        vals.append(float(np.trace(gram)) ** 2 / den if den > 0 else 1.0)
+    return float(np.mean(vals)) if vals else 1.0
+
+
+def energy_normalizers(A: np.ndarray, B: np.ndarray, mask: Optional[np.ndarray] = None,
+                       descr_ops: Optional[Sequence[np.ndarray]] = None,
+                       orient_ops: Optional[Sequence[np.ndarray]] = None
+                       ) -> tuple[float, float, float, float]:
+    """Per-term scales ``tau`` of the fmap energy (pyFM's "canonical" normalisation).
+
+    With ``normalize_weights=True``, :func:`solve_fmap` divides each weight by the sum of
+    the weights and then by its term's ``tau``, so that the weights are relative and do
+    not depend on the number of descriptors, the basis size or the descriptors' scale.
+    With ``m = min(k1, k2)`` and ``p_eff`` from :func:`effective_n_descriptors` (of ``A``
+    and ``B``)::
+
+        tau_descr  = m / k1 * ||A[1:]||_F^2 / p_eff            (constant mode left out)
+        tau_lap    = m / (k1 k2) * sum_ij mask_ij
+        tau_dcomm  = m / (k1 k2) * sum_p (k2 ||O1_p||^2 + k1 ||O2_p||^2
+                                          - 2 tr O1_p tr O2_p) / p_eff
+        tau_orient = m / (k1 k2) * sum_p (k2 ||R1_p||^2 + k1 ||R2_p||^2) / p_eff
+
+    ``tau_dcomm`` is the expected value of the commutativity term over random
+    orthogonal-like maps (the cross term vanishes for antisymmetric orientation
+    operators). A term that is absent or degenerate (zero, or a commutativity sum that
+    cancels to ``<= 1e-12`` of its positive part) gets ``tau = 1``. This is the
+    normalisation of pyFM >= 1.3 (``pyFM.optimize.weights.canonical_taus``), reimplemented.
+
+    Parameters
+    ----------
+    A : ndarray of shape (k1, p)
+    B : ndarray of shape (k2, p)
+    mask : ndarray of shape (k2, k1), optional
+        The Laplacian mask as used in the energy.
+    descr_ops, orient_ops : pair of ndarrays of shapes (q, k1, k1), (q, k2, k2), optional
+
+    Returns
+    -------
+    tau_descr, tau_lap, tau_dcomm, tau_orient : float
+    """
+    A = np.asarray(A, float)
+    k1, k2 = A.shape[0], np.asarray(B).shape[0]
+    m = min(k1, k2)
+    p_eff = max(effective_n_descriptors(A, B), 1e-12)
+
+    def pos(v):
+        return float(v) if v > 0 else 1.0
+
+    def ops_tau(ops, skew):
+        if ops is None:
+            return 1.0
+        o1, o2 = (np.asarray(o, float) for o in ops)
+        positive = k2 * float(np.sum(o1 * o1)) + k1 * float(np.sum(o2 * o2))
+        total = positive
+        if not skew:
+            tr1 = np.trace(o1, axis1=1, axis2=2)
+            tr2 = np.trace(o2, axis1=1, axis2=2)
+            total = max(positive - 2.0 * float(np.sum(tr1 * tr2)), 0.0)
+        if total <= 1e-12 * positive:
+            return 1.0
+        return total * m / (k1 * k2) / p_eff
+
+    tau_descr = pos(m * float(np.sum(A[1:] ** 2)) / k1 / p_eff)
+    tau_lap = pos(m * float(np.sum(mask)) / (k1 * k2)) if mask is not None else 1.0
+    return tau_descr, tau_lap, ops_tau(descr_ops, False), ops_tau(orient_ops, True)
+
+
+def constant_coefficient(evecs1: np.ndarray, evecs2: np.ndarray, area1: float,
+                         area2: float) -> float:
+    """``C_12[0, 0]`` of any area-preserving map: ``sign * sqrt(area2 / area1)``.
+
+    The constant function 1 has coefficient ``<1, phi_0>_M = +-sqrt(area)`` on each shape
+    (the sign is that of the computed first eigenvector), and every point-to-point map sends
+    it to the constant 1; pass the value as ``constant_coef`` of :func:`solve_fmap`.
+    """
+    s = np.sign(float(np.asarray(evecs1)[0, 0]) * float(np.asarray(evecs2)[0, 0])) or 1.0
+    return float(s * np.sqrt(float(area2) / float(area1)))
+
+
+def _quadratic_form(A, B, D, lam_lap, ops1, ops2, lam_dc, or1, or2, lam_or, w_descr):
+    """Hessian ``H`` (k2 k1, k2 k1) and linear term ``b`` of the energy, ``C`` row-major.
+
+    ``E(c) = c^T H c / 2 - b^T c + const``. With ``vec(X Y Z) = (X kron Z^T) vec(Y)`` for
+    row-major vectorisation, ``||C O1 - O2 C||^2`` has Hessian
+    ``I kron O1 O1^T + O2^T O2 kron I - O2 kron O1 - O2^T kron O1^T``, summed over operators
+    with one einsum (never a loop over the ``k2 k1`` unknowns).
+    """
+    k1, k2 = A.shape[0], B.shape[0]
+    n = k1 * k2
+    H = np.zeros((k2, k1, k2, k1))
+    i2, i1 = np.arange(k2), np.arange(k1)
+    # descriptor term: rows of C are independent, each with Hessian w A A^T
+    H[i2, :, i2, :] += w_descr * (A @ A.T)
+    b = (w_descr * (B @ A.T)).ravel()
+    for lam, o1, o2 in ((lam_dc, ops1, ops2), (lam_or, or1, or2)):
+        if not lam or o1 is None:
+            continue
+        S1 = np.einsum("pij,pkj->ik", o1, o1)  # sum O1 O1^T (k1, k1)
+        S2 = np.einsum("pji,pjk->ik", o2, o2)  # sum O2^T O2 (k2, k2)
+        # sum_p O2_p kron O1_p as (a, b, c, d): one GEMM over the operator index
+        K = np.tensordot(o2, o1, axes=([0], [0])).transpose(0, 2, 1, 3)
+        H[i2, :, i2, :] += lam * S1
+        H[:, i1, :, i1] += lam * S2  # (k1, k2, k2) block: S2 kron I
+        H -= lam * (K + K.transpose(2, 3, 0, 1))
+    H = H.reshape(n, n)
+    if lam_lap and D is not None:
+        H[np.arange(n), np.arange(n)] += lam_lap * D.ravel()
+    return H, b
+
+
 def solve_fmap(A: np.ndarray, B: np.ndarray, evals1: Optional[np.ndarray] = None,
                evals2: Optional[np.ndarray] = None, *, lam_lap: float = 1e-3,
                mask: MaskLike = "squared_difference", gamma: float = 0.5,
                w_descr: float = 1.0,
                lam_desc_comm: float = 0.0, descr_ops: Optional[Sequence[np.ndarray]] = None,
                lam_orient: float = 0.0, orient_ops: Optional[Sequence[np.ndarray]] = None,
+               normalize_weights: bool = False, constant_coef: Optional[float] = None,
+               optimizer: str = "lbfgs", init: str = "closed_form",
                C0: Optional[np.ndarray] = None, maxiter: int = 15000,
+               factr: float = 1e7, pgtol: Optional[float] = None,
                ridge: Optional[float] = None) -> np.ndarray:
     """Functional map ``C_12`` (k2, k1) from spectral descriptors (numpy, pyFM-style).
 
     Minimises ``w_descr/2 ||C A - B||^2 + lam_lap/2 sum mask * C^2
     + lam_desc_comm/2 sum_p ||C O1_p - O2_p C||^2 + lam_orient/2 sum_p ||C R1_p - R2_p C||^2``.
     With only the first two terms the solution is exact and row-separable (one batched
-    ``k1 x k1`` Cholesky solve per row); with commutativity terms it is solved with
-    ``scipy.optimize.fmin_l_bfgs_b`` from ``C0`` (default: the closed-form solution).
+    ``k1 x k1`` Cholesky solve per row). With commutativity terms (or a fixed first
+    column) the energy is still quadratic but couples all entries; it is minimised with
+    ``scipy.optimize.fmin_l_bfgs_b`` and the analytic gradient (``optimizer="lbfgs"``,
+    as pyFM) or exactly by one ``k1 k2`` Cholesky solve of the normal equations
+    (``optimizer="exact"``, for small maps: the Hessian has ``(k1 k2)^2`` entries).
+
+    To reproduce pyFM's ``FunctionalMapping.fit`` (pyFM >= 1.3): ``normalize_weights=True``,
+    ``mask="resolvent"``, the weights of pyFM as ``w_descr, lam_lap, lam_desc_comm,
+    lam_orient``, ``constant_coef=constant_coefficient(...)``, ``init="zeros"`` and the
+    default ``factr=1e7`` / ``pgtol=1e-5``; ``A``, ``B`` and the operators built from
+    descriptors L2-normalised on the surface.
 
     Parameters
     ----------
@@ -379,8 +549,7 @@ def solve_fmap(A: np.ndarray, B: np.ndarray, evals1: Optional[np.ndarray] = None
     lam_lap : float, default=1e-3
         Laplacian-commutativity weight (its meaning depends on ``mask``).
     mask : {"squared_difference", "resolvent"} or ndarray of shape (k2, k1)
-        See :func:`laplacian_mask`. pyFM uses the squared difference divided by its squared
-        Frobenius norm: pass that array to reproduce pyFM.
+        See :func:`laplacian_mask`.
     gamma : float, default=0.5
         Resolvent exponent.
     w_descr : float, default=1.0
@@ -391,10 +560,32 @@ def solve_fmap(A: np.ndarray, B: np.ndarray, evals1: Optional[np.ndarray] = None
     lam_orient : float, default=0.0
         Weight of the orientation term; needs ``orient_ops = (R1, R2)`` from
         :func:`orientation_operators`.
+    normalize_weights : bool, default=False
+        Make the weights relative: divide each by the sum of the four weights and by its
+        term's scale ``tau`` (:func:`energy_normalizers`). Only the ratios of the weights
+        then matter, and they keep their meaning across basis sizes, descriptor counts
+        and shapes. ``False`` uses the weights as absolute factors.
+    constant_coef : float, optional
+        Fix the first column of ``C`` to ``(constant_coef, 0, ..., 0)``: the constant
+        function is mapped to the constant function (see :func:`constant_coefficient`).
+        pyFM does this. The closed form is then not used.
+    optimizer : {"lbfgs", "exact"}, default="lbfgs"
+        How the coupled quadratic energy is minimised. ``"lbfgs"`` stops on ``factr`` /
+        ``pgtol`` like pyFM (an early-stopped minimiser); ``"exact"`` is the true
+        minimiser (needs ``(k1 k2)^2`` floats: 6.5 MB at ``k = 30``).
+    init : {"closed_form", "zeros"}, default="closed_form"
+        L-BFGS start when ``C0`` is not given: the closed-form map of the first two terms,
+        or zeros (pyFM's ``optinit="zeros"``); either way with the fixed column applied.
     C0 : ndarray of shape (k2, k1), optional
-        L-BFGS initialisation.
+        L-BFGS initialisation (overrides ``init``).
     maxiter : int, default=15000
         L-BFGS iteration cap.
+    factr : float, default=1e7
+        L-BFGS relative tolerance on the energy decrease (scipy's and pyFM's default).
+    pgtol : float, optional
+        L-BFGS tolerance on the largest gradient entry; default ``1e-5`` (pyFM's) with
+        ``normalize_weights=True``, else ``1e-14`` (an absolute gradient test would depend
+        on the descriptors' scale: scipy's default often stops at ``x0``).
     ridge : float, optional
         Relative ridge for singular closed-form systems (see :func:`solve_fmap_torch`).
 
@@ -407,6 +598,12 @@ def solve_fmap(A: np.ndarray, B: np.ndarray, evals1: Optional[np.ndarray] = None
     if A.ndim != 2 or B.ndim != 2 or A.shape[1] != B.shape[1]:
         raise ValueError(f"A must be (k1, d) and B (k2, d) with the same d, got {A.shape} and "
                          f"{B.shape}")
+    if optimizer not in ("lbfgs", "exact"):
+        raise ValueError(f"optimizer must be 'lbfgs' or 'exact', got {optimizer!r}")
+    if init not in ("closed_form", "zeros"):
+        raise ValueError(f"init must be 'closed_form' or 'zeros', got {init!r}")
+    if min(w_descr, lam_lap, lam_desc_comm, lam_orient) < 0:
+        raise ValueError("solve_fmap: weights must be >= 0")
     k1, k2 = A.shape[0], B.shape[0]
     D = None
     if lam_lap:
@@ -419,18 +616,8 @@ def solve_fmap(A: np.ndarray, B: np.ndarray, evals1: Optional[np.ndarray] = None
                                kind=mask or "squared_difference", gamma=gamma)
         if D.shape != (k2, k1):
             raise ValueError(f"mask must have shape ({k2}, {k1}), got {D.shape}")
-    # closed form: (w A A^T + lam diag(D_i)) c_i = w A B_i
-    AAt = w_descr * (A @ A.T)
-    systems = np.broadcast_to(AAt, (k2, k1, k1)).copy()
-    if D is not None:
-        idx = np.arange(k1)
-        systems[:, idx, idx] += lam_lap * D
-    rhs = w_descr * (B @ A.T)
-    C = _batched_spd_solve(systems, rhs, ridge)
     use_dc = lam_desc_comm > 0
     use_or = lam_orient > 0
-    if not (use_dc or use_or):
-        return C
     ops1 = ops2 = or1 = or2 = None
     if use_dc:
         if descr_ops is None:
@@ -442,18 +629,79 @@ def solve_fmap(A: np.ndarray, B: np.ndarray, evals1: Optional[np.ndarray] = None
             raise ValueError("lam_orient > 0 needs orient_ops=(R1, R2)")
         or1, or2 = (np.asarray(o, float) for o in orient_ops)
         _check_ops(or1, or2, k1, k2, "orient_ops")
+    w_d, w_l, w_dc, w_or = float(w_descr), float(lam_lap), float(lam_desc_comm), float(lam_orient)
+    if normalize_weights:
+        total = w_d + w_l + w_dc + w_or
+        if total <= 0:
+            raise ValueError("normalize_weights=True needs at least one positive weight")
+        taus = energy_normalizers(A, B, D, (ops1, ops2) if use_dc else None,
+                                  (or1, or2) if use_or else None)
+        w_d, w_l, w_dc, w_or = (w / total / t for w, t in zip((w_d, w_l, w_dc, w_or), taus))
+        if pgtol is None:
+            pgtol = 1e-5
+    if pgtol is None:
+        pgtol = 1e-14
+    coupled = use_dc or use_or or constant_coef is not None
+    C = None
+    if not coupled or (init == "closed_form" and C0 is None and optimizer == "lbfgs"):
+        # closed form: (w A A^T + lam diag(D_i)) c_i = w A B_i
+        AAt = w_d * (A @ A.T)
+        systems = np.broadcast_to(AAt, (k2, k1, k1)).copy()
+        if D is not None:
+            idx = np.arange(k1)
+            systems[:, idx, idx] += w_l * D
+        C = _batched_spd_solve(systems, w_d * (B @ A.T), ridge)
+        if not coupled:
+            return C
+    args = (A, B, D, w_l, ops1, ops2, w_dc, or1, or2, w_or, w_d)
+    fixed = np.zeros(k2 * k1, dtype=bool)
+    fixed_val = np.zeros(0)
+    if constant_coef is not None:
+        fixed.reshape(k2, k1)[:, 0] = True
+        fixed_val = np.zeros(k2)  # row-major order of the fixed entries: C[0, 0], C[1, 0], ...
+        fixed_val[0] = float(constant_coef)
+    if optimizer == "exact":
+        H, b = _quadratic_form(*args)
+        x = np.zeros(k2 * k1)
+        x[fixed] = fixed_val
+        free = ~fixed
+        rhs = b[free] - H[np.ix_(free, fixed)] @ x[fixed]
+        x[free] = _batched_spd_solve(H[np.ix_(free, free)][None], rhs[None], ridge)[0]
+        return x.reshape(k2, k1)
+
     from scipy.optimize import fmin_l_bfgs_b
 
-    x0 = C if C0 is None else np.asarray(C0, float)
+    if C0 is not None:
+        x0 = np.array(C0, dtype=float)
+        if x0.shape != (k2, k1):
+            raise ValueError(f"C0 must have shape ({k2}, {k1}), got {x0.shape}")
+    elif init == "zeros":
+        x0 = np.zeros((k2, k1))
+    else:
+        x0 = np.array(C)
+    x0 = x0.ravel()
+    x0[fixed] = fixed_val
 
-    def fun(x):
-        E, G = _energy_grad(x.reshape(k2, k1), A, B, D, lam_lap, ops1, ops2,
-                            lam_desc_comm, or1, or2, lam_orient, w_descr)
-        return E, G.ravel()
+    if k1 * k2 <= _MAX_HESSIAN_UNKNOWNS:
+        # the energy is quadratic: evaluate it from its Hessian (one (k1 k2)^2 mat-vec per
+        # call instead of 4 p matrix products); same values up to rounding
+        H, b = _quadratic_form(*args)
+        E0 = float(_energy_grad(np.zeros((k2, k1)), *args)[0])
 
-    # pgtol ~ 0: stop on relative decrease (factr) instead of an absolute gradient size,
-    # which would depend on the descriptors' scale (scipy's default 1e-5 often stops at x0)
-    x, _, _ = fmin_l_bfgs_b(fun, x0.ravel(), maxiter=maxiter, pgtol=1e-14)
+        def fun(x):
+            Hx = H @ x
+            G = Hx - b
+            E = 0.5 * float(x @ Hx) - float(b @ x) + E0
+            G[fixed] = 0.0  # fixed entries never move (pyFM zeroes the same gradient column)
+            return E, G
+    else:
+        def fun(x):
+            E, G = _energy_grad(x.reshape(k2, k1), *args)
+            G = G.ravel()
+            G[fixed] = 0.0
+            return E, G
+
+    x, _, _ = fmin_l_bfgs_b(fun, x0, maxiter=maxiter, factr=factr, pgtol=pgtol)
     return x.reshape(k2, k1)
 
 

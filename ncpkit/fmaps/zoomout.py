@@ -59,9 +59,11 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
     mass2 : ndarray of shape (n2,), optional
         Vertex areas of shape 2 for the projection ``Phi2^T M2 Pi Phi1`` on dense
         iterations; least squares without it.
-    n_subsample : int, optional
+    n_subsample : int or pair of index arrays, optional
         Iterate on this many vertices of each shape (much faster on large shapes); the
-        last conversion is always dense.
+        last conversion is always dense. A pair ``(idx1, idx2)`` gives the subsamples
+        directly (e.g. farthest-point samples computed once per shape and reused across
+        pairs, which saves most of the cost of a subsampled ZoomOut).
     subsample : {"fps", "random"}, default="fps"
         How to choose the subsample; ``"fps"`` needs ``points1`` and ``points2``.
     points1, points2 : ndarray of shape (n, 3), optional
@@ -102,7 +104,16 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         raise ValueError(f"the starting map has size {k} > k_final={k_final}")
 
     rng = np.random.default_rng(random_state)
-    if n_subsample is not None:
+    if isinstance(n_subsample, (tuple, list)):
+        if len(n_subsample) != 2:
+            raise ValueError("n_subsample must be an int or a pair (idx1, idx2)")
+        sub1, sub2 = (np.asarray(i, dtype=np.int64) for i in n_subsample)
+        for name, sub, n in (("idx1", sub1, len(evecs1)), ("idx2", sub2, len(evecs2))):
+            if sub.ndim != 1 or len(sub) == 0 or sub.min() < 0 or sub.max() >= n:
+                raise ValueError(f"n_subsample {name} must be a non-empty 1-d array of "
+                                 f"vertex indices in [0, {n})")
+        E1, E2, m2 = evecs1[sub1], evecs2[sub2], None
+    elif n_subsample is not None:
         sub1 = _subsample(len(evecs1), int(n_subsample), subsample, points1, rng)
         sub2 = _subsample(len(evecs2), int(n_subsample), subsample, points2, rng)
         E1, E2, m2 = evecs1[sub1], evecs2[sub2], None  # subsampled basis: least squares
