@@ -3,10 +3,13 @@
 Same pairs (FAUST_r test shapes), same spectra (ncpkit's 128 eigenpairs and lumped mass,
 injected into pyFM's meshes), same descriptors (100 WKS, L2-normalised on the surface):
 
-* **solve**: each library's standard fmap solve at k=30. pyFM: ``FunctionalMapping.fit``
-  with the weights of its README (``w_descr=1, w_lap=1e-2, w_dcomm=1e-1``, resolvent
-  Laplacian mask, L-BFGS); ncpkit: :class:`DescriptorMatcher`'s closed form
-  (squared-difference mask, ``lam=0.1``).
+* **solve**: the same energy at k=30. pyFM: ``FunctionalMapping.fit`` with the weights of
+  its README (``w_descr=1, w_lap=1e-2, w_dcomm=1e-1``, resolvent Laplacian mask, its
+  per-term normalisation, L-BFGS); ncpkit: ``DescriptorMatcher(solver="energy")`` (the
+  same energy, reimplemented, solved exactly). The timed ncpkit solve includes building
+  the descriptor operators of both shapes (the per-shape memo is cleared), as pyFM's
+  does. ncpkit's closed form (squared-difference mask, ``lam=0.1``, no commutativity) is
+  reported as well, untimed against pyFM.
 * **ZoomOut**: 30 -> 100, step 1, dense (no subsampling), each from its own fmap.
 * **fmap -> p2p**: the conversion of the same 100 x 100 map (ncpkit's ZoomOut output)
   by both libraries (agreement reported).
@@ -82,11 +85,15 @@ def main(argv=None) -> int:
     used = sorted({i for pr in pairs for i in pr})
     ops = {i: compute_operators(shapes[i], k=K_PROC, gradients=False) for i in used}
     feats = {i: wks(ops[i].evals, ops[i].evecs, 100) for i in used}
-    ours = DescriptorMatcher("wks", k=K_PROC, n_fmap=K_FMAP).fit(shapes)
+    ours = DescriptorMatcher("wks", k=K_PROC, n_fmap=K_FMAP, solver="energy").fit(shapes)
+    closed = DescriptorMatcher("wks", k=K_PROC, n_fmap=K_FMAP).fit(shapes)
     cache = GeodesicCache(max_bytes=4 * 2**30)
     T = {key: 0.0 for key in ("solve_ours", "solve_pyfm", "zo_ours", "zo_pyfm",
                               "conv_ours", "conv_pyfm")}
-    err = {"ours_fmap": [], "pyfm_fmap": [], "ours_zo": [], "pyfm_zo": []}
+    err = {"ours_fmap": [], "pyfm_fmap": [], "ours_zo": [], "pyfm_zo": [], "closed_fmap": [],
+           "closed_zo": []}
+    t_closed = [0.0, 0.0]
+    per_pair = []
     agree = []
     # warm-up (imports, first-call costs) on the first pair, untimed
     s0, t0_ = pairs[0]
@@ -99,9 +106,19 @@ def main(argv=None) -> int:
     for s, t in pairs:
         S, Tt, os_, ot = shapes[s], shapes[t], ops[s], ops[t]
         # ---- solve (shape 1 = t, shape 2 = s: C_ts and p2p_st = p2p_21)
+        ours.__dict__.pop("_memo", None)  # time the descriptor operators too, as pyFM's
         t0 = time.perf_counter()
         C_o = ours.fmap(S, Tt, feats[s], feats[t], ops_s=os_, ops_t=ot)
         T["solve_ours"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        C_c = closed.fmap(S, Tt, feats[s], feats[t], ops_s=os_, ops_t=ot)
+        t_closed[0] += time.perf_counter() - t0
+        err["closed_fmap"].append(mean_geodesic_error(fmap_to_p2p(C_c, ot.evecs, os_.evecs),
+                                                      S, Tt, solver=cache))
+        t0 = time.perf_counter()
+        _, p2p_c = zoomout(C_c, ot.evecs, os_.evecs, k_final=K_ZO, mass2=os_.mass)
+        t_closed[1] += time.perf_counter() - t0
+        err["closed_zo"].append(mean_geodesic_error(p2p_c, S, Tt, solver=cache))
         model = FunctionalMapping(_pyfm_mesh(Tt, ot), _pyfm_mesh(S, os_))
         model.add_descriptors(feats[t].copy(), feats[s].copy(), normalize=True)
         t0 = time.perf_counter()
@@ -130,15 +147,26 @@ def main(argv=None) -> int:
         q_p = pyfm_fm_to_p2p(Cz_o, ot.evecs, os_.evecs, n_jobs=1)
         T["conv_pyfm"] += time.perf_counter() - t0
         agree.append(float(np.mean(q_o == q_p)))
+        per_pair.append({k_: round(float(v[-1]), 2) for k_, v in err.items()})
+        per_pair[-1].update(pair=f"{S.name}-{Tt.name}", rel_diff_C=round(float(
+            np.linalg.norm(C_o - C_p) / np.linalg.norm(C_p)), 4))
         print(f"pair {S.name}-{Tt.name}: fmap {err['ours_fmap'][-1]:.2f} / "
               f"{err['pyfm_fmap'][-1]:.2f}, +ZoomOut {err['ours_zo'][-1]:.2f} / "
-              f"{err['pyfm_zo'][-1]:.2f} (ncpkit / pyFM)", flush=True)
+              f"{err['pyfm_zo'][-1]:.2f} (ncpkit energy / pyFM); closed form "
+              f"{err['closed_fmap'][-1]:.2f} -> {err['closed_zo'][-1]:.2f}", flush=True)
 
     ds = "FAUST_r"
     thr = os.environ.get("OPENBLAS_NUM_THREADS", "default")
     common = dict(n_pairs=len(pairs), k_fmap=K_FMAP, k_zoomout=K_ZO, openblas_threads=thr)
     rows = []
-    for lib, key in (("ncpkit", "ours"), ("pyFM", "pyfm")):
+    for name, key, secs in (("ncpkit closed form (lam=0.1) WKS + FMAP", "closed_fmap",
+                             t_closed[0]),
+                            ("ncpkit closed form (lam=0.1) WKS + FMAP + ZoomOut", "closed_zo",
+                             t_closed[1])):
+        rows.append(dict(dataset=ds, method=name, metric="mean geodesic error x100",
+                         value=round(float(np.mean(err[key])), 2), seconds=round(secs, 2),
+                         **common))
+    for lib, key in (("ncpkit energy", "ours"), ("pyFM", "pyfm")):
         rows.append(dict(dataset=ds, method=f"{lib} WKS + FMAP", metric="mean geodesic error x100",
                          value=round(float(np.mean(err[f"{key}_fmap"])), 2),
                          seconds=round(T[f"solve_{key}"], 2), **common))
@@ -156,6 +184,8 @@ def main(argv=None) -> int:
                          seconds=round(T[f"{step}_ours"] + T[f"{step}_pyfm"], 2), **common))
     rows.append(dict(dataset=ds, method="fmap->p2p agreement ncpkit vs pyFM", metric="fraction",
                      value=round(float(np.mean(agree)), 5), seconds=0.0, **common))
+    rows.append(dict(dataset=ds, method="per-pair errors (fmap, +ZoomOut)", metric="list",
+                     value=None, seconds=0.0, pairs=per_pair, **common))
     print()
     print_table(rows, columns=["dataset", "method", "metric", "value", "seconds"])
     path = write_results("fmaps_vs_pyfm_quick" if args.quick else "fmaps_vs_pyfm", rows)

@@ -134,3 +134,24 @@ def test_zoomout_refiner_on_given_maps_and_in_a_pipeline(twins):
     assert pipe.score(shapes) > -1.0
     with pytest.raises(ValueError, match="k_init"):
         ZoomOutRefiner(k_init=50, k_final=40).fit(shapes)
+
+
+def test_energy_solver_recovers_the_copy_and_matches_solve_fmap(twins):
+    shapes, perm = twins
+    m = DescriptorMatcher("wks", k=40, n_fmap=12, descr_step=10, solver="energy",
+                          zoomout=40).fit(shapes)
+    assert m._weights() == (1e-2, "resolvent", 1e-1)
+    np.testing.assert_array_equal(m.match(shapes, [(1, 0)])[(1, 0)], perm)
+    C = m.fmap(shapes[1], shapes[0])
+    # the constant function goes to the constant function (same area, sign of the evecs)
+    assert abs(C[0, 0]) == pytest.approx(1.0) and np.all(C[1:, 0] == 0)
+    # L-BFGS (pyFM's optimiser) lands close to the exact minimiser
+    Cl = clone(m).set_params(optimizer="lbfgs").fit(shapes).fmap(shapes[1], shapes[0])
+    assert np.linalg.norm(Cl - C) < 0.05 * np.linalg.norm(C)
+    # the orientation term runs on meshes and keeps the direct map
+    mo = clone(m).set_params(lam_orient=0.1).fit(shapes)
+    np.testing.assert_array_equal(mo.match(shapes, [(1, 0)])[(1, 0)], perm)
+    with pytest.raises(ValueError, match="solver"):
+        DescriptorMatcher(solver="pyfm").fit(shapes)
+    with pytest.raises(ValueError, match="lam_orient"):
+        DescriptorMatcher(lam_orient=1.0).fit(shapes)

@@ -19,6 +19,7 @@ __all__ = ["DescriptorMatcher"]
 
 _DESCRIPTORS = ("wks", "hks", "xyz")
 _METHODS = ("nn", "fmap")
+_SOLVERS = ("closed_form", "energy")
 
 
 class DescriptorMatcher(BaseMatcher):
@@ -39,22 +40,44 @@ class DescriptorMatcher(BaseMatcher):
         it to a point-to-point map (eq. ``p2p_fmap``).
     n_fmap : int, default=30
         Size of the functional map (``method="fmap"``).
-    lam : float, default=0.1
-        Laplacian-commutativity weight of the fmap solve (its meaning depends on ``mask``).
-        The defaults (``n_fmap=30``, squared-difference mask, ``lam=0.1``) were chosen on
-        five FAUST_r *training* pairs with WKS (``doc/functional_maps.md``); they assume
-        unit-area shapes, since the squared-difference mask scales like area^-2.
-    mask : {"squared_difference", "resolvent"}, default="squared_difference"
-        See :func:`ncpkit.fmaps.laplacian_mask`. With 100 unit-norm descriptors the
-        resolvent mask (bounded by 2) needs a much larger ``lam`` to have an effect.
+    solver : {"closed_form", "energy"}, default="closed_form"
+        How the fmap is solved. ``"closed_form"``: descriptor + Laplacian terms with
+        absolute weights, exact row-separable solve (``lam_desc_comm > 0`` adds descriptor
+        commutativity, unnormalised, by L-BFGS). ``"energy"``: the full energy of pyFM's
+        ``FunctionalMapping.fit`` (descriptor preservation, Laplacian commutativity,
+        descriptor commutativity, optional orientation term) with *relative* weights
+        rescaled per term (:func:`ncpkit.fmaps.energy_normalizers`) and the constant
+        function mapped to the constant function; solved exactly by default
+        (``optimizer``). Its defaults are pyFM's README weights: ``lam=1e-2``,
+        ``lam_desc_comm=1e-1``, ``mask="resolvent"``; on FAUST_r inter-subject pairs it
+        avoids the left-right flips of the closed form (``doc/functional_maps.md``).
+    lam : float, optional
+        Laplacian-commutativity weight (its meaning depends on ``mask`` and ``solver``).
+        Default ``0.1`` for ``"closed_form"`` (with ``n_fmap=30`` and the squared-difference
+        mask, chosen on five FAUST_r *training* pairs with WKS; it assumes unit-area shapes,
+        since that mask scales like area^-2) and ``1e-2`` (relative) for ``"energy"``.
+    mask : {"squared_difference", "resolvent"}, optional
+        See :func:`ncpkit.fmaps.laplacian_mask`. Default ``"squared_difference"`` for
+        ``"closed_form"`` (with 100 unit-norm descriptors the resolvent mask, bounded by 2,
+        needs a much larger ``lam`` there) and ``"resolvent"`` for ``"energy"``.
     descr_step : int, default=1
         Use every ``descr_step``-th descriptor channel in the fmap solve (pyFM uses 5 of
         100); nearest neighbours always use them all.
     normalize_descr : bool, default=True
         Scale each descriptor channel to unit L2 norm on the surface before the fmap solve.
-    lam_desc_comm : float, default=0.0
-        Weight of the descriptor-commutativity term (Nogneng & Ovsjanikov 2017); ``> 0``
-        switches the solve to L-BFGS (:func:`ncpkit.fmaps.solve_fmap`).
+    lam_desc_comm : float, optional
+        Weight of the descriptor-commutativity term (Nogneng & Ovsjanikov 2017). Default
+        ``0`` for ``"closed_form"`` (``> 0`` switches that solve to L-BFGS) and ``1e-1``
+        (relative) for ``"energy"``.
+    lam_orient : float, default=0.0
+        Weight of the orientation-preserving term (Ren et al. 2018), ``"energy"`` only
+        (relative; pyFM's default is 0). Needs triangle meshes.
+    orient_reversing : bool, default=False
+        Use orientation-reversing operators instead (``"energy"`` with ``lam_orient > 0``).
+    optimizer : {"exact", "lbfgs"}, default="exact"
+        ``"energy"`` only: the exact minimiser of the quadratic energy (one Cholesky solve
+        with ``n_fmap^2`` unknowns) or pyFM's L-BFGS from zeros with its stopping rule
+        (an early-stopped minimiser; up to 40x slower).
     zoomout : int, optional
         Refine every map with ZoomOut up to this spectral size (``<= k``).
     zoomout_init : int, default=20
@@ -83,9 +106,11 @@ class DescriptorMatcher(BaseMatcher):
     """
 
     def __init__(self, descriptor: str = "wks", n_descr: int = 100, k: int = 128,
-                 method: str = "fmap", n_fmap: int = 30, lam: float = 0.1,
-                 mask: str = "squared_difference", descr_step: int = 1, normalize_descr: bool = True,
-                 lam_desc_comm: float = 0.0, zoomout: Optional[int] = None,
+                 method: str = "fmap", n_fmap: int = 30, solver: str = "closed_form",
+                 lam: Optional[float] = None, mask: Optional[str] = None, descr_step: int = 1,
+                 normalize_descr: bool = True, lam_desc_comm: Optional[float] = None,
+                 lam_orient: float = 0.0, orient_reversing: bool = False,
+                 optimizer: str = "exact", zoomout: Optional[int] = None,
                  zoomout_init: int = 20, zoomout_step: int = 1,
                  zoomout_subsample: Optional[int] = None, random_state: Any = 0) -> None:
         self.descriptor = descriptor
@@ -93,11 +118,15 @@ class DescriptorMatcher(BaseMatcher):
         self.k = k
         self.method = method
         self.n_fmap = n_fmap
+        self.solver = solver
         self.lam = lam
         self.mask = mask
         self.descr_step = descr_step
         self.normalize_descr = normalize_descr
         self.lam_desc_comm = lam_desc_comm
+        self.lam_orient = lam_orient
+        self.orient_reversing = orient_reversing
+        self.optimizer = optimizer
         self.zoomout = zoomout
         self.zoomout_init = zoomout_init
         self.zoomout_step = zoomout_step
@@ -121,8 +150,25 @@ class DescriptorMatcher(BaseMatcher):
             start = self.n_fmap if self.method == "fmap" else self.zoomout_init
             if not (start <= int(self.zoomout) <= self.k):
                 raise ValueError(f"zoomout={self.zoomout} must lie in [{start}, k={self.k}]")
-        if self.lam < 0 or self.lam_desc_comm < 0:
-            raise ValueError("lam and lam_desc_comm must be >= 0")
+        if self.solver not in _SOLVERS:
+            raise ValueError(f"solver must be one of {_SOLVERS}, got {self.solver!r}")
+        if self.optimizer not in ("exact", "lbfgs"):
+            raise ValueError(f"optimizer must be 'exact' or 'lbfgs', got {self.optimizer!r}")
+        lam, _, lam_dc = self._weights()
+        if lam < 0 or lam_dc < 0 or self.lam_orient < 0:
+            raise ValueError("lam, lam_desc_comm and lam_orient must be >= 0")
+        if self.lam_orient > 0 and self.solver != "energy":
+            raise ValueError("lam_orient > 0 needs solver='energy'")
+
+    def _weights(self) -> tuple[float, str, float]:
+        """``(lam, mask, lam_desc_comm)`` with the solver's defaults filled in."""
+        energy = self.solver == "energy"
+        lam = (1e-2 if energy else 0.1) if self.lam is None else float(self.lam)
+        mask = ("resolvent" if energy else "squared_difference") if self.mask is None \
+            else self.mask
+        dc = (1e-1 if energy else 0.0) if self.lam_desc_comm is None \
+            else float(self.lam_desc_comm)
+        return lam, mask, dc
 
     # ------------------------------------------------------------------ API
     def fit(self, shapes: Sequence[Shape], y: Any = None) -> "DescriptorMatcher":
@@ -221,29 +267,71 @@ class DescriptorMatcher(BaseMatcher):
         ``C_ts`` maps spectral coefficients of ``shape_t`` to those of ``shape_s``, so that
         ``fmap_to_p2p(C_ts, evecs_t, evecs_s)`` is the map from ``s`` to ``t``.
         """
-        from ..fmaps import descriptor_operators, solve_fmap, spectral_descriptors
+        from ..fmaps import solve_fmap, spectral_descriptors
 
         if feat_s is None or feat_t is None:
             feat_s, feat_t = self.embed([shape_s, shape_t])
         ops_s = self._ops(shape_s) if ops_s is None else ops_s
         ops_t = self._ops(shape_t) if ops_t is None else ops_t
         k = min(int(self.n_fmap), ops_s.k, ops_t.k)
-        F_s = feat_s[:, ::int(self.descr_step)]
-        F_t = feat_t[:, ::int(self.descr_step)]
-        norm = bool(self.normalize_descr)
-        A = spectral_descriptors(F_t, ops_t.evecs_trans, k=k, normalize=norm, mass=ops_t.mass)
-        B = spectral_descriptors(F_s, ops_s.evecs_trans, k=k, normalize=norm, mass=ops_s.mass)
+        F_s = self._fmap_descr(feat_s, ops_s)
+        F_t = self._fmap_descr(feat_t, ops_t)
+        A = spectral_descriptors(F_t, ops_t.evecs_trans, k=k)
+        B = spectral_descriptors(F_s, ops_s.evecs_trans, k=k)
+        lam, mask, lam_dc = self._weights()
         kw: dict = {}
-        if self.lam_desc_comm > 0:
-            if norm:  # operators of the same (normalised) descriptors
-                F_t = F_t / np.sqrt(np.einsum("nd,n,nd->d", F_t, ops_t.mass, F_t))
-                F_s = F_s / np.sqrt(np.einsum("nd,n,nd->d", F_s, ops_s.mass, F_s))
-            kw = dict(lam_desc_comm=float(self.lam_desc_comm), descr_ops=(
-                descriptor_operators(F_t, ops_t.evecs[:, :k], ops_t.evecs_trans[:k]),
-                descriptor_operators(F_s, ops_s.evecs[:, :k], ops_s.evecs_trans[:k])))
-        return solve_fmap(A, B, ops_t.evals, ops_s.evals, lam_lap=float(self.lam),
-                          mask=self.mask, **kw)
+        if lam_dc > 0:
+            kw.update(lam_desc_comm=lam_dc, descr_ops=(
+                self._descr_ops(shape_t, F_t, ops_t, k), self._descr_ops(shape_s, F_s, ops_s, k)))
+        if self.solver == "closed_form":
+            return solve_fmap(A, B, ops_t.evals, ops_s.evals, lam_lap=lam, mask=mask, **kw)
+        from ..fmaps import constant_coefficient
+
+        if self.lam_orient > 0:
+            R_t = self._orient_ops(shape_t, F_t, ops_t, k)
+            R_s = self._orient_ops(shape_s, F_s, ops_s, k)
+            kw.update(lam_orient=float(self.lam_orient),
+                      orient_ops=(R_t, -R_s if self.orient_reversing else R_s))
+        cc = constant_coefficient(ops_t.evecs, ops_s.evecs, float(np.sum(ops_t.mass)),
+                                  float(np.sum(ops_s.mass)))
+        return solve_fmap(A, B, ops_t.evals, ops_s.evals, lam_lap=lam, mask=mask,
+                          normalize_weights=True, constant_coef=cc, optimizer=self.optimizer,
+                          init="zeros", **kw)
+
+    def _fmap_descr(self, feat: np.ndarray, ops) -> np.ndarray:
+        """Descriptor channels of the fmap solve: subsampled, L2-normalised on the surface."""
+        F = np.asarray(feat, dtype=float)[:, ::int(self.descr_step)]
+        if self.normalize_descr:
+            norms = np.sqrt(np.einsum("nd,n,nd->d", F, ops.mass, F))
+            F = F / np.where(norms > 0, norms, 1.0)
+        return F
+
+    def _descr_ops(self, shape: Shape, F: np.ndarray, ops, k: int) -> np.ndarray:
+        """Descriptor-multiplication operators of one shape, computed once per shape."""
+        from ..fmaps import descriptor_operators
+
+        key = ("dops", k, _array_key(F))
+        return self._per_shape(key, shape, lambda: descriptor_operators(
+            F, ops.evecs[:, :k], ops.evecs_trans[:k]))
+
+    def _orient_ops(self, shape: Shape, F: np.ndarray, ops, k: int) -> np.ndarray:
+        from ..fmaps import orientation_operators
+
+        if shape.faces is None:
+            raise ValueError(f"shape {shape.name!r}: lam_orient > 0 needs a triangle mesh "
+                             "(faces is None)")
+        key = ("oops", k, _array_key(F))
+        return self._per_shape(key, shape, lambda: orientation_operators(
+            shape.vertices, shape.faces, F, ops.evecs[:, :k]))
 
     def predict(self, shapes: Sequence[Shape], pairs: Any = None):
         """Maps between the shapes asked (lazy): same as :meth:`match`."""
         return self.match(shapes, pairs)
+
+
+def _array_key(a: np.ndarray) -> str:
+    """Content key of an array (memo keys for per-shape operators)."""
+    import hashlib
+
+    a = np.ascontiguousarray(a)
+    return hashlib.blake2b(a.view(np.uint8).ravel(), digest_size=16).hexdigest() + str(a.shape)

@@ -8,7 +8,8 @@ losses in :mod:`.losses` (torch is imported lazily, inside the functions).
 from .convert import features_to_p2p, fmap_to_p2p, nearest_neighbors, p2p_to_fmap, soft_p2p_torch
 from .losses import (bijectivity_loss, laplacian_commutativity_loss, orthogonality_loss,
                      spectral_chamfer_loss)
-from .solvers import (descriptor_operators, fmap_energy, laplacian_mask, orientation_operators,
+from .solvers import (constant_coefficient, descriptor_operators, effective_n_descriptors,
+                      energy_normalizers, fmap_energy, laplacian_mask, orientation_operators,
                       solve_fmap, solve_fmap_torch, spectral_descriptors)
 from .zoomout import zoomout
 
@@ -17,6 +18,9 @@ __all__ = [
     "solve_fmap",
     "solve_fmap_torch",
     "fmap_energy",
+    "energy_normalizers",
+    "effective_n_descriptors",
+    "constant_coefficient",
     "spectral_descriptors",
     "descriptor_operators",
     "orientation_operators",
