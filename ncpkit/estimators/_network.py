@@ -189,7 +189,7 @@ class NetworkMatcher(BaseMatcher):
     def _map_from_features(self, shape_s: Shape, shape_t: Shape, feat_s: np.ndarray,
                            feat_t: np.ndarray, method: str) -> np.ndarray:
         """``p2p_st`` from features: nearest neighbours or the fmap pipeline."""
-        from ..fmaps import features_to_p2p, fmap_to_p2p, solve_fmap_torch, zoomout
+        from ..fmaps import features_to_p2p, fmap_to_p2p, solve_fmap_torch
 
         if method == "nn":
             p2p_st = features_to_p2p(feat_t, feat_s)
@@ -207,12 +207,12 @@ class NetworkMatcher(BaseMatcher):
         else:
             raise ValueError(f"map_method must be 'nn' or 'fmap', got {method!r}")
         if self.zoomout is not None:
-            ops_s, ops_t = self._spectra(shape_s, self.k), self._spectra(shape_t, self.k)
-            k_final = int(self.zoomout)
-            if k_final > ops_s.k or k_final > ops_t.k:
-                raise ValueError(f"zoomout={k_final} needs k >= {k_final} eigenpairs (k={self.k})")
-            _, p2p_st = zoomout(p2p_st, ops_t.evecs, ops_s.evecs, k_init=min(20, k_final),
-                                k_final=k_final, mass2=ops_s.mass)
+            from .refine import zoomout_refine
+
+            # iterations on 2000 farthest-point samples (dense ZoomOut costs ~20 s a pair
+            # at 5k vertices here), one dense conversion at the end
+            p2p_st = zoomout_refine(shape_s, shape_t, p2p_st, k_init=min(20, int(self.zoomout)),
+                                    k_final=int(self.zoomout), n_subsample=2000, k=self.k)
         return p2p_st
 
     # ---------------------------------------------------------------- persistence
