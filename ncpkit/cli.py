@@ -25,15 +25,11 @@ def _print(*args) -> None:
 # ---------------------------------------------------------------------- demo
 def cmd_demo(args: argparse.Namespace) -> int:
     """NCP-UN on the generated default data: stage 1 vs stage 2 error on held-out shapes."""
-    import torch
-
     from .datasets import make_creatures
     from .estimators import DescriptorMatcher, NCPRefiner, UnsupervisedFMapMatcher
     from .geometry import precompute_operators
     from .metrics import evaluate_maps
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
     n_train, n_test = args.n_train, args.n_test
     t0 = time.perf_counter()
     shapes = make_creatures(n_train + n_test, args.n_vertices, random_state=args.seed)
@@ -60,7 +56,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     base = DescriptorMatcher(descriptor="wks", method="fmap", k=args.k).fit(train)
     report("WKS + FMAP (axiomatic)", base, time.perf_counter() - t0)
     common = dict(k=args.k, width=args.width, n_blocks=4, random_state=args.seed,
-                  verbose=args.verbose, train_vertices=None)
+                  verbose=args.verbose, n_threads=args.threads)
     t0 = time.perf_counter()
     stage1 = UnsupervisedFMapMatcher(n_iter=args.n_iter, **common).fit(train)
     report("stage 1 (unsup. deep fmaps)", stage1, time.perf_counter() - t0)
@@ -181,7 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--k", type=int, default=64, help="eigenpairs per shape")
     d.add_argument("--width", type=int, default=64)
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--threads", type=int, default=None)
+    d.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: torch's; 1 on a busy machine)")
     d.add_argument("--verbose", action="store_true")
     d.set_defaults(func=cmd_demo)
 

@@ -11,6 +11,7 @@ ones (DiffusionNet is discretisation-agnostic), losses look at sampled vertices.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Optional, Sequence
 
@@ -32,6 +33,22 @@ class TrainShape:
     from_original: Optional[np.ndarray]  # original vertex -> train vertex
 
 
+@contextmanager
+def torch_threads(n: Optional[int]):
+    """Run a block with ``n`` torch intra-op threads (``None``: leave the setting alone)."""
+    import torch
+
+    if n is None:
+        yield
+        return
+    old = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
 def _resolve_device(device: Any):
     import torch
 
@@ -47,7 +64,7 @@ class NetworkMatcher(BaseMatcher):
     Subclasses set their parameters in ``__init__`` (all stored as given) and implement
     ``fit``; they must have the parameters ``k``, ``width``, ``n_blocks``,
     ``out_channels``, ``input_features``, ``device``, ``random_state``, ``verbose``,
-    ``n_jobs`` used here.
+    ``n_jobs``, ``n_threads`` used here.
     """
 
     # ---------------------------------------------------------------- building
@@ -142,17 +159,18 @@ class NetworkMatcher(BaseMatcher):
         losses: list[float] = []
         t0 = time.perf_counter()
         bar = tqdm(total=n_iter, desc=desc, disable=not self.verbose, leave=False)
-        for it in range(n_iter):
-            opt.zero_grad(set_to_none=True)
-            loss = step(it)
-            loss.backward()
-            opt.step()
-            losses.append(float(loss.detach()))
-            bar.update(1)
-            if it % 20 == 0:
-                bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4g}")
-            if self.max_time is not None and time.perf_counter() - t0 > self.max_time:
-                break
+        with torch_threads(self.n_threads):
+            for it in range(n_iter):
+                opt.zero_grad(set_to_none=True)
+                loss = step(it)
+                loss.backward()
+                opt.step()
+                losses.append(float(loss.detach()))
+                bar.update(1)
+                if it % 20 == 0:
+                    bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4g}")
+                if self.max_time is not None and time.perf_counter() - t0 > self.max_time:
+                    break
         bar.close()
         self.network_.eval()
         self.fit_time_ = time.perf_counter() - t0
@@ -175,7 +193,7 @@ class NetworkMatcher(BaseMatcher):
         shapes = check_shapes(shapes)
         out = []
         self.network_.eval()
-        with torch.no_grad():
+        with torch.no_grad(), torch_threads(self.n_threads):
             for t in self._tensors(shapes):
                 out.append(self.network_(self._input(t), t).cpu().numpy())
         return out

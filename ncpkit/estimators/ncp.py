@@ -51,7 +51,7 @@ class NCPRefiner(NetworkMatcher):
         Continue training the fitted network on a new ``fit`` instead of starting fresh
         ("repeat stage 2" is a second ``NCPRefiner`` in the Pipeline instead).
     k, width, n_blocks, out_channels, input_features, n_iter, max_time, lr, train_vertices,
-    augment, rotate, up_axis, device, random_state, verbose, n_jobs :
+    augment, rotate, up_axis, device, random_state, verbose, n_jobs, n_threads :
         As for :class:`UnsupervisedFMapMatcher`.
 
     Attributes
@@ -83,7 +83,7 @@ class NCPRefiner(NetworkMatcher):
                  train_vertices: Optional[int] = None, augment: bool = True,
                  rotate: Optional[str] = None, up_axis: str = "y",
                  device: str = "cpu", random_state: Any = None, verbose: bool = False,
-                 n_jobs: Optional[int] = None) -> None:
+                 n_jobs: Optional[int] = None, n_threads: Optional[int] = None) -> None:
         self.loss = loss
         self.map_method = map_method
         self.n_fmap = n_fmap
@@ -110,6 +110,7 @@ class NCPRefiner(NetworkMatcher):
         self.random_state = random_state
         self.verbose = verbose
         self.n_jobs = n_jobs
+        self.n_threads = n_threads
 
     def _validate_params(self) -> None:
         if self.loss not in _LOSSES:

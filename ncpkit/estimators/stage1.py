@@ -75,6 +75,11 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         Progress bars.
     n_jobs : int, optional
         Parallel operator precomputation.
+    n_threads : int, optional
+        Torch intra-op threads while training and embedding (restored afterwards);
+        ``None`` leaves torch's setting. On a shared machine, 1 thread per process avoids
+        the oversubscription that made steps 15x slower here
+        (``benchmarks/results/training_speed.json``).
 
     Attributes
     ----------
@@ -104,7 +109,8 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
                  train_vertices: Optional[int] = None, augment: bool = True,
                  rotate: Optional[str] = None, up_axis: str = "y", map_method: str = "fmap",
                  zoomout: Optional[int] = None, device: str = "cpu", random_state: Any = None,
-                 verbose: bool = False, n_jobs: Optional[int] = None) -> None:
+                 verbose: bool = False, n_jobs: Optional[int] = None,
+                 n_threads: Optional[int] = None) -> None:
         self.n_fmap = n_fmap
         self.lam = lam
         self.mask = mask
@@ -129,6 +135,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         self.random_state = random_state
         self.verbose = verbose
         self.n_jobs = n_jobs
+        self.n_threads = n_threads
 
     def _validate_params(self) -> None:
         if self.n_fmap > self.k:
