@@ -71,17 +71,19 @@ def run_dataset(label, shapes, pairs, args):
     cache = GeodesicCache(max_bytes=4 * 2**30)
     rows = []
     common = dict(k=args.k, n_fmap=args.n_fmap, lam=args.lam, mask=args.mask,
-                  zoomout_init=args.n_fmap, zoomout_step=args.zoomout_step,
-                  zoomout_subsample=args.zoomout_subsample)
-    for descr in ("hks", "wks"):
+                  solver=args.solver, zoomout_init=args.n_fmap,
+                  zoomout_step=args.zoomout_step, zoomout_subsample=args.zoomout_subsample)
+    for descr in args.descriptors:
         base = DescriptorMatcher(descr, **common).fit(shapes)
         t0 = time.perf_counter()
         feats = base.embed(shapes)
         t_descr = time.perf_counter() - t0
-        for method in ("nn", "fmap"):
+        for method in args.methods:
             for zo in (None, args.zoomout):
                 m = DescriptorMatcher(descr, method=method, zoomout=zo, **common).fit(shapes)
                 name = f"{descr.upper()} + {method.upper()}" + (" + ZoomOut" if zo else "")
+                if method == "fmap" and args.solver == "energy":
+                    name = name.replace("FMAP", "FMAP (energy)")
                 errs, secs = [], 0.0
                 for s, t in pairs:
                     t1 = time.perf_counter()
@@ -90,7 +92,7 @@ def run_dataset(label, shapes, pairs, args):
                     errs.append(mean_geodesic_error(p2p, shapes[s], shapes[t], solver=cache))
                 row = dict(dataset=label, method=name, metric="mean geodesic error x100",
                            value=round(float(np.mean(errs)), 2), seconds=round(secs, 1),
-                           paper=PAPER.get((label, name)), median=round(float(np.median(errs)), 2),
+                           paper=PAPER.get((label, name.replace(" (energy)", ""))), median=round(float(np.median(errs)), 2),
                            n_pairs=len(pairs), descriptor_seconds=round(t_descr, 1))
                 rows.append(row)
                 print(f"  {name:<24} {row['value']:6.2f}  (paper {row['paper']})  "
@@ -105,8 +107,14 @@ def main(argv=None) -> int:
     p.add_argument("--datasets", nargs="+", default=["faust", "smal"])
     p.add_argument("--k", type=int, default=128, help="eigenpairs per shape")
     p.add_argument("--n-fmap", type=int, default=30)
-    p.add_argument("--lam", type=float, default=1e-1)
-    p.add_argument("--mask", default="squared_difference")
+    p.add_argument("--solver", default="closed_form", choices=["closed_form", "energy"],
+                   help="DescriptorMatcher fmap solver (energy: pyFM's normalised energy)")
+    p.add_argument("--lam", type=float, default=None,
+                   help="Laplacian weight (default: the solver's, 0.1 / 1e-2)")
+    p.add_argument("--mask", default=None, help="default: the solver's")
+    p.add_argument("--methods", nargs="+", default=["nn", "fmap"], choices=["nn", "fmap"])
+    p.add_argument("--descriptors", nargs="+", default=["hks", "wks"], choices=["hks", "wks"])
+    p.add_argument("--name", default=None, help="results name (default fmaps_axiomatic[_quick])")
     p.add_argument("--zoomout", type=int, default=100, help="ZoomOut final size")
     p.add_argument("--zoomout-step", type=int, default=5)
     p.add_argument("--zoomout-subsample", type=int, default=1000)
@@ -119,13 +127,14 @@ def main(argv=None) -> int:
         label, shapes, pairs = _load(name, args.data, args.quick)
         rows += run_dataset(label, shapes, pairs, args)
     for r in rows:
-        r.update(k=args.k, n_fmap=args.n_fmap, lam=args.lam, mask=args.mask,
+        r.update(k=args.k, n_fmap=args.n_fmap, solver=args.solver, lam=args.lam, mask=args.mask,
                  zoomout_final=args.zoomout, zoomout_subsample=args.zoomout_subsample,
                  threads=os.environ.get("OPENBLAS_NUM_THREADS", "default"))
     print()
     print_table(rows, columns=["dataset", "method", "value", "paper", "median", "seconds",
                                "n_pairs"])
-    path = write_results("fmaps_axiomatic_quick" if args.quick else "fmaps_axiomatic", rows)
+    name = args.name or ("fmaps_axiomatic_quick" if args.quick else "fmaps_axiomatic")
+    path = write_results(name, rows)
     print(f"\nwrote {path}")
     return 0
 
