@@ -73,7 +73,7 @@ class Runner:
         seconds = seconds_fit + time.perf_counter() - t0
         row = {"dataset": dataset, "method": method, "metric": "geodesic_error_x100",
                "value": round(err, 3), "seconds": round(seconds, 1), "n_pairs": len(pairs),
-               "cpu_minutes_so_far": round(cpu_minutes(), 1),
+               "cpu_minutes_so_far": round(cpu_minutes(), 1), "geodesics": "heat",
                "paper": PAPER.get((dataset, method)), **extra}
         self.rows.append(row)
         print(f"  {dataset:<30} {method:<34} {err:7.2f}  ({seconds:.0f} s)", flush=True)

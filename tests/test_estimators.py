@@ -85,6 +85,20 @@ def test_reproducible_with_random_state(creatures):
     assert not np.allclose(a, c)
 
 
+def test_warm_start_continues_training(creatures):
+    import torch
+
+    maps = noisy_maps(creatures[:3], 0.2)
+    est = NCPRefiner(n_iter=3, warm_start=True, **TINY).fit(creatures[:3], maps)
+    first = [p.detach().clone() for p in est.network_.parameters()]
+    net = est.network_
+    est.fit(creatures[:3], maps)
+    assert est.network_ is net  # the same network, trained further
+    assert any(not torch.allclose(a, b) for a, b in zip(first, est.network_.parameters()))
+    cold = NCPRefiner(n_iter=3, **TINY).fit(creatures[:3], maps)
+    assert clone(cold).fit(creatures[:3], maps).network_ is not cold.network_
+
+
 def test_clone_params_and_grid_search(creatures):
     est = NCPRefiner(n_iter=2, **TINY)
     assert clone(est).get_params() == est.get_params()
