@@ -10,7 +10,10 @@ per target (one :class:`ncpkit.metrics.GeodesicCache`), descriptors once per sha
 ``seconds`` is the matching time of all pairs (descriptors excluded, they are shared),
 not the evaluation. ZoomOut goes from the fmap size (or 30 for NN starts) to 100 in steps
 of 5 on 1000 farthest-point samples per shape, then one dense conversion: the dense
-step-1 variant costs ~20x more and does not fit 2 cores in 20 minutes per dataset.
+step-1 variant costs ~20x more and does not fit 2 cores in 20 minutes per dataset. The
+samples are drawn once per shape (``DescriptorMatcher`` keeps them, and the descriptor
+operators of ``solver="energy"``, per shape): farthest-point sampling was half of a
+subsampled ZoomOut when it was redone for every pair.
 
 Usage::
 
