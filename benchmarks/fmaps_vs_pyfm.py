@@ -8,8 +8,8 @@ injected into pyFM's meshes), same descriptors (100 WKS, L2-normalised on the su
   per-term normalisation, L-BFGS); ncpkit: ``DescriptorMatcher(solver="energy")`` (the
   same energy, reimplemented, solved exactly). The timed ncpkit solve includes building
   the descriptor operators of both shapes (the per-shape memo is cleared), as pyFM's
-  does. ncpkit's closed form (squared-difference mask, ``lam=0.1``, no commutativity) is
-  reported as well, untimed against pyFM.
+  does. The fmap error of ncpkit's closed form (squared-difference mask, ``lam=0.1``, no
+  commutativity, the default solver) is reported as well.
 * **ZoomOut**: 30 -> 100, step 1, dense (no subsampling), each from its own fmap.
 * **fmap -> p2p**: the conversion of the same 100 x 100 map (ncpkit's ZoomOut output)
   by both libraries (agreement reported).
@@ -90,9 +90,8 @@ def main(argv=None) -> int:
     cache = GeodesicCache(max_bytes=4 * 2**30)
     T = {key: 0.0 for key in ("solve_ours", "solve_pyfm", "zo_ours", "zo_pyfm",
                               "conv_ours", "conv_pyfm")}
-    err = {"ours_fmap": [], "pyfm_fmap": [], "ours_zo": [], "pyfm_zo": [], "closed_fmap": [],
-           "closed_zo": []}
-    t_closed = [0.0, 0.0]
+    err = {"ours_fmap": [], "pyfm_fmap": [], "ours_zo": [], "pyfm_zo": [], "closed_fmap": []}
+    t_closed = [0.0]
     per_pair = []
     agree = []
     # warm-up (imports, first-call costs) on the first pair, untimed
@@ -115,10 +114,7 @@ def main(argv=None) -> int:
         t_closed[0] += time.perf_counter() - t0
         err["closed_fmap"].append(mean_geodesic_error(fmap_to_p2p(C_c, ot.evecs, os_.evecs),
                                                       S, Tt, solver=cache))
-        t0 = time.perf_counter()
-        _, p2p_c = zoomout(C_c, ot.evecs, os_.evecs, k_final=K_ZO, mass2=os_.mass)
-        t_closed[1] += time.perf_counter() - t0
-        err["closed_zo"].append(mean_geodesic_error(p2p_c, S, Tt, solver=cache))
+
         model = FunctionalMapping(_pyfm_mesh(Tt, ot), _pyfm_mesh(S, os_))
         model.add_descriptors(feats[t].copy(), feats[s].copy(), normalize=True)
         t0 = time.perf_counter()
@@ -152,17 +148,15 @@ def main(argv=None) -> int:
             np.linalg.norm(C_o - C_p) / np.linalg.norm(C_p)), 4))
         print(f"pair {S.name}-{Tt.name}: fmap {err['ours_fmap'][-1]:.2f} / "
               f"{err['pyfm_fmap'][-1]:.2f}, +ZoomOut {err['ours_zo'][-1]:.2f} / "
-              f"{err['pyfm_zo'][-1]:.2f} (ncpkit energy / pyFM); closed form "
-              f"{err['closed_fmap'][-1]:.2f} -> {err['closed_zo'][-1]:.2f}", flush=True)
+              f"{err['pyfm_zo'][-1]:.2f} (ncpkit energy / pyFM); closed-form fmap "
+              f"{err['closed_fmap'][-1]:.2f}", flush=True)
 
     ds = "FAUST_r"
     thr = os.environ.get("OPENBLAS_NUM_THREADS", "default")
     common = dict(n_pairs=len(pairs), k_fmap=K_FMAP, k_zoomout=K_ZO, openblas_threads=thr)
     rows = []
     for name, key, secs in (("ncpkit closed form (lam=0.1) WKS + FMAP", "closed_fmap",
-                             t_closed[0]),
-                            ("ncpkit closed form (lam=0.1) WKS + FMAP + ZoomOut", "closed_zo",
-                             t_closed[1])):
+                             t_closed[0]),):
         rows.append(dict(dataset=ds, method=name, metric="mean geodesic error x100",
                          value=round(float(np.mean(err[key])), 2), seconds=round(secs, 2),
                          **common))
