@@ -124,6 +124,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             stage1.set_params(zoomout=a.zoomout)
             run.evaluate(name, "stage 1 + ZoomOut", stage1, shapes, t_stage1)
             stage1.set_params(zoomout=None)
+    if a.stage1_only:
+        return
     t0 = time.perf_counter()
     supervision = stage1.transform(train)
     stage2 = NCPRefiner(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
@@ -165,6 +167,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--verbose", action="store_true")
+    p.add_argument("--stage1-only", action="store_true", help="train and evaluate stage 1 only")
+    p.add_argument("--name", default=None, help="results file stem (default ncp_<experiment>)")
     args = p.parse_args(argv)
 
     import torch
@@ -200,7 +204,7 @@ def main(argv=None) -> int:
         ncp_un(run, train, tests, extra_rows=True)
     total = time.perf_counter() - t0
     print(f"total {total / 60:.1f} min wall, {cpu_minutes():.1f} CPU min")
-    name = f"ncp_{args.experiment}" + ("_quick" if args.quick else "")
+    name = args.name or f"ncp_{args.experiment}" + ("_quick" if args.quick else "")
     for r in run.rows:
         r.setdefault("total_wall_minutes", round(total / 60, 1))
     print_table(run.rows)
