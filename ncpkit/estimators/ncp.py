@@ -113,12 +113,9 @@ class NCPRefiner(NetworkMatcher):
         self.n_threads = n_threads
 
     def _validate_params(self) -> None:
+        super()._validate_params()
         if self.loss not in _LOSSES:
             raise ValueError(f"loss must be one of {_LOSSES}, got {self.loss!r}")
-        if self.map_method not in ("nn", "fmap"):
-            raise ValueError(f"map_method must be 'nn' or 'fmap', got {self.map_method!r}")
-        if self.n_fmap > self.k:
-            raise ValueError(f"n_fmap={self.n_fmap} must be <= k={self.k}")
         if self.n_samples < 1:
             raise ValueError(f"n_samples must be >= 1, got {self.n_samples}")
 

@@ -137,16 +137,6 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         self.n_jobs = n_jobs
         self.n_threads = n_threads
 
-    def _validate_params(self) -> None:
-        if self.n_fmap > self.k:
-            raise ValueError(f"n_fmap={self.n_fmap} must be <= k={self.k}")
-        if self.mask not in ("resolvent", "squared_difference"):
-            raise ValueError(f"mask must be 'resolvent' or 'squared_difference', got {self.mask!r}")
-        if self.map_method not in ("fmap", "nn"):
-            raise ValueError(f"map_method must be 'fmap' or 'nn', got {self.map_method!r}")
-        if self.n_iter < 0:
-            raise ValueError(f"n_iter must be >= 0, got {self.n_iter}")
-
     def fit(self, shapes: Sequence[Shape], y: Any = None) -> "UnsupervisedFMapMatcher":
         """Train the network on a collection, without labels.
 
