@@ -108,18 +108,26 @@ def neural_bias(run: Runner, data: Path) -> None:
 
 def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     """Stage 1 on ``train``, stage 2 on its maps, evaluated on every test collection."""
-    from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher
+    from ncpkit.estimators import DescriptorMatcher, NCPRefiner, UnsupervisedFMapMatcher
 
     a = run.args
     common = dict(k=128, train_vertices=a.train_vertices, random_state=a.seed, verbose=a.verbose,
                   augment=a.augment, rotate=a.rotate, up_axis=a.up_axis, input_features=a.input)
     t0 = time.perf_counter()
-    stage1 = UnsupervisedFMapMatcher(n_iter=a.n_iter1, lam=a.lam, n_fmap=a.n_fmap,
-                                     max_time=a.max_time, **common).fit(train)
+    if a.stage1 == "deep":
+        stage1 = UnsupervisedFMapMatcher(n_iter=a.n_iter1, lam=a.lam, n_fmap=a.n_fmap,
+                                         max_time=a.max_time1 or a.max_time, lr=a.lr1,
+                                         **common).fit(train)
+        steps = stage1.n_iter_
+    else:  # the paper's "independence from stage 1" ablation: an axiomatic stage 1
+        stage1 = DescriptorMatcher(descriptor="wks", n_fmap=a.n_fmap,
+                                   zoomout_subsample=2000).fit(train)
+        steps = 0
     t_stage1 = time.perf_counter() - t0
-    print(f"stage 1 trained: {stage1.n_iter_} steps in {t_stage1:.0f} s", flush=True)
+    print(f"stage 1 ({a.stage1}) trained: {steps} steps in {t_stage1:.0f} s", flush=True)
     for name, shapes in tests.items():
-        run.evaluate(name, "stage 1", stage1, shapes, t_stage1, n_iter=stage1.n_iter_)
+        run.evaluate(name, "stage 1", stage1, shapes, t_stage1, n_iter=steps,
+                     stage1=a.stage1)
         if extra_rows:
             stage1.set_params(zoomout=a.zoomout)
             run.evaluate(name, "stage 1 + ZoomOut", stage1, shapes, t_stage1)
@@ -127,6 +135,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     if a.stage1_only:
         return
     t0 = time.perf_counter()
+    if a.supervision_zoomout:  # stage 2 learns from the ZoomOut-refined stage-1 maps
+        stage1.set_params(zoomout=a.supervision_zoomout)
     supervision = stage1.transform(train)
     stage2 = NCPRefiner(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
                         max_train_pairs=a.max_train_pairs, n_fmap=a.n_fmap, lam=a.lam,
@@ -135,7 +145,10 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
           f"{t_stage2:.0f} s", flush=True)
     for name, shapes in tests.items():
-        run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, n_iter=stage2.n_iter_)
+        run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, n_iter=stage2.n_iter_,
+                     supervision=("stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
+                                               if a.supervision_zoomout else "")),
+                     n_train_pairs=stage2.n_train_pairs_)
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2)
         stage2.set_params(map_method="nn")
@@ -153,6 +166,12 @@ def main(argv=None) -> int:
     p.add_argument("--n-iter1", type=int, default=2000)
     p.add_argument("--n-iter2", type=int, default=2000)
     p.add_argument("--max-time", type=float, default=None, help="seconds per stage")
+    p.add_argument("--max-time1", type=float, default=None, help="seconds for stage 1")
+    p.add_argument("--lr1", type=float, default=1e-3, help="stage 1 learning rate")
+    p.add_argument("--stage1", choices=("deep", "wks"), default="deep",
+                   help="deep: UnsupervisedFMapMatcher; wks: WKS + fmap (DescriptorMatcher)")
+    p.add_argument("--supervision-zoomout", type=int, default=None,
+                   help="refine the stage-1 maps given to stage 2 with ZoomOut to this size")
     p.add_argument("--train-vertices", type=int, default=2000)
     p.add_argument("--n-fmap", type=int, default=30)
     p.add_argument("--lam", type=float, default=1e-3)
@@ -164,6 +183,10 @@ def main(argv=None) -> int:
     p.add_argument("--zoomout", type=int, default=100)
     p.add_argument("--max-train-pairs", type=int, default=None)
     p.add_argument("--max-pairs", type=int, default=None, help="evaluate a subset of pairs")
+    p.add_argument("--test-shapes", type=int, default=None,
+                   help="evaluate on this many test shapes of each set, evenly spaced "
+                        "(all pairs between them): geodesics on 5k-vertex targets are most "
+                        "of the evaluation cost")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--verbose", action="store_true")
@@ -197,10 +220,14 @@ def main(argv=None) -> int:
 
         train = load_faust_r(args.data / "FAUST_r", split="train").shapes
         tests = {"FAUST_r": load_faust_r(args.data / "FAUST_r", split="test").shapes,
-                 "SCAPE_a (trained on FAUST_r)": load_scape_a(args.data / "SCAPE_a").shapes}
+                 "SCAPE_a (trained on FAUST_r)": load_scape_a(args.data / "SCAPE_a",
+                                                                 frame="faust").shapes}
         if args.quick:
             train = train[:4]
             tests = {k: v[:3] for k, v in tests.items()}
+        if args.test_shapes:
+            tests = {k: v[::max(1, len(v) // args.test_shapes)][: args.test_shapes]
+                     for k, v in tests.items()}
         ncp_un(run, train, tests, extra_rows=True)
     total = time.perf_counter() - t0
     print(f"total {total / 60:.1f} min wall, {cpu_minutes():.1f} CPU min")

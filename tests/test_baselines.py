@@ -107,6 +107,21 @@ def test_zoomout_refine_function(twins):
         zoomout_refine(shapes[1], shapes[0], noisy, k_init=50, k_final=40)
 
 
+def test_zoomout_refine_subsampled_reuses_per_shape_samples(twins):
+    from ncpkit.estimators import refine
+
+    shapes, perm = twins
+    noisy = _noisy(perm, shapes[0].n_vertices)
+    out = zoomout_refine(shapes[1], shapes[0], noisy, k_init=10, k_final=40, n_subsample=400)
+    assert np.mean(out == perm) > 0.9 > np.mean(noisy == perm)
+    idx = refine._fps_samples(shapes[1], 400, 0)
+    assert idx is refine._fps_samples(shapes[1], 400, 0)  # cached by content
+    assert len(np.unique(idx)) == 400 and np.all(np.diff(idx) > 0)
+    # the same samples as before: a second call gives the same map
+    again = zoomout_refine(shapes[1], shapes[0], noisy, k_init=10, k_final=40, n_subsample=400)
+    np.testing.assert_array_equal(out, again)
+
+
 def test_zoomout_refiner_on_given_maps_and_in_a_pipeline(twins):
     shapes, perm = twins
     noisy = _noisy(perm, shapes[0].n_vertices)

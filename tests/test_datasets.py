@@ -176,6 +176,13 @@ def test_smal_scape_shrec_catlion(shared_data):
     sc = load_scape_a(shared_data)
     assert len(sc.shapes) == 20 and len(sc.pairs) == 190
     assert all(len(s.correspondence) == 12500 for s in sc.shapes)
+    # frame="faust": up (the longest extent) moves from x to y, by a proper rotation
+    sf = load_scape_a(shared_data, frame="faust")
+    np.testing.assert_array_equal(sf.shapes[0].vertices, sc.shapes[0].vertices[:, [2, 0, 1]])
+    ext = np.array([np.ptp(s.vertices, axis=0) for s in sf.shapes]).mean(0)
+    assert ext.argmax() == 1
+    with pytest.raises(ValueError, match="frame"):
+        load_scape_a(shared_data, frame="up")
     sh = load_shrec19(shared_data)
     assert len(sh.shapes) == 19 and len(sh.pairs) == 91 and len(sh.gt_maps) == 91
     assert all(len(s.correspondence) == 6890 for s in sh.shapes)

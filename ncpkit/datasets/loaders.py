@@ -353,7 +353,8 @@ def load_smal_r(root: Optional[PathLike] = None, split: str = "test", *,
     return out
 
 
-def load_scape_a(root: Optional[PathLike] = None, *, normalize: bool = True) -> Bunch:
+def load_scape_a(root: Optional[PathLike] = None, *, normalize: bool = True,
+                 frame: str = "original") -> Bunch:
     """SCAPE_a: the 20 SCAPE test shapes, anisotropically remeshed (DUO-FM release).
 
     Parameters
@@ -362,6 +363,11 @@ def load_scape_a(root: Optional[PathLike] = None, *, normalize: bool = True) -> 
         The ``SCAPE_a`` folder (holding ``shapes_test/`` and ``corres/``) or the data
         folder above it.
     normalize : bool, default=True
+    frame : {"original", "faust"}, default="original"
+        ``"original"`` keeps the files' axes (up is +x, front is +y). ``"faust"`` rotates
+        the shapes into FAUST_r's frame (up +y, front +z) by the proper rotation
+        ``(x, y, z) -> (z, x, y)``: needed to test a network with xyz input trained on
+        FAUST_r (the paper's "F on S"). Read off the meshes (head at +x, raised knees at +y).
 
     Returns
     -------
@@ -369,15 +375,20 @@ def load_scape_a(root: Optional[PathLike] = None, *, normalize: bool = True) -> 
         ``shapes`` (12500-row ``correspondence``: the original SCAPE vertices), ``pairs``,
         ``names``, ``name``, ``description``.
     """
+    if frame not in ("original", "faust"):
+        raise ValueError(f"frame must be 'original' or 'faust', got {frame!r}")
     base = _dataset_root(root, "SCAPE_a", "shapes_test")
     files = sorted((base / "shapes_test").glob("*.off"))
     if not files:
         raise FileNotFoundError(f"SCAPE_a: no .off files in {base / 'shapes_test'}")
-    return load_vts_collection(
+    out = load_vts_collection(
         files, [base / "corres" / f"{f.stem}.vts" for f in files], normalize=normalize,
         name="SCAPE_a",
         description=("SCAPE test shapes (mesh052-071) with anisotropic remeshing (DUO-FM "
                      "release), test only; ground truth: 12500 template rows per shape."))
+    if frame == "faust":
+        out.shapes = [s.with_vertices(s.vertices[:, [2, 0, 1]]) for s in out.shapes]
+    return out
 
 
 def _read_pair_list(path: Path) -> list[tuple[int, int]]:
