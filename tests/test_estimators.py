@@ -172,6 +172,15 @@ def test_bad_maps_get_clear_errors(creatures, maps, match):
         NCPRefiner(n_iter=1, **TINY).fit(creatures[:2], maps)
 
 
+def test_stage1_coupling_loss_trains(creatures):
+    m = UnsupervisedFMapMatcher(n_iter=5, w_couple=1.0, n_fmap=10, **TINY).fit(creatures[:3])
+    assert m.n_iter_ == 5 and np.isfinite(m.loss_curve_).all()
+    with pytest.raises(ValueError, match="w_couple must be >= 0"):
+        UnsupervisedFMapMatcher(n_iter=1, w_couple=-1.0, **TINY).fit(creatures[:2])
+    with pytest.raises(ValueError, match="tau must be > 0"):
+        UnsupervisedFMapMatcher(n_iter=1, tau=0.0, **TINY).fit(creatures[:2])
+
+
 def test_other_bad_inputs(creatures):
     with pytest.raises(ValueError, match="needs maps"):
         NCPRefiner(n_iter=1, **TINY).fit(creatures[:2])

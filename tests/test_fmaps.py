@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from ncpkit import Shape
-from ncpkit.fmaps import (bijectivity_loss, descriptor_operators, features_to_p2p, fmap_energy,
+from ncpkit.fmaps import (bijectivity_loss, coupling_loss, descriptor_operators, features_to_p2p, fmap_energy,
                           fmap_to_p2p, laplacian_commutativity_loss, laplacian_mask,
                           nearest_neighbors, orientation_operators, orthogonality_loss,
                           p2p_to_fmap, solve_fmap, solve_fmap_torch, spectral_chamfer_loss,
@@ -382,6 +382,26 @@ def test_losses_vanish_at_the_identity(pair):
     sampled = spectral_chamfer_loss(scramble, I20, P1, Pt1, X1, n_samples=200,
                                     generator=torch.Generator().manual_seed(0))
     assert sampled.item() > 1e-2
+
+
+def test_coupling_loss_zero_at_the_features_own_fmap(pair):
+    p = pair
+    P1 = torch.tensor(p["P1"][:, :20])
+    Pt1 = torch.tensor((p["P1"][:, :20] * p["M1"][:, None]).T)
+    # shape 1 with itself, features = the first eigenvectors: the soft map is nearly the
+    # identity at a low temperature, so the implied fmap is nearly I
+    F = P1[:, :10].clone().requires_grad_(True)
+    I20 = torch.eye(20, dtype=torch.float64)
+    at_id = coupling_loss(I20, F, F, P1, Pt1, temperature=1e-3)
+    scramble = torch.tensor(np.linalg.qr(np.random.default_rng(2).normal(size=(20, 20)))[0])
+    off = coupling_loss(scramble, F, F, P1, Pt1, temperature=1e-3)
+    assert at_id.item() < 0.1 * off.item()
+    off.backward()
+    assert torch.isfinite(F.grad).all() and F.grad.abs().max() > 0  # reaches the features
+    batched = coupling_loss(torch.stack([I20, scramble]), torch.stack([F, F]),
+                            torch.stack([F, F]), torch.stack([P1, P1]), torch.stack([Pt1, Pt1]),
+                            temperature=1e-3, reduction="none")
+    np.testing.assert_allclose(batched.detach().numpy(), [at_id.item(), off.item()], rtol=1e-10)
 
 
 def test_losses_batched_reduction():

@@ -37,6 +37,12 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
     w_bij, w_orth, w_lap : float, default=(1.0, 1.0, 0.0)
         Weights of the bijectivity ``||C_12 C_21 - I||^2``, orthogonality
         ``||C^T C - I||^2`` and Laplacian-commutativity losses.
+    w_couple : float, default=0.0
+        Weight of the coupling loss ``||C_st - Phi_t^+ S_ts Phi_s||^2`` between each fmap
+        and the soft point map of the features (ULRSSM, Cao et al. 2023; see
+        :func:`ncpkit.fmaps.coupling_loss`). ``0`` trains with the paper's losses only.
+    tau : float, default=0.07
+        Temperature of that soft map.
     k : int, default=128
         Eigenpairs of the operators used by the network's diffusion.
     width, n_blocks, out_channels : int, default=(128, 4, 128)
@@ -102,7 +108,8 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
     """
 
     def __init__(self, n_fmap: int = 30, lam: float = 1e-3, mask: str = "resolvent",
-                 w_bij: float = 1.0, w_orth: float = 1.0, w_lap: float = 0.0, k: int = 128,
+                 w_bij: float = 1.0, w_orth: float = 1.0, w_lap: float = 0.0,
+                 w_couple: float = 0.0, tau: float = 0.07, k: int = 128,
                  width: int = 128, n_blocks: int = 4, out_channels: int = 128,
                  input_features: str = "xyz", n_iter: int = 1000,
                  max_time: Optional[float] = None, lr: float = 1e-3,
@@ -117,6 +124,8 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         self.w_bij = w_bij
         self.w_orth = w_orth
         self.w_lap = w_lap
+        self.w_couple = w_couple
+        self.tau = tau
         self.k = k
         self.width = width
         self.n_blocks = n_blocks
@@ -150,7 +159,8 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         """
         import torch
 
-        from ..fmaps import bijectivity_loss, laplacian_commutativity_loss, orthogonality_loss
+        from ..fmaps import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
+                             orthogonality_loss)
         from ..fmaps import solve_fmap_torch
         from ..nn import torch_generator
 
@@ -183,11 +193,24 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
                 loss = loss + self.w_lap * (
                     laplacian_commutativity_loss(C_st, ts.evals[:k], tt.evals[:k])
                     + laplacian_commutativity_loss(C_ts, tt.evals[:k], ts.evals[:k]))
+            if self.w_couple:
+                loss = loss + self.w_couple * (
+                    coupling_loss(C_st, F_s, F_t, ts.evecs, tt.evecs_trans, temperature=self.tau)
+                    + coupling_loss(C_ts, F_t, F_s, tt.evecs, ts.evecs_trans,
+                                    temperature=self.tau))
             return loss
 
         self.loss_curve_ = self._run_training(step, self.n_iter, "stage 1")
         self.n_iter_ = len(self.loss_curve_)
         return self
+
+    def _validate_params(self) -> None:
+        super()._validate_params()
+        for name in ("w_bij", "w_orth", "w_lap", "w_couple"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.tau > 0:
+            raise ValueError(f"tau must be > 0, got {self.tau}")
 
     def _map_pair(self, shape_s, shape_t, feat_s, feat_t) -> np.ndarray:
         return self._map_from_features(shape_s, shape_t, feat_s, feat_t, self.map_method)

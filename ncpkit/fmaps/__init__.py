@@ -6,8 +6,8 @@ losses in :mod:`.losses` (torch is imported lazily, inside the functions).
 """
 
 from .convert import features_to_p2p, fmap_to_p2p, nearest_neighbors, p2p_to_fmap, soft_p2p_torch
-from .losses import (bijectivity_loss, laplacian_commutativity_loss, orthogonality_loss,
-                     spectral_chamfer_loss)
+from .losses import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
+                     orthogonality_loss, spectral_chamfer_loss)
 from .solvers import (constant_coefficient, descriptor_operators, effective_n_descriptors,
                       energy_normalizers, fmap_energy, laplacian_mask, orientation_operators,
                       solve_fmap, solve_fmap_torch, spectral_descriptors)
@@ -34,4 +34,5 @@ __all__ = [
     "orthogonality_loss",
     "laplacian_commutativity_loss",
     "spectral_chamfer_loss",
+    "coupling_loss",
 ]

@@ -14,6 +14,7 @@ __all__ = [
     "orthogonality_loss",
     "laplacian_commutativity_loss",
     "spectral_chamfer_loss",
+    "coupling_loss",
 ]
 
 
@@ -164,4 +165,42 @@ def spectral_chamfer_loss(C12, C21, evecs1, evecs_trans1, X1, *,
     per_pair = torch.stack(vals)
     if unbatched:
         return per_pair[0]
+    return _reduce(per_pair, reduction)
+
+
+def coupling_loss(C12, feat1, feat2, evecs1, evecs_trans2, *, temperature: float = 0.07,
+                  reduction: str = "mean"):
+    """``||C12 - Phi2^+ S21 Phi1||_F^2``: the fmap agrees with the features' soft map.
+
+    The coupling term of Cao et al. 2023 (ULRSSM): ``S21 = softmax_j(<f2_i, f1_j> / T)`` on
+    L2-normalised features is the soft point map from shape 2 to shape 1 that the features
+    induce, and ``Phi2^+ S21 Phi1`` (``(k2, k1)``, our ``C12`` convention) is the functional
+    map it implies. Bijectivity and orthogonality only ask ``C12`` to be *some* orthogonal
+    map; this term also asks the features to match points the way ``C12`` maps functions,
+    which gives the network a direct, per-point training signal.
+
+    ``S21`` is a dense ``n2 x n1`` matrix: use it at training resolution (a few thousand
+    vertices), not on full 20k-vertex shapes.
+
+    Parameters
+    ----------
+    C12 : torch.Tensor of shape (k2, k1) or (batch, k2, k1)
+    feat1 : torch.Tensor of shape (n1, d) or (batch, n1, d)
+    feat2 : torch.Tensor of shape (n2, d) or (batch, n2, d)
+    evecs1 : torch.Tensor of shape (n1, >= k1) or batched
+    evecs_trans2 : torch.Tensor of shape (>= k2, n2) or batched
+        ``Phi2^T M2``.
+    temperature : float, default=0.07
+    reduction : {"mean", "sum", "none"}, default="mean"
+    """
+    import torch
+
+    k2, k1 = C12.shape[-2:]
+    f1 = torch.nn.functional.normalize(feat1, dim=-1)
+    f2 = torch.nn.functional.normalize(feat2, dim=-1)
+    S21 = torch.softmax((f2 @ f1.transpose(-2, -1)) / temperature, dim=-1)
+    C_soft = evecs_trans2[..., :k2, :] @ (S21 @ evecs1[..., :k1])
+    per_pair = (C12 - C_soft).square().sum((-2, -1))
+    if per_pair.dim() == 0:
+        return per_pair
     return _reduce(per_pair, reduction)
