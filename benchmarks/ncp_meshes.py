@@ -4,6 +4,8 @@ Experiments (``--experiment``):
 
 * ``neural_bias``: untrained DiffusionNet features (3 seeds) + NN and + FMAP on the FAUST_r
   test set (shapes 80-99, 190 pairs). Paper Fig. 2 left: 17.8 +- 0.1 and 8.9 +- 0.02.
+* ``neural_bias_solvers``: the same untrained features (seed 0) + FMAP under several fmap
+  solves (mask, ``lam``, fmap size), to see what the FMAP figure depends on.
 * ``smal``: NCP-UN on SMAL_r (train ``shapes_train``, test ``shapes_test``, all test pairs):
   stage 1, stage 2 (NN), stage 2 + fmap. Paper: 7.8, 6.0, 5.8.
 * ``faust``: NCP-UN trained on FAUST_r 0-79, tested on 80-99 and on SCAPE_a: stage 1,
@@ -106,6 +108,27 @@ def neural_bias(run: Runner, data: Path) -> None:
         print(f"  FAUST_r {label}: {np.mean(errs):.2f} +- {np.std(errs):.2f}")
 
 
+SOLVER_GRID = [("resolvent", 1e-3, 30), ("resolvent", 1.0, 30), ("resolvent", 100.0, 30),
+               ("squared_difference", 1e-3, 30), ("resolvent", 1e-3, 50),
+               ("resolvent", 1e-3, 20)]
+
+
+def neural_bias_solvers(run: Runner, data: Path) -> None:
+    """Untrained features (seed 0) + FMAP under several fmap solves: mask, lam, n_fmap."""
+    from ncpkit.datasets import load_faust_r
+    from ncpkit.estimators import UnsupervisedFMapMatcher
+
+    test = load_faust_r(data / "FAUST_r", split="test").shapes
+    if run.args.quick:
+        test = test[:4]
+    for mask, lam, n_fmap in SOLVER_GRID:
+        t0 = time.perf_counter()
+        m = UnsupervisedFMapMatcher(n_iter=0, map_method="fmap", random_state=0, k=128,
+                                    n_fmap=n_fmap, lam=lam, mask=mask).fit(test)
+        run.evaluate("FAUST_r", f"rand. init seed 0 + FMAP ({mask}, lam={lam:g}, k={n_fmap})",
+                     m, test, time.perf_counter() - t0, mask=mask, lam=lam, n_fmap=n_fmap)
+
+
 def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     """Stage 1 on ``train``, stage 2 on its maps, evaluated on every test collection."""
     from ncpkit.estimators import DescriptorMatcher, NCPRefiner, UnsupervisedFMapMatcher
@@ -124,13 +147,15 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
                                    zoomout_subsample=2000).fit(train)
         steps = 0
     t_stage1 = time.perf_counter() - t0
+    # the paper's figures are for its deep stage 1; with another stage 1 they don't apply
+    ref = {} if a.stage1 == "deep" else {"paper": None}
     print(f"stage 1 ({a.stage1}) trained: {steps} steps in {t_stage1:.0f} s", flush=True)
     for name, shapes in tests.items():
-        run.evaluate(name, "stage 1", stage1, shapes, t_stage1, n_iter=steps,
+        run.evaluate(name, "stage 1", stage1, shapes, t_stage1, **ref, n_iter=steps,
                      stage1=a.stage1)
         if extra_rows:
             stage1.set_params(zoomout=a.zoomout)
-            run.evaluate(name, "stage 1 + ZoomOut", stage1, shapes, t_stage1)
+            run.evaluate(name, "stage 1 + ZoomOut", stage1, shapes, t_stage1, **ref)
             stage1.set_params(zoomout=None)
     if a.stage1_only:
         return
@@ -145,22 +170,23 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
           f"{t_stage2:.0f} s", flush=True)
     for name, shapes in tests.items():
-        run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, n_iter=stage2.n_iter_,
-                     supervision=("stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
+        run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
+                     n_iter=stage2.n_iter_, supervision=("stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
                                                if a.supervision_zoomout else "")),
                      n_train_pairs=stage2.n_train_pairs_)
         stage2.set_params(map_method="fmap")
-        run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2)
+        run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
         if extra_rows:
             stage2.set_params(zoomout=a.zoomout)
-            run.evaluate(name, "stage 2 + ZoomOut", stage2, shapes, t_stage2)
+            run.evaluate(name, "stage 2 + ZoomOut", stage2, shapes, t_stage2, **ref)
             stage2.set_params(zoomout=None)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--experiment", choices=("neural_bias", "smal", "faust"), required=True)
+    p.add_argument("--experiment", choices=("neural_bias", "neural_bias_solvers", "smal", "faust"),
+                   required=True)
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
     p.add_argument("--quick", action="store_true", help="few shapes and steps (a smoke run)")
     p.add_argument("--n-iter1", type=int, default=2000)
@@ -207,6 +233,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if args.experiment == "neural_bias":
         neural_bias(run, args.data)
+    elif args.experiment == "neural_bias_solvers":
+        neural_bias_solvers(run, args.data)
     elif args.experiment == "smal":
         from ncpkit.datasets import load_smal_r
 
