@@ -181,6 +181,16 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             stage2.set_params(zoomout=a.zoomout)
             run.evaluate(name, "stage 2 + ZoomOut", stage2, shapes, t_stage2, **ref)
             stage2.set_params(zoomout=None)
+    if a.repeat_stage2:  # the paper's optional second round: stage 2 on stage 2's maps
+        t0 = time.perf_counter()
+        again = NCPRefiner(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
+                           max_train_pairs=a.max_train_pairs, n_fmap=a.n_fmap, lam=a.lam,
+                           **common).fit(stage2.transform(train))
+        t_again = time.perf_counter() - t0
+        print(f"stage 2 repeated: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
+        for name, shapes in tests.items():
+            run.evaluate(name, "stage 2 repeated (NN)", again, shapes, t_again, **ref,
+                         n_iter=again.n_iter_, supervision="stage 2 (NN)")
 
 
 def main(argv=None) -> int:
@@ -217,6 +227,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--verbose", action="store_true")
     p.add_argument("--stage1-only", action="store_true", help="train and evaluate stage 1 only")
+    p.add_argument("--repeat-stage2", action="store_true",
+                   help="train a second stage 2 on the first one's maps (paper: optional)")
     p.add_argument("--name", default=None, help="results file stem (default ncp_<experiment>)")
     args = p.parse_args(argv)
 
