@@ -37,6 +37,9 @@ def main(argv=None) -> int:
     p.add_argument("--n-train", type=int, default=30)
     p.add_argument("--train-vertices", type=int, default=1000)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--only", nargs="*", default=None,
+                   help="run only the settings whose label contains one of these strings")
+    p.add_argument("--name", default=None, help="results file stem (default stage1_probe)")
     p.add_argument("--quick", action="store_true")
     args = p.parse_args(argv)
 
@@ -53,6 +56,8 @@ def main(argv=None) -> int:
     train = load_faust_r(args.data / "FAUST_r", split="train").shapes[: args.n_train]
     test = load_faust_r(args.data / "FAUST_r", split="test").shapes[::3][:6]
     settings = SETTINGS
+    if args.only:
+        settings = [st for st in SETTINGS if any(o in st[0] for o in args.only)]
     if args.quick:
         train, test, args.n_iter, settings = train[:3], test[:3], 5, SETTINGS[:2]
     pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]
@@ -75,7 +80,7 @@ def main(argv=None) -> int:
                      if curve else None})
         print(f"  {label:<28} {err:7.2f}", flush=True)
     print_table(rows)
-    name = "stage1_probe" + ("_quick" if args.quick else "")
+    name = args.name or "stage1_probe" + ("_quick" if args.quick else "")
     print(write_results(name, rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0
 
