@@ -27,6 +27,7 @@ SETTINGS = [
     ("lr=1e-4", {"lr": 1e-4}),
     ("lr=1e-3, w_couple=1", {"w_couple": 1.0}),
     ("lr=1e-4, w_couple=1", {"lr": 1e-4, "w_couple": 1.0}),
+    ("lr=1e-3, clip_grad=1", {"clip_grad": 1.0}),
 ]
 
 

@@ -181,6 +181,16 @@ def test_stage1_coupling_loss_trains(creatures):
         UnsupervisedFMapMatcher(n_iter=1, tau=0.0, **TINY).fit(creatures[:2])
 
 
+def test_stage1_gradient_clipping(creatures):
+    plain = UnsupervisedFMapMatcher(n_iter=4, n_fmap=10, **TINY).fit(creatures[:3])
+    clipped = UnsupervisedFMapMatcher(n_iter=4, n_fmap=10, clip_grad=1e-3,
+                                      **TINY).fit(creatures[:3])
+    assert plain.loss_curve_[0] == pytest.approx(clipped.loss_curve_[0])  # same start
+    assert plain.loss_curve_[1:] != pytest.approx(clipped.loss_curve_[1:])  # other steps
+    with pytest.raises(ValueError, match="clip_grad must be > 0"):
+        UnsupervisedFMapMatcher(n_iter=1, clip_grad=0.0, **TINY).fit(creatures[:2])
+
+
 def test_other_bad_inputs(creatures):
     with pytest.raises(ValueError, match="needs maps"):
         NCPRefiner(n_iter=1, **TINY).fit(creatures[:2])

@@ -175,6 +175,12 @@ class NetworkMatcher(BaseMatcher):
                 opt.zero_grad(set_to_none=True)
                 loss = step(it)
                 loss.backward()
+                # stage 1 differentiates through a linear solve that is ill-conditioned
+                # for untrained features: clipping keeps the first steps from wrecking
+                # the network (benchmarks/results/stage1_probe_clip.json)
+                clip = getattr(self, "clip_grad", None)
+                if clip is not None:
+                    torch.nn.utils.clip_grad_norm_(self.network_.parameters(), clip)
                 opt.step()
                 losses.append(float(loss.detach()))
                 bar.update(1)
