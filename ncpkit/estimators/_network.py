@@ -170,15 +170,15 @@ class NetworkMatcher(BaseMatcher):
         losses: list[float] = []
         t0 = time.perf_counter()
         bar = tqdm(total=n_iter, desc=desc, disable=not self.verbose, leave=False)
+        # stage 1 differentiates through a linear solve that is ill-conditioned for
+        # untrained features: clipping keeps the first steps from wrecking the network
+        # (benchmarks/results/stage1_probe_clip.json). Only stage 1 has the parameter.
+        clip = getattr(self, "clip_grad", None)
         with torch_threads(self.n_threads):
             for it in range(n_iter):
                 opt.zero_grad(set_to_none=True)
                 loss = step(it)
                 loss.backward()
-                # stage 1 differentiates through a linear solve that is ill-conditioned
-                # for untrained features: clipping keeps the first steps from wrecking
-                # the network (benchmarks/results/stage1_probe_clip.json)
-                clip = getattr(self, "clip_grad", None)
                 if clip is not None:
                     torch.nn.utils.clip_grad_norm_(self.network_.parameters(), clip)
                 opt.step()

@@ -36,7 +36,7 @@ def _fps_samples(shape: Shape, n_subsample: int, seed: int) -> np.ndarray:
     otherwise spends ~1 s of its ~5 s re-sampling the same 5k-vertex shapes)."""
     from ..geometry import farthest_point_sampling
 
-    key = (shape.content_hash, int(n_subsample), int(seed))
+    key = (shape.content_hash(), int(n_subsample), int(seed))
     idx = _FPS_CACHE.get(key)
     if idx is None:
         if n_subsample >= shape.n_vertices:

@@ -200,7 +200,4 @@ def coupling_loss(C12, feat1, feat2, evecs1, evecs_trans2, *, temperature: float
     f2 = torch.nn.functional.normalize(feat2, dim=-1)
     S21 = torch.softmax((f2 @ f1.transpose(-2, -1)) / temperature, dim=-1)
     C_soft = evecs_trans2[..., :k2, :] @ (S21 @ evecs1[..., :k1])
-    per_pair = (C12 - C_soft).square().sum((-2, -1))
-    if per_pair.dim() == 0:
-        return per_pair
-    return _reduce(per_pair, reduction)
+    return _reduce((C12 - C_soft).square().sum((-2, -1)), reduction)
