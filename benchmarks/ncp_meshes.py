@@ -194,6 +194,19 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
                          n_iter=again.n_iter_, supervision="stage 2 (NN)")
 
 
+def align(run: Runner, train, test_sets):
+    """Turn every shape to one heading about the up axis (AxisAligner, label-free):
+    fitted on the training shapes, then each test shape through its maps to them."""
+    from ncpkit.estimators import AxisAligner
+
+    t0 = time.perf_counter()
+    aligner = AxisAligner(axis=run.args.up_axis, random_state=run.args.seed)
+    train = aligner.fit_transform(train)
+    test_sets = [aligner.transform(shapes) for shapes in test_sets]
+    print(f"aligned about {run.args.up_axis} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return train, test_sets
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--experiment", choices=("neural_bias", "neural_bias_solvers", "smal", "faust"),
@@ -218,6 +231,9 @@ def main(argv=None) -> int:
     p.add_argument("--no-augment", dest="augment", action="store_false")
     p.add_argument("--rotate", default=None, choices=("up", "so3"))
     p.add_argument("--up-axis", default="y")
+    p.add_argument("--align", action="store_true",
+                   help="turn all shapes to one heading about --up-axis first (AxisAligner: "
+                        "WKS + fmap maps, angular synchronisation; no labels)")
     p.add_argument("--zoomout", type=int, default=100)
     p.add_argument("--max-train-pairs", type=int, default=None)
     p.add_argument("--max-pairs", type=int, default=None, help="evaluate a subset of pairs")
@@ -256,6 +272,8 @@ def main(argv=None) -> int:
         test = load_smal_r(args.data / "SMAL_r", split="test").shapes
         if args.quick:
             train, test = train[:4], test[:3]
+        if args.align:
+            train, (test,) = align(run, train, [test])
         ncp_un(run, train, {"SMAL_r": test}, extra_rows=False)
     else:
         from ncpkit.datasets import load_faust_r, load_scape_a
@@ -270,12 +288,16 @@ def main(argv=None) -> int:
         if args.test_shapes:
             tests = {k: v[::max(1, len(v) // args.test_shapes)][: args.test_shapes]
                      for k, v in tests.items()}
+        if args.align:
+            train, aligned = align(run, train, list(tests.values()))
+            tests = dict(zip(tests, aligned))
         ncp_un(run, train, tests, extra_rows=True)
     total = time.perf_counter() - t0
     print(f"total {total / 60:.1f} min wall, {cpu_minutes():.1f} CPU min")
     name = args.name or f"ncp_{args.experiment}" + ("_quick" if args.quick else "")
     for r in run.rows:
         r.setdefault("total_wall_minutes", round(total / 60, 1))
+        r.setdefault("aligned", args.align)
     print_table(run.rows)
     print(write_results(name, run.rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0

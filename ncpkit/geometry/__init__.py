@@ -1,9 +1,15 @@
 """Geometry core: Laplacian and mass, spectra, gradients, descriptors, geodesics,
-simplification and the per-shape operator cache.
+simplification, alignment about an up axis and the per-shape operator cache.
 
 See ``doc/operators.md`` for a user guide.
 """
 
+from .alignment import (
+    align_about_axis,
+    axis_rotation,
+    estimate_axis_rotation,
+    synchronize_axis_rotations,
+)
 from .descriptors import hks, hks_times, wks, wks_energies
 from .geodesics import GEODESIC_METHODS, GeodesicSolver, geodesic_distances
 from .gradients import gradient_operators, tangent_frames, vertex_normals
@@ -18,6 +24,10 @@ from .operators import (
 )
 
 __all__ = [
+    "axis_rotation",
+    "estimate_axis_rotation",
+    "synchronize_axis_rotations",
+    "align_about_axis",
     "laplacian_and_mass",
     "eigendecomposition",
     "spectral_projection",

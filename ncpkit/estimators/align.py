@@ -1,0 +1,201 @@
+"""``AxisAligner``: turn every shape of a collection to one heading about the up axis.
+
+A transformer placed before a network that reads ``xyz`` (stage 1 or stage 2) on a
+collection that is upright but faces different ways, such as SMAL_r::
+
+    Pipeline([("align", AxisAligner()), ("stage1", UnsupervisedFMapMatcher()),
+              ("stage2", NCPRefiner())])
+
+It needs no labels: rough maps from an axiomatic matcher (WKS + fmap by default) give the
+pairwise rotations, angular synchronisation gives one angle per shape
+(:mod:`ncpkit.geometry.alignment`). New shapes are turned to the heading of the fitted
+collection through their maps to a few of its aligned shapes.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional, Sequence
+
+import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin, clone
+from sklearn.utils import check_random_state
+from sklearn.utils.validation import check_is_fitted
+
+from ..geometry.alignment import (
+    _axis_index,
+    _rotate,
+    _wrap,
+    estimate_axis_rotation,
+    synchronize_axis_rotations,
+)
+from ..shape import Shape
+from ..validation import check_shapes
+
+__all__ = ["AxisAligner"]
+
+
+class AxisAligner(TransformerMixin, BaseEstimator):
+    """Rotate shapes about a shared up axis so that they all face the same way.
+
+    Parameters
+    ----------
+    matcher : matcher, optional
+        Gives the rough maps the rotations are read from. Default
+        ``DescriptorMatcher("wks", n_fmap=30)`` (cloned in :meth:`fit`).
+    axis : {"x", "y", "z"}, default="y"
+        The up axis shared by the collection.
+    n_partners : int or None, default=8
+        In :meth:`fit`, match each shape to this many random others (``None``: all
+        pairs, ``N (N - 1) / 2`` maps). 4-8 partners gave the same angles as all pairs on
+        SMAL_r.
+    n_references : int, default=5
+        In :meth:`transform`, match each new shape to this many aligned fitted shapes
+        (those that agreed best with the others) and take the consensus angle.
+    outlier_angle : float, default=30
+        Degrees: pairs whose rotation disagrees with the synchronised angles by more are
+        dropped before the final solve; in :meth:`transform`, reference angles this far
+        from the median are ignored.
+    random_state : int, RandomState or None, default=0
+        Seeds the choice of partners.
+
+    Attributes
+    ----------
+    angles_ : ndarray of shape (n_shapes,)
+        The rotation (radians) applied to each fitted shape.
+    residuals_ : ndarray of shape (n_shapes,)
+        Per fitted shape, the median disagreement (radians) with its partners: large for
+        a shape whose maps are flipped front to back.
+    references_ : list of Shape
+        The aligned fitted shapes :meth:`transform` matches new shapes to.
+
+    Notes
+    -----
+    A map that swaps front and back gives a pairwise angle about 180 degrees off; the
+    synchronisation outvotes it when most maps are right. A whole category that every
+    map flips cannot be outvoted: on SMAL_r, WKS + fmap aligns 43 of 49 animals to within
+    8 degrees of the ground-truth heading and turns the 6 hippos the wrong way.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ncpkit.datasets import make_creatures
+    >>> from ncpkit.geometry.alignment import axis_rotation
+    >>> shapes = make_creatures(3, 400, random_state=0)
+    >>> turned = [s.with_vertices(s.vertices @ axis_rotation(a, "y").T)
+    ...           for s, a in zip(shapes, [0.0, 2.0, -1.0])]
+    >>> aligner = AxisAligner(n_partners=None).fit(turned)
+    >>> np.round(np.degrees(aligner.angles_)) .tolist()  # doctest: +SKIP
+    [0.0, -115.0, 57.0]
+    """
+
+    def __init__(self, matcher: Any = None, axis: str = "y", n_partners: Optional[int] = 8,
+                 n_references: int = 5, outlier_angle: float = 30.0,
+                 random_state: Any = 0) -> None:
+        self.matcher = matcher
+        self.axis = axis
+        self.n_partners = n_partners
+        self.n_references = n_references
+        self.outlier_angle = outlier_angle
+        self.random_state = random_state
+
+    # ------------------------------------------------------------------ helpers
+    def _check_params(self) -> None:
+        _axis_index(self.axis)
+        if self.n_partners is not None and (not isinstance(self.n_partners, (int, np.integer))
+                                            or self.n_partners < 1):
+            raise ValueError(f"n_partners must be a positive integer or None, got "
+                             f"{self.n_partners!r}")
+        if not isinstance(self.n_references, (int, np.integer)) or self.n_references < 1:
+            raise ValueError(f"n_references must be a positive integer, got "
+                             f"{self.n_references!r}")
+        if not 0 < float(self.outlier_angle) <= 180:
+            raise ValueError(f"outlier_angle must be in (0, 180] degrees, got "
+                             f"{self.outlier_angle!r}")
+
+    def _matcher(self):
+        if self.matcher is None:
+            from .baselines import DescriptorMatcher
+
+            return DescriptorMatcher("wks", n_fmap=30)
+        return clone(self.matcher)
+
+    def _pairs(self, n: int, rng) -> list[tuple[int, int]]:
+        if self.n_partners is None or self.n_partners >= n - 1:
+            return [(s, t) for s in range(n) for t in range(s + 1, n)]
+        pairs = set()
+        for s in range(n):
+            others = np.delete(np.arange(n), s)
+            for t in rng.choice(others, int(self.n_partners), replace=False):
+                pairs.add((min(s, int(t)), max(s, int(t))))
+        return sorted(pairs)
+
+    def _angle(self, maps, shapes, s: int, t: int) -> float:
+        return estimate_axis_rotation(shapes[s].vertices, shapes[t].vertices[maps[(s, t)]],
+                                      self.axis)
+
+    # ------------------------------------------------------------------ API
+    def fit(self, shapes: Sequence[Shape], y: Any = None) -> "AxisAligner":
+        """Estimate one rotation per shape from rough maps between them.
+
+        Parameters
+        ----------
+        shapes : sequence of Shape
+            At least 2 shapes sharing an up axis.
+        y : ignored
+
+        Returns
+        -------
+        self
+        """
+        self._check_params()
+        shapes = check_shapes(shapes, min_shapes=2)
+        rng = check_random_state(self.random_state)
+        pairs = self._pairs(len(shapes), rng)
+        matcher = self._matcher().fit(shapes)
+        maps = matcher.match(shapes, pairs)
+        relative = {(s, t): self._angle(maps, shapes, s, t) for s, t in pairs}
+        self.angles_, self.residuals_ = synchronize_axis_rotations(
+            len(shapes), relative, outlier_angle=np.radians(float(self.outlier_angle)))
+        self.matcher_ = matcher
+        self._fitted = {s.content_hash(): a for s, a in zip(shapes, self.angles_)}
+        order = np.argsort(np.nan_to_num(self.residuals_, nan=np.inf), kind="stable")
+        self.references_ = [_rotate(shapes[i], self.angles_[i], self.axis)
+                             for i in order[: int(self.n_references)]]
+        self.n_shapes_fit_ = len(shapes)
+        return self
+
+    def angles(self, shapes: Sequence[Shape]) -> np.ndarray:
+        """The rotation (radians) :meth:`transform` applies to each shape.
+
+        Fitted shapes (by content) get their synchronised angle; a new shape is matched to
+        :attr:`references_` and gets the circular median of the angles that carry it onto
+        them (outliers beyond ``outlier_angle`` dropped, then averaged).
+        """
+        check_is_fitted(self)
+        shapes = check_shapes(shapes, min_shapes=1)
+        out = np.empty(len(shapes))
+        refs = self.references_
+        for i, shape in enumerate(shapes):
+            known = self._fitted.get(shape.content_hash())
+            if known is not None:
+                out[i] = known
+                continue
+            group = [shape, *refs]
+            pairs = [(0, j) for j in range(1, len(group))]
+            maps = self.matcher_.match(group, pairs)
+            a = np.array([self._angle(maps, group, 0, j) for j in range(1, len(group))])
+            # circular median: the candidate closest to the others, then average its inliers
+            spread = np.abs(_wrap(a[:, None] - a[None, :])).sum(1)
+            centre = a[np.argmin(spread)]
+            near = np.abs(_wrap(a - centre)) <= np.radians(float(self.outlier_angle))
+            out[i] = _wrap(centre + np.mean(_wrap(a[near] - centre)))
+        return out
+
+    def transform(self, shapes: Sequence[Shape]) -> list[Shape]:
+        """Rotated copies of the shapes (faces, names and ground truth kept)."""
+        angles = self.angles(shapes)
+        return [_rotate(s, a, self.axis) for s, a in zip(check_shapes(shapes), angles)]
+
+    def fit_transform(self, shapes: Sequence[Shape], y: Any = None) -> list[Shape]:
+        """Fit on ``shapes`` and return them aligned."""
+        return self.fit(shapes).transform(shapes)

@@ -1,0 +1,243 @@
+"""Rigid alignment of a collection about a known up axis, from point-to-point maps.
+
+Real collections are often upright but face different ways: every SMAL_r animal has its
+own heading about ``+y``. A network fed ``xyz`` coordinates then sees unrelated inputs for
+similar shapes (the untrained network's fmap error on SMAL_r's test pairs drops from 45.3
+to 23.3 once they are aligned). The heading can be read off *any* rough dense maps, such
+as WKS + fmap, without labels:
+
+1. for each matched pair, the rotation about the axis that best carries one shape onto
+   the other through its map (:func:`estimate_axis_rotation`, 2-D Procrustes);
+2. one angle per shape that agrees with all the pairwise ones at once
+   (:func:`synchronize_axis_rotations`: spectral angular synchronisation, then a
+   per-shape vote; a map that swaps front and back gives a pair 180 degrees off, and the
+   other pairs outvote it);
+3. each shape rotated by its angle (:func:`align_about_axis` does 1-3).
+
+Convention: ``theta_st`` is the rotation (radians, right-handed about the axis) that
+carries shape ``s`` onto shape ``t``; absolute angles ``phi`` carry each shape into the
+common frame, so ``theta_st = phi_s - phi_t`` and the reference shape has ``phi = 0``.
+A left-right flipped map barely moves the estimate (the long axis of a body dominates the
+fit); a front-back flipped one turns it by about 180 degrees.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Optional, Union
+
+import numpy as np
+
+from ..shape import Shape
+
+__all__ = ["axis_rotation", "estimate_axis_rotation", "synchronize_axis_rotations",
+           "align_about_axis"]
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def _axis_index(axis: Union[str, int]) -> int:
+    if isinstance(axis, str) and axis.lower() in _AXES:
+        return _AXES[axis.lower()]
+    if isinstance(axis, (int, np.integer)) and 0 <= int(axis) < 3:
+        return int(axis)
+    raise ValueError(f"axis must be 'x', 'y', 'z' or 0-2, got {axis!r}")
+
+
+def _plane(axis: int) -> tuple[int, int]:
+    # (u, v) with u x v = axis in a right-handed frame: a rotation by +theta about the
+    # axis is the planar rotation by +theta in (u, v)
+    return (axis + 1) % 3, (axis + 2) % 3
+
+
+def axis_rotation(angle: float, axis: Union[str, int] = "y") -> np.ndarray:
+    """The 3x3 right-handed rotation by ``angle`` radians about a coordinate axis.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> np.round(axis_rotation(np.pi / 2, "z") @ [1.0, 0.0, 0.0], 6)
+    array([0., 1., 0.])
+    """
+    a = _axis_index(axis)
+    u, v = _plane(a)
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.eye(3)
+    R[u, u], R[u, v], R[v, u], R[v, v] = c, -s, s, c
+    return R
+
+
+def estimate_axis_rotation(source: np.ndarray, target: np.ndarray,
+                           axis: Union[str, int] = "y",
+                           weights: Optional[np.ndarray] = None) -> float:
+    """The rotation about ``axis`` that best carries matched ``source`` points onto
+    ``target`` points (each centred on its weighted mean), in radians.
+
+    Parameters
+    ----------
+    source, target : (n, 3) arrays
+        Row ``i`` of ``source`` corresponds to row ``i`` of ``target``; e.g.
+        ``shape_s.vertices`` and ``shape_t.vertices[p2p_st]``.
+    axis : {"x", "y", "z"} or int, default="y"
+    weights : (n,) array, optional
+        Non-negative weights (e.g. vertex areas of the source).
+
+    Returns
+    -------
+    float
+        ``theta`` in ``(-pi, pi]`` minimising
+        ``sum_i w_i ||R(theta) (source_i - c_s) - (target_i - c_t)||^2`` (2-D Procrustes in
+        the plane orthogonal to the axis).
+    """
+    source = np.asarray(source, dtype=float)
+    target = np.asarray(target, dtype=float)
+    if source.ndim != 2 or source.shape[1] != 3 or source.shape != target.shape:
+        raise ValueError(f"source and target must be matching (n, 3) arrays, got "
+                         f"{source.shape} and {target.shape}")
+    w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=float)
+    if w.shape != (len(source),) or np.any(w < 0) or not w.sum() > 0:
+        raise ValueError(f"weights must be {len(source)} non-negative values, not all 0")
+    u, v = _plane(_axis_index(axis))
+    w = w / w.sum()
+    S = source - w @ source
+    T = target - w @ target
+    sin = np.sum(w * (S[:, u] * T[:, v] - S[:, v] * T[:, u]))
+    cos = np.sum(w * (S[:, u] * T[:, u] + S[:, v] * T[:, v]))
+    return float(np.arctan2(sin, cos))
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def synchronize_axis_rotations(n: int, relative: Mapping[tuple[int, int], float], *,
+                               reference: int = 0, outlier_angle: float = np.pi / 6,
+                               n_refine: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """Absolute angles ``phi`` (one per shape) from pairwise ones, ``theta_st ~ phi_s - phi_t``.
+
+    Spectral angular synchronisation (Singer 2011): the leading eigenvector of the
+    degree-normalised Hermitian matrix ``H_st = exp(i theta_st)``. It is then refined by
+    ``n_refine`` sweeps of a per-shape vote: each pair proposes an angle for the shape
+    from its partner's, and the shape takes the mean of the largest group of proposals
+    that agree within ``outlier_angle``. The vote is what makes the result robust: the
+    spectral solution alone can be pulled half-way by pairs that are 180 degrees off.
+
+    Parameters
+    ----------
+    n : int
+        Number of shapes.
+    relative : Mapping {(s, t): theta_st}
+        Pairwise rotations in radians; the pairs must connect all ``n`` shapes.
+    reference : int, default=0
+        The shape whose frame is kept (``phi[reference] = 0``).
+    outlier_angle : float, default=pi/6
+        Radians: proposals closer than this to each other count as agreeing.
+    n_refine : int, default=5
+
+    Returns
+    -------
+    phi : (n,) array
+        Angles in ``(-pi, pi]``; rotating shape ``i`` by ``phi[i]`` brings it to the frame
+        of ``reference``.
+    residual : (n,) array
+        Per shape, the median absolute residual (radians) over its pairs: a shape that
+        disagrees with most of its partners has a large one.
+    """
+    if not 0 <= reference < n:
+        raise ValueError(f"reference={reference} is not a shape index in [0, {n})")
+    pairs = np.array([(s, t) for (s, t) in relative if s != t], dtype=int).reshape(-1, 2)
+    if len(pairs) == 0 or pairs.min() < 0 or pairs.max() >= n:
+        raise ValueError(f"relative must name pairs of shapes in [0, {n})")
+    if not _connected(n, pairs):
+        raise ValueError("the pairs do not connect all shapes: cannot synchronise")
+    theta = np.array([relative[(s, t)] for s, t in pairs], dtype=float)
+    s, t = pairs[:, 0], pairs[:, 1]
+    H = np.zeros((n, n), dtype=complex)
+    np.add.at(H, (s, t), np.exp(1j * theta))
+    np.add.at(H, (t, s), np.exp(-1j * theta))
+    d = 1.0 / np.sqrt(np.abs(H).sum(1))  # so that shapes with more pairs do not dominate
+    z = d * np.linalg.eigh(d[:, None] * H * d[None, :])[1][:, -1]
+    phi = _wrap(np.angle(z) - np.angle(z[reference]))
+    for _ in range(n_refine):
+        new = phi.copy()
+        for i in range(n):
+            if i == reference:
+                continue
+            # phi_i = theta_it + phi_t for pairs (i, t); phi_i = phi_s - theta_si for (s, i)
+            prop = np.concatenate([theta[s == i] + phi[t[s == i]],
+                                   phi[s[t == i]] - theta[t == i]])
+            agree = np.abs(_wrap(prop[:, None] - prop[None, :])) <= outlier_angle
+            centre = prop[np.argmax(agree.sum(1))]
+            near = np.abs(_wrap(prop - centre)) <= outlier_angle
+            new[i] = _wrap(centre + np.mean(_wrap(prop[near] - centre)))
+        done = np.allclose(new, phi, atol=1e-9)
+        phi = new
+        if done:
+            break
+    res = np.abs(_wrap(theta - (phi[s] - phi[t])))
+    per_shape = np.array([np.median(res[(s == i) | (t == i)]) for i in range(n)])
+    return phi, per_shape
+
+
+def _connected(n: int, pairs: np.ndarray) -> bool:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    A = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return connected_components(A, directed=False)[0] == 1
+
+
+def _rotate(shape: Shape, angle: float, axis: Union[str, int]) -> Shape:
+    c = shape.vertices.mean(0)
+    out = shape.with_vertices((shape.vertices - c) @ axis_rotation(angle, axis).T + c)
+    out.normalization = shape.normalization
+    return out
+
+
+def align_about_axis(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.ndarray],
+                     axis: Union[str, int] = "y", *, reference: int = 0,
+                     outlier_angle: float = np.pi / 6) -> tuple[list[Shape], np.ndarray]:
+    """Rotate every shape about ``axis`` into the frame of ``shapes[reference]``.
+
+    Parameters
+    ----------
+    shapes : sequence of Shape
+    maps : Mapping {(s, t): p2p_st}
+        Rough maps between some pairs (``p2p_st[i]`` is the vertex of ``t`` matched to
+        vertex ``i`` of ``s``); they must connect all shapes.
+    axis : {"x", "y", "z"}, default="y"
+        The shared up axis.
+    reference : int, default=0
+    outlier_angle : float, default=pi/6
+        See :func:`synchronize_axis_rotations`.
+
+    Returns
+    -------
+    aligned : list of Shape
+        Rotated copies (about each shape's vertex mean; faces, names, ground truth kept).
+    phi : (n,) array
+        The angle each shape was rotated by (radians).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ncpkit.datasets import make_creatures
+    >>> a = make_creatures(1, 300, random_state=0)[0]
+    >>> b = a.with_vertices(a.vertices @ axis_rotation(1.0, "y").T)
+    >>> identity = np.arange(a.n_vertices)
+    >>> _, phi = align_about_axis([a, b], {(0, 1): identity, (1, 0): identity})
+    >>> np.round(phi, 3)
+    array([ 0., -1.])
+    """
+    relative = {}
+    for (s, t), p2p in maps.items():
+        p2p = np.asarray(p2p)
+        if p2p.shape != (shapes[s].n_vertices,):
+            raise ValueError(f"map ({s}, {t}) has shape {p2p.shape}; expected "
+                             f"({shapes[s].n_vertices},), one entry per vertex of shape "
+                             f"{shapes[s].name!r}")
+        relative[(s, t)] = estimate_axis_rotation(shapes[s].vertices,
+                                                  shapes[t].vertices[p2p], axis)
+    phi, _ = synchronize_axis_rotations(len(shapes), relative, reference=reference,
+                                        outlier_angle=outlier_angle)
+    return [_rotate(sh, a, axis) for sh, a in zip(shapes, phi)], phi

@@ -1,0 +1,186 @@
+"""Alignment about the up axis: rotations, 2-D Procrustes, synchronisation, AxisAligner."""
+
+import pickle
+
+import numpy as np
+import pytest
+from sklearn.base import BaseEstimator, clone
+
+from ncpkit.datasets import make_creatures
+from ncpkit.estimators import AxisAligner
+from ncpkit.geometry.alignment import (
+    align_about_axis,
+    axis_rotation,
+    estimate_axis_rotation,
+    synchronize_axis_rotations,
+)
+
+
+def _wrap_deg(a):
+    return np.degrees((np.asarray(a) + np.pi) % (2 * np.pi) - np.pi)
+
+
+@pytest.fixture(scope="module")
+def creatures():
+    return make_creatures(6, 400, random_state=0)
+
+
+TRUE = np.array([0.0, 2.0, -1.0, 0.5, 3.0, -2.5])
+
+
+def _turn(shapes, angles, axis="y"):
+    return [s.with_vertices(s.vertices @ axis_rotation(a, axis).T) for s, a in zip(shapes, angles)]
+
+
+def _gt_map(s, t):
+    """Ground truth on the template's vertices, nearest template vertex elsewhere."""
+    from scipy.spatial import cKDTree
+
+    nearest = cKDTree(s.vertices[s.correspondence]).query(s.vertices)[1]
+    return np.asarray(t.correspondence)[nearest]
+
+
+class OracleMatcher(BaseEstimator):
+    """Ground-truth maps, so that AxisAligner's plumbing is tested on its own."""
+
+    def fit(self, shapes, y=None):
+        self.fitted_ = True
+        return self
+
+    def match(self, shapes, pairs):
+        return {(s, t): _gt_map(shapes[s], shapes[t]) for s, t in pairs}
+
+
+@pytest.mark.parametrize("axis,src,dst", [("x", 1, 2), ("y", 2, 0), ("z", 0, 1)])
+def test_axis_rotation_is_right_handed(axis, src, dst):
+    R = axis_rotation(np.pi / 2, axis)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.isclose(np.linalg.det(R), 1.0)
+    np.testing.assert_allclose(R @ np.eye(3)[src], np.eye(3)[dst], atol=1e-12)
+
+
+def test_axis_rotation_rejects_bad_axis():
+    with pytest.raises(ValueError, match="axis"):
+        axis_rotation(1.0, "up")
+
+
+def test_estimate_axis_rotation_recovers_angle_despite_translation_and_noise():
+    rng = np.random.RandomState(0)
+    X = rng.randn(200, 3)
+    Y = X @ axis_rotation(2.5, "y").T + [1.0, -2.0, 3.0] + 0.01 * rng.randn(200, 3)
+    assert abs(_wrap_deg(estimate_axis_rotation(X, Y, "y") - 2.5)) < 1.0
+    assert abs(_wrap_deg(estimate_axis_rotation(Y, X, "y") + 2.5)) < 1.0
+
+
+def test_estimate_axis_rotation_errors():
+    with pytest.raises(ValueError, match="matching"):
+        estimate_axis_rotation(np.zeros((5, 3)), np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="weights"):
+        estimate_axis_rotation(np.ones((5, 3)), np.ones((5, 3)), weights=np.zeros(5))
+
+
+def test_synchronize_outvotes_flipped_pairs():
+    rng = np.random.RandomState(1)
+    n = 12
+    phi = rng.uniform(-np.pi, np.pi, n)
+    phi -= phi[0]
+    rel = {}
+    for s in range(n):
+        for t in range(s + 1, n):
+            noise = 0.03 * rng.randn() + (np.pi if rng.rand() < 0.2 else 0.0)
+            rel[(s, t)] = phi[s] - phi[t] + noise
+    est, res = synchronize_axis_rotations(n, rel)
+    assert est[0] == 0.0
+    assert np.max(np.abs(_wrap_deg(est - phi))) < 5.0
+    assert res.shape == (n,) and np.all(res < np.radians(30))
+
+
+def test_synchronize_errors():
+    with pytest.raises(ValueError, match="connect"):
+        synchronize_axis_rotations(4, {(0, 1): 0.0, (2, 3): 0.0})
+    with pytest.raises(ValueError, match="reference"):
+        synchronize_axis_rotations(2, {(0, 1): 0.0}, reference=5)
+
+
+def test_align_about_axis_with_exact_maps(creatures):
+    # one creature turned six ways: exact maps must give back the same shape six times
+    turned = _turn([creatures[0]] * 6, TRUE)
+    identity = np.arange(creatures[0].n_vertices)
+    maps = {(s, t): identity for s in range(6) for t in range(s + 1, 6)}
+    aligned, phi = align_about_axis(turned, maps, "y")
+    np.testing.assert_allclose(_wrap_deg(phi), _wrap_deg(TRUE[0] - TRUE), atol=1e-6)
+    for a in aligned:
+        np.testing.assert_allclose(a.vertices - a.vertices.mean(0),
+                                   turned[0].vertices - turned[0].vertices.mean(0), atol=1e-9)
+        assert a.name == turned[0].name
+        assert np.array_equal(a.correspondence, turned[0].correspondence)
+    with pytest.raises(ValueError, match="one entry per vertex"):
+        align_about_axis(turned, {(0, 1): np.zeros(3, dtype=int)})
+
+
+def test_axis_aligner_fit_transform_and_new_shapes(creatures):
+    turned = _turn(creatures, TRUE)
+    al = AxisAligner(matcher=OracleMatcher(), n_partners=2, n_references=2).fit(turned[:4])
+    assert al.angles_.shape == (4,) and len(al.references_) == 2
+    # different creatures: the best rotation between two of them is a few degrees off
+    np.testing.assert_allclose(_wrap_deg(al.angles_), _wrap_deg(-TRUE[:4]), atol=5.0)
+    # new shapes are turned to the heading of the fitted collection
+    np.testing.assert_allclose(_wrap_deg(al.angles(turned[4:])), _wrap_deg(-TRUE[4:]),
+                               atol=5.0)
+    out = al.transform(turned[4:])
+    assert [s.name for s in out] == [s.name for s in turned[4:]]
+    assert np.array_equal(out[0].faces, turned[4].faces)
+    # fitted shapes keep their synchronised angle; the inputs are left untouched
+    before = turned[1].vertices.copy()
+    np.testing.assert_allclose(al.angles([turned[1]]), al.angles_[[1]])
+    assert np.array_equal(turned[1].vertices, before)
+
+
+def test_axis_aligner_is_an_estimator(creatures):
+    al = AxisAligner(n_partners=3, axis="z")
+    assert clone(al).get_params() == al.get_params()
+    fitted = AxisAligner(matcher=OracleMatcher(), n_partners=2).fit(creatures[:3])
+    again = pickle.loads(pickle.dumps(fitted))
+    np.testing.assert_allclose(again.angles(creatures[3:4]), fitted.angles(creatures[3:4]))
+
+
+@pytest.mark.parametrize("params,match", [({"axis": "up"}, "axis"),
+                                          ({"n_partners": 0}, "n_partners"),
+                                          ({"n_references": 0}, "n_references"),
+                                          ({"outlier_angle": 0}, "outlier_angle")])
+def test_axis_aligner_bad_params(creatures, params, match):
+    with pytest.raises(ValueError, match=match):
+        AxisAligner(**params).fit(creatures[:2])
+
+
+def test_axis_aligner_needs_two_shapes(creatures):
+    with pytest.raises(ValueError):
+        AxisAligner().fit(creatures[:1])
+
+
+def test_axis_aligner_smal_headings(shared_data):
+    """SMAL_r animals face their own ways; WKS + fmap maps recover most headings."""
+    from ncpkit.datasets import load_smal_r
+
+    shapes = load_smal_r(shared_data / "SMAL_r", split="test").shapes
+    al = AxisAligner(n_partners=4).fit(shapes)
+    ref = shapes[0]
+    gt = np.array([estimate_axis_rotation(s.vertices[s.correspondence],
+                                          ref.vertices[ref.correspondence]) for s in shapes])
+    ok = np.abs(_wrap_deg(al.angles_ - gt)) < 20
+    assert ok.mean() >= 0.8, [s.name for s, g in zip(shapes, ok) if not g]
+
+
+def test_axis_aligner_in_a_pipeline(creatures):
+    from sklearn.pipeline import Pipeline
+
+    from ncpkit.estimators import UnsupervisedFMapMatcher
+
+    turned = _turn(creatures, TRUE)
+    pipe = Pipeline([("align", AxisAligner(matcher=OracleMatcher(), n_partners=2)),
+                     ("stage1", UnsupervisedFMapMatcher(n_iter=2, n_fmap=10, k=30, width=32,
+                                                        n_blocks=2, out_channels=32,
+                                                        random_state=0))])
+    pipe.fit(turned[:4])
+    assert pipe[-1].n_iter_ == 2
+    assert np.isfinite(pipe.score(turned[4:]))  # the new shapes are aligned first
