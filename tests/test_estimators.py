@@ -99,6 +99,18 @@ def test_warm_start_continues_training(creatures):
     assert clone(cold).fit(creatures[:3], maps).network_ is not cold.network_
 
 
+def test_stage1_warm_start_continues_training(creatures):
+    import torch
+
+    est = UnsupervisedFMapMatcher(n_iter=2, n_fmap=10, warm_start=True, **TINY)
+    net = est.fit(creatures[:3]).network_
+    first = [p.detach().clone() for p in net.parameters()]
+    assert est.fit(creatures[:3]).network_ is net
+    assert any(not torch.allclose(a, b) for a, b in zip(first, net.parameters()))
+    est.set_params(warm_start=False)
+    assert est.fit(creatures[:3]).network_ is not net
+
+
 def test_clone_params_and_grid_search(creatures):
     est = NCPRefiner(n_iter=2, **TINY)
     assert clone(est).get_params() == est.get_params()

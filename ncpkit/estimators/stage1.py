@@ -66,6 +66,9 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
     augment : bool, default=True
         Data augmentation during training (supplement): random scaling in [0.9, 1.1] and
         Gaussian jitter (sigma 0.01).
+    warm_start : bool, default=False
+        Continue training the fitted network on a new ``fit`` (a fresh optimiser each
+        time) instead of starting from a new one: e.g. to follow the error along training.
     rotate : {None, "up", "so3"}, default=None
         Random rotations during training: about ``up_axis``, or uniform on SO(3). The paper
         rotates its inputs; with xyz input on consistently aligned data, rotations make the
@@ -120,7 +123,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
                  input_features: str = "xyz", n_iter: int = 1000,
                  max_time: Optional[float] = None, lr: float = 1e-3,
                  clip_grad: Optional[float] = None, train_vertices: Optional[int] = None,
-                 augment: bool = True,
+                 augment: bool = True, warm_start: bool = False,
                  rotate: Optional[str] = None, up_axis: str = "y", map_method: str = "fmap",
                  zoomout: Optional[int] = None, device: str = "cpu", random_state: Any = None,
                  verbose: bool = False, n_jobs: Optional[int] = None,
@@ -142,6 +145,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         self.max_time = max_time
         self.lr = lr
         self.clip_grad = clip_grad
+        self.warm_start = warm_start
         self.train_vertices = train_vertices
         self.augment = augment
         self.rotate = rotate
@@ -178,7 +182,8 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         seed = int(rng.randint(0, 2**31 - 1))
         gen = torch_generator(seed)
         train = self._prepare_training(shapes, rng)
-        self.network_ = self._make_network(seed)
+        if not (self.warm_start and hasattr(self, "network_")):
+            self.network_ = self._make_network(seed)
         k = self.n_fmap
         n = len(train)
 
