@@ -108,15 +108,16 @@ def test_zoomout_refine_function(twins):
 
 
 def test_zoomout_refine_subsampled_reuses_per_shape_samples(twins):
-    from ncpkit.estimators import refine
+    from ncpkit.geometry.simplify import subsample_shape
 
     shapes, perm = twins
     noisy = _noisy(perm, shapes[0].n_vertices)
     out = zoomout_refine(shapes[1], shapes[0], noisy, k_init=10, k_final=40, n_subsample=400)
     assert np.mean(out == perm) > 0.9 > np.mean(noisy == perm)
-    idx = refine._fps_samples(shapes[1], 400, 0)
-    assert idx is refine._fps_samples(shapes[1], 400, 0)  # cached by content:
-    assert idx is refine._fps_samples(shapes[1].copy(), 400, 0)  # an equal copy hits it
+    idx = subsample_shape(shapes[1], 400, 0)
+    assert idx is subsample_shape(shapes[1], 400, 0)  # cached by content:
+    assert idx is subsample_shape(shapes[1].copy(), 400, 0)  # an equal copy hits it
+    assert not idx.flags.writeable
     assert len(np.unique(idx)) == 400 and np.all(np.diff(idx) > 0)
     # the same samples as before: a second call gives the same map
     again = zoomout_refine(shapes[1], shapes[0], noisy, k_init=10, k_final=40, n_subsample=400)

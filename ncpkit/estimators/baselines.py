@@ -242,7 +242,7 @@ class DescriptorMatcher(BaseMatcher):
         return p2p_st
 
     def _per_shape(self, kind: str, shape: Shape, compute):
-        """Small per-shape memo (FPS samples, descriptor operators) keyed by content."""
+        """Small per-shape memo (descriptor operators) keyed by content."""
         memo = self.__dict__.setdefault("_memo", {})
         key = (kind, shape.content_hash())
         if key not in memo:
@@ -252,13 +252,9 @@ class DescriptorMatcher(BaseMatcher):
         return memo[key]
 
     def _fps(self, shape: Shape) -> np.ndarray:
-        from ..geometry.simplify import farthest_point_sampling
+        from ..geometry.simplify import subsample_shape
 
-        n_sub = int(self.zoomout_subsample)
-        if n_sub >= shape.n_vertices:
-            return np.arange(shape.n_vertices)
-        return self._per_shape(("fps", n_sub, self.random_state), shape, lambda: np.sort(
-            farthest_point_sampling(shape.vertices, n_sub, random_state=self.random_state)))
+        return subsample_shape(shape, int(self.zoomout_subsample), self.random_state)
 
     def fmap(self, shape_s: Shape, shape_t: Shape, feat_s: Optional[np.ndarray] = None,
              feat_t: Optional[np.ndarray] = None, *, ops_s=None, ops_t=None) -> np.ndarray:

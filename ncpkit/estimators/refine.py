@@ -14,7 +14,6 @@
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from typing import Any, Optional, Sequence
 
 import numpy as np
@@ -25,32 +24,6 @@ from ..validation import check_p2p, check_pairs, check_shapes
 from ._base import BaseMatcher
 
 __all__ = ["ZoomOutRefiner", "zoomout_refine"]
-
-
-_FPS_CACHE: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
-_FPS_CACHE_SIZE = 256
-
-
-def _fps_samples(shape: Shape, n_subsample: int, seed: int) -> np.ndarray:
-    """Sorted farthest-point samples of a shape, cached by content (a pair's ZoomOut
-    otherwise spends ~1 s of its ~5 s re-sampling the same 5k-vertex shapes)."""
-    from ..geometry import farthest_point_sampling
-
-    key = (shape.content_hash(), int(n_subsample), int(seed))
-    idx = _FPS_CACHE.get(key)
-    if idx is None:
-        if n_subsample >= shape.n_vertices:
-            idx = np.arange(shape.n_vertices)
-        else:
-            idx = np.sort(farthest_point_sampling(shape.vertices, int(n_subsample),
-                                                  random_state=int(seed)))
-        idx.setflags(write=False)
-        _FPS_CACHE[key] = idx
-        if len(_FPS_CACHE) > _FPS_CACHE_SIZE:
-            _FPS_CACHE.popitem(last=False)
-    else:
-        _FPS_CACHE.move_to_end(key)
-    return idx
 
 
 def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int = 20,
@@ -84,6 +57,7 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
     """
     from ..fmaps import zoomout
     from ..geometry import compute_operators
+    from ..geometry.simplify import subsample_shape
 
     p2p = check_p2p(p2p_st, shape_s.n_vertices, shape_t.n_vertices,
                     name=f"map {shape_s.name!r} -> {shape_t.name!r}")
@@ -98,8 +72,8 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
         raise ValueError(f"k_final={k_final} is more than the shapes' eigenpairs "
                          f"({shape_s.name!r}: {ops_s.k}, {shape_t.name!r}: {ops_t.k})")
     if n_subsample is not None and isinstance(random_state, (int, np.integer)):
-        n_subsample = (_fps_samples(shape_t, n_subsample, random_state),
-                       _fps_samples(shape_s, n_subsample, random_state))
+        n_subsample = (subsample_shape(shape_t, n_subsample, random_state),
+                       subsample_shape(shape_s, n_subsample, random_state))
     # p2p_st plays p2p_21 with 1 = t, 2 = s
     _, out = zoomout(p2p, ops_t.evecs, ops_s.evecs, k_init=int(k_init), k_final=int(k_final),
                      step=int(step), mass2=ops_s.mass, n_subsample=n_subsample,

@@ -14,7 +14,7 @@ from .descriptors import hks, hks_times, wks, wks_energies
 from .geodesics import GEODESIC_METHODS, GeodesicSolver, geodesic_distances
 from .gradients import gradient_operators, tangent_frames, vertex_normals
 from .laplacian import eigendecomposition, laplacian_and_mass, spectral_projection
-from .simplify import farthest_point_sampling, simplify
+from .simplify import farthest_point_sampling, simplify, subsample_shape
 from .operators import (
     ShapeOperators,
     clear_operator_cache,
@@ -48,4 +48,5 @@ __all__ = [
     "clear_operator_cache",
     "simplify",
     "farthest_point_sampling",
+    "subsample_shape",
 ]

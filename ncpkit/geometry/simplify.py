@@ -7,6 +7,7 @@ Networks are trained on ~2k-vertex copies of 5k-20k-vertex shapes; the maps
 from __future__ import annotations
 
 import warnings
+from collections import OrderedDict
 from typing import Optional, Tuple, Union
 
 import numpy as np
@@ -14,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from ..shape import Shape, ShapeError, ShapeWarning
 
-__all__ = ["simplify", "farthest_point_sampling"]
+__all__ = ["simplify", "farthest_point_sampling", "subsample_shape"]
 
 
 def farthest_point_sampling(points: np.ndarray, n_samples: int, *,
@@ -38,6 +39,40 @@ def farthest_point_sampling(points: np.ndarray, n_samples: int, *,
         chosen[i] = int(np.argmax(dist))
         np.minimum(dist, np.sum((points - points[chosen[i]]) ** 2, axis=1), out=dist)
     return chosen
+
+
+_SUBSAMPLES: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
+_SUBSAMPLES_SIZE = 256
+
+
+def subsample_shape(shape: Shape, n_samples: int, random_state: Union[None, int] = 0
+                    ) -> np.ndarray:
+    """Sorted farthest-point sample indices of a shape's vertices (all when ``n_samples``
+    reaches the vertex count).
+
+    With an int ``random_state`` the result is cached by the shape's content (256 most
+    recent), so every pair of a collection reuses its shapes' samples: re-sampling was
+    about 1 s of a 5 s subsampled ZoomOut at 5k vertices. The returned array is read-only.
+    """
+    n_samples = int(n_samples)
+    if n_samples < 1:
+        raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+    cacheable = isinstance(random_state, (int, np.integer))
+    key = (shape.content_hash(), n_samples, int(random_state)) if cacheable else None
+    if key is not None and key in _SUBSAMPLES:
+        _SUBSAMPLES.move_to_end(key)
+        return _SUBSAMPLES[key]
+    if n_samples >= shape.n_vertices:
+        idx = np.arange(shape.n_vertices)
+    else:
+        idx = np.sort(farthest_point_sampling(shape.vertices, n_samples,
+                                              random_state=random_state))
+    idx.setflags(write=False)
+    if key is not None:
+        _SUBSAMPLES[key] = idx
+        if len(_SUBSAMPLES) > _SUBSAMPLES_SIZE:
+            _SUBSAMPLES.popitem(last=False)
+    return idx
 
 
 def _decimate(v: np.ndarray, f: np.ndarray, target_faces: int):
