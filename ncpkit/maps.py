@@ -13,12 +13,12 @@ shape ``t``, an int64 array of length ``n_s`` with values in ``[0, n_t)`` (``p2p
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from typing import Callable, Iterator, Optional
 
 import numpy as np
 
+from ._lru import LRUCache
 from .shape import Shape
 from .validation import check_p2p, check_pairs
 
@@ -60,7 +60,7 @@ class PairMaps(Mapping):
         self._pair_set = set(self.pairs)
         self._compute = compute
         self.max_cached = max_cached
-        self._cache: "OrderedDict[Pair, np.ndarray]" = OrderedDict()
+        self._cache = LRUCache(max_items=max_cached)
 
     @classmethod
     def from_dict(cls, shapes: Sequence[Shape], maps: Mapping) -> "PairMaps":
@@ -78,19 +78,16 @@ class PairMaps(Mapping):
             raise KeyError(f"a pair is two shape indices (s, t), got {pair!r}") from None
         if key not in self._pair_set:
             raise KeyError(f"pair {key} is not in this collection of maps")
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key]
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
         if self._compute is None:
             raise KeyError(f"no map for pair {key}")
         s, t = key
         p2p = check_p2p(self._compute(s, t), self.shapes[s].n_vertices,
                         self.shapes[t].n_vertices, name=f"map {key}")
         p2p.setflags(write=False)
-        if self.max_cached is None or self.max_cached > 0:
-            self._cache[key] = p2p
-            if self.max_cached is not None and len(self._cache) > self.max_cached:
-                self._cache.popitem(last=False)
+        self._cache.put(key, p2p)
         return p2p
 
     def __iter__(self) -> Iterator[Pair]:
@@ -122,11 +119,9 @@ class PairMaps(Mapping):
                 f"{len(self._cache)} computed)")
 
     def __getstate__(self) -> dict:
-        # The compute closure may hold a fitted network: keep it (estimators pickle), but
-        # never the cache.
-        state = dict(self.__dict__)
-        state["_cache"] = OrderedDict()
-        return state
+        # The compute closure may hold a fitted network: keep it (estimators pickle); the
+        # LRUCache pickles empty.
+        return dict(self.__dict__)
 
 
 class MatchedShapes(Sequence):

@@ -13,12 +13,11 @@ the paper's tables.
 
 from __future__ import annotations
 
-import threading
-from collections import OrderedDict
 from typing import Any, Iterable, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
+from ._lru import LRUCache
 from .shape import Shape, ShapeError
 
 __all__ = [
@@ -102,9 +101,9 @@ class GeodesicCache:
         self.method = method
         self.max_bytes = int(max_bytes)
         self.max_solvers = int(max_solvers)
-        self._solvers: "OrderedDict[str, Any]" = OrderedDict()
-        self._rows: "OrderedDict[str, tuple[np.ndarray, np.ndarray]]" = OrderedDict()
-        self._lock = threading.Lock()
+        self._solvers = LRUCache(max_items=self.max_solvers)
+        # content hash -> (sorted sources, float32 rows)
+        self._rows = LRUCache(max_bytes=self.max_bytes, sizeof=_rows_nbytes)
         self.n_solves = 0  # distance rows computed so far (for tests and benchmarks)
 
     def __repr__(self) -> str:
@@ -114,30 +113,19 @@ class GeodesicCache:
     @property
     def nbytes(self) -> int:
         """Memory held by the stored distance rows."""
-        return int(sum(d.nbytes for _, d in self._rows.values()))
+        return self._rows.nbytes
 
     def clear(self) -> None:
         """Forget every solver and distance row."""
-        with self._lock:
-            self._solvers.clear()
-            self._rows.clear()
+        self._solvers.clear()
+        self._rows.clear()
 
     def solver(self, shape: Shape):
         """The (cached) :class:`~ncpkit.geometry.GeodesicSolver` of ``shape``."""
         from .geometry import GeodesicSolver
 
-        key = shape.content_hash()
-        with self._lock:
-            sol = self._solvers.get(key)
-            if sol is not None:
-                self._solvers.move_to_end(key)
-                return sol
-        sol = GeodesicSolver(shape, method=self.method)
-        with self._lock:
-            self._solvers[key] = sol
-            while len(self._solvers) > self.max_solvers:
-                self._solvers.popitem(last=False)
-        return sol
+        return self._solvers.get_or_compute(shape.content_hash(),
+                                            lambda: GeodesicSolver(shape, method=self.method))
 
     def rows(self, shape: Shape, sources: Any) -> np.ndarray:
         """Distances ``(len(sources), n)`` (float32) from ``sources``, computing only the
@@ -146,8 +134,7 @@ class GeodesicCache:
         if src.size == 0:
             return np.empty((0, shape.n_vertices), dtype=np.float32)
         key = shape.content_hash()
-        with self._lock:
-            have_src, have_d = self._rows.get(key, (np.empty(0, np.int64), None))
+        have_src, have_d = self._rows.get(key, (np.empty(0, np.int64), None))
         need = np.setdiff1d(src, have_src)
         if need.size:
             new_d = self.solver(shape).rows(need).astype(np.float32)
@@ -156,18 +143,10 @@ class GeodesicCache:
             all_d = new_d if have_d is None else np.concatenate([have_d, new_d])
             order = np.argsort(all_src)
             have_src, have_d = all_src[order], all_d[order]
-            with self._lock:
-                if have_d.nbytes <= self.max_bytes:
-                    self._rows[key] = (have_src, have_d)
-                    self._rows.move_to_end(key)
-                    while self.nbytes > self.max_bytes and len(self._rows) > 1:
-                        self._rows.popitem(last=False)
-                else:
-                    self._rows.pop(key, None)
-        else:
-            with self._lock:
-                if key in self._rows:
-                    self._rows.move_to_end(key)
+            if have_d.nbytes <= self.max_bytes:
+                self._rows.put(key, (have_src, have_d))
+            else:  # one shape's rows over the whole budget: not stored
+                self._rows.pop(key)
         return have_d[np.searchsorted(have_src, src)]
 
     def pairwise(self, shape: Shape, sources: Any, targets: Any) -> np.ndarray:
@@ -184,6 +163,10 @@ class GeodesicCache:
 
 
 _DEFAULT_CACHES: dict[str, GeodesicCache] = {}
+
+
+def _rows_nbytes(entry: tuple) -> int:
+    return int(entry[1].nbytes)
 
 
 def _default_cache(method: str) -> GeodesicCache:

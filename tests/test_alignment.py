@@ -184,3 +184,4 @@ def test_axis_aligner_in_a_pipeline(creatures):
     pipe.fit(turned[:4])
     assert pipe[-1].n_iter_ == 2
     assert np.isfinite(pipe.score(turned[4:]))  # the new shapes are aligned first
+

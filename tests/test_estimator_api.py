@@ -19,10 +19,11 @@ from sklearn.utils.estimator_checks import (
 
 from ncpkit import estimators
 
-MATCHERS = [getattr(estimators, name) for name in estimators.__all__ if name != "BaseMatcher"]
+ESTIMATORS = [getattr(estimators, name) for name in estimators.__all__ if name != "BaseMatcher"]
+MATCHERS = [cls for cls in ESTIMATORS if issubclass(cls, estimators.BaseMatcher)]
 
 
-@pytest.mark.parametrize("cls", MATCHERS, ids=lambda c: c.__name__)
+@pytest.mark.parametrize("cls", ESTIMATORS, ids=lambda c: c.__name__)
 def test_contract_checks(cls):
     est = cls()
     name = cls.__name__
@@ -43,3 +44,12 @@ def test_unfitted_matchers_refuse_to_match(cls):
 
     with pytest.raises(NotFittedError):
         cls().match(make_creatures(2, 200, random_state=0))
+
+
+def test_unfitted_aligner_refuses_to_transform():
+    from sklearn.exceptions import NotFittedError
+
+    from ncpkit.datasets import make_creatures
+
+    with pytest.raises(NotFittedError):
+        estimators.AxisAligner().transform(make_creatures(2, 200, random_state=0))

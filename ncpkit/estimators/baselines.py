@@ -241,15 +241,12 @@ class DescriptorMatcher(BaseMatcher):
             n_subsample=sub, random_state=self.random_state)
         return p2p_st
 
-    def _per_shape(self, kind: str, shape: Shape, compute):
+    def _per_shape(self, kind: Any, shape: Shape, compute):
         """Small per-shape memo (descriptor operators) keyed by content."""
-        memo = self.__dict__.setdefault("_memo", {})
-        key = (kind, shape.content_hash())
-        if key not in memo:
-            if len(memo) >= 256:  # bound the memory: drop the oldest entry
-                memo.pop(next(iter(memo)))
-            memo[key] = compute()
-        return memo[key]
+        from .._lru import LRUCache
+
+        memo = self.__dict__.setdefault("_memo", LRUCache(max_items=256))
+        return memo.get_or_compute((kind, shape.content_hash()), compute)
 
     def _fps(self, shape: Shape) -> np.ndarray:
         from ..geometry.simplify import subsample_shape

@@ -9,9 +9,7 @@ are ``M``-orthonormal: ``Phi.T @ M @ Phi = I``.
 
 from __future__ import annotations
 
-import threading
 import warnings
-from collections import OrderedDict
 from typing import Optional, Tuple
 
 import numpy as np
@@ -19,14 +17,13 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
+from .._lru import LRUCache
 from ..shape import Shape, ShapeError
 
 __all__ = ["laplacian_and_mass", "eigendecomposition", "spectral_projection"]
 
 # ---------------------------------------------------------------------- Laplacian
-_LAPLACIAN_CACHE: "OrderedDict[tuple, Tuple[sp.csr_matrix, np.ndarray]]" = OrderedDict()
-_LAPLACIAN_CACHE_SIZE = 16
-_LOCK = threading.Lock()
+_LAPLACIAN_CACHE = LRUCache(max_items=16)  # key -> (L, mass)
 
 
 def laplacian_and_mass(
@@ -71,16 +68,8 @@ def laplacian_and_mass(
                 f"shape {shape.name!r}: point cloud has {shape.n_vertices} points, the "
                 f"point-cloud Laplacian needs more than n_neighbors={n_neighbors}")
         key = (shape.content_hash(), "cloud", float(mollify_factor), n_neighbors)
-    with _LOCK:
-        hit = _LAPLACIAN_CACHE.get(key)
-        if hit is not None:
-            _LAPLACIAN_CACHE.move_to_end(key)
-    if hit is None:
-        hit = _compute_laplacian(shape, mollify_factor, n_neighbors)
-        with _LOCK:
-            _LAPLACIAN_CACHE[key] = hit
-            while len(_LAPLACIAN_CACHE) > _LAPLACIAN_CACHE_SIZE:
-                _LAPLACIAN_CACHE.popitem(last=False)
+    hit = _LAPLACIAN_CACHE.get_or_compute(
+        key, lambda: _compute_laplacian(shape, mollify_factor, n_neighbors))
     L, mass = hit
     return L.copy(), mass.copy()
 
@@ -109,8 +98,7 @@ def _compute_laplacian(shape: Shape, mollify_factor: float, n_neighbors: int):
 
 def _clear_laplacian_cache() -> None:
     """Empty the in-process Laplacian memo (used by tests)."""
-    with _LOCK:
-        _LAPLACIAN_CACHE.clear()
+    _LAPLACIAN_CACHE.clear()
 
 
 # ---------------------------------------------------------------------- spectrum

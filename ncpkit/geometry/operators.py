@@ -15,8 +15,6 @@ read-only.
 
 from __future__ import annotations
 
-import threading
-from collections import OrderedDict
 from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import Any, Iterable, List, Optional
@@ -24,6 +22,7 @@ from typing import Any, Iterable, List, Optional
 import numpy as np
 import scipy.sparse as sp
 
+from .._lru import LRUCache
 from ..shape import Shape, ShapeError
 from .descriptors import hks, wks
 from .gradients import gradient_operators, tangent_frames
@@ -139,35 +138,7 @@ def _nbytes(ops: ShapeOperators) -> int:
     return total
 
 
-class _LRU:
-    def __init__(self, max_items: int = 32, max_bytes: int = 2**30) -> None:
-        self.max_items = max_items
-        self.max_bytes = max_bytes
-        self._data: "OrderedDict[tuple, ShapeOperators]" = OrderedDict()
-        self._lock = threading.Lock()
-
-    def get(self, key):
-        with self._lock:
-            val = self._data.get(key)
-            if val is not None:
-                self._data.move_to_end(key)
-            return val
-
-    def put(self, key, val: ShapeOperators) -> None:
-        with self._lock:
-            self._data[key] = val
-            self._data.move_to_end(key)
-            while len(self._data) > 1 and (
-                    len(self._data) > self.max_items
-                    or sum(_nbytes(v) for v in self._data.values()) > self.max_bytes):
-                self._data.popitem(last=False)
-
-    def clear(self) -> None:
-        with self._lock:
-            self._data.clear()
-
-
-_MEMORY_CACHE = _LRU()
+_MEMORY_CACHE = LRUCache(max_items=32, max_bytes=2**30, sizeof=_nbytes)
 
 
 def clear_operator_cache() -> None:

@@ -7,12 +7,12 @@ Networks are trained on ~2k-vertex copies of 5k-20k-vertex shapes; the maps
 from __future__ import annotations
 
 import warnings
-from collections import OrderedDict
 from typing import Optional, Tuple, Union
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .._lru import LRUCache
 from ..shape import Shape, ShapeError, ShapeWarning
 
 __all__ = ["simplify", "farthest_point_sampling", "subsample_shape"]
@@ -41,8 +41,7 @@ def farthest_point_sampling(points: np.ndarray, n_samples: int, *,
     return chosen
 
 
-_SUBSAMPLES: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
-_SUBSAMPLES_SIZE = 256
+_SUBSAMPLES = LRUCache(max_items=256)
 
 
 def subsample_shape(shape: Shape, n_samples: int, random_state: Union[None, int] = 0
@@ -59,9 +58,10 @@ def subsample_shape(shape: Shape, n_samples: int, random_state: Union[None, int]
         raise ValueError(f"n_samples must be >= 1, got {n_samples}")
     cacheable = isinstance(random_state, (int, np.integer))
     key = (shape.content_hash(), n_samples, int(random_state)) if cacheable else None
-    if key is not None and key in _SUBSAMPLES:
-        _SUBSAMPLES.move_to_end(key)
-        return _SUBSAMPLES[key]
+    if key is not None:
+        hit = _SUBSAMPLES.get(key)
+        if hit is not None:
+            return hit
     if n_samples >= shape.n_vertices:
         idx = np.arange(shape.n_vertices)
     else:
@@ -69,9 +69,7 @@ def subsample_shape(shape: Shape, n_samples: int, random_state: Union[None, int]
                                               random_state=random_state))
     idx.setflags(write=False)
     if key is not None:
-        _SUBSAMPLES[key] = idx
-        if len(_SUBSAMPLES) > _SUBSAMPLES_SIZE:
-            _SUBSAMPLES.popitem(last=False)
+        _SUBSAMPLES.put(key, idx)
     return idx
 
 
