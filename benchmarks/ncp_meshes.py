@@ -200,7 +200,12 @@ def align(run: Runner, train, test_sets):
     from ncpkit.estimators import AxisAligner
 
     t0 = time.perf_counter()
-    aligner = AxisAligner(axis=run.args.up_axis, random_state=run.args.seed)
+    matcher = None
+    if run.args.align_matcher == "energy":  # fewer left-right flips on humans (FAUST_r)
+        from ncpkit.estimators import DescriptorMatcher
+
+        matcher = DescriptorMatcher("wks", n_fmap=30, solver="energy")
+    aligner = AxisAligner(matcher=matcher, axis=run.args.up_axis, random_state=run.args.seed)
     train = aligner.fit_transform(train)
     test_sets = [aligner.transform(shapes) for shapes in test_sets]
     print(f"aligned about {run.args.up_axis} in {time.perf_counter() - t0:.0f} s", flush=True)
@@ -234,6 +239,9 @@ def main(argv=None) -> int:
     p.add_argument("--align", action="store_true",
                    help="turn all shapes to one heading about --up-axis first (AxisAligner: "
                         "WKS + fmap maps, angular synchronisation; no labels)")
+    p.add_argument("--align-matcher", choices=("closed_form", "energy"), default="closed_form",
+                   help="fmap solve of the WKS maps the alignment reads (energy: pyFM's, "
+                        "with descriptor commutativity)")
     p.add_argument("--zoomout", type=int, default=100)
     p.add_argument("--max-train-pairs", type=int, default=None)
     p.add_argument("--max-pairs", type=int, default=None, help="evaluate a subset of pairs")
@@ -297,7 +305,7 @@ def main(argv=None) -> int:
     name = args.name or f"ncp_{args.experiment}" + ("_quick" if args.quick else "")
     for r in run.rows:
         r.setdefault("total_wall_minutes", round(total / 60, 1))
-        r.setdefault("aligned", args.align)
+        r.setdefault("aligned", args.align_matcher if args.align else False)
     print_table(run.rows)
     print(write_results(name, run.rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0

@@ -12,6 +12,7 @@ from ncpkit.geometry.alignment import (
     align_about_axis,
     axis_rotation,
     estimate_axis_rotation,
+    proper_pairs,
     synchronize_axis_rotations,
 )
 
@@ -70,6 +71,23 @@ def test_estimate_axis_rotation_recovers_angle_despite_translation_and_noise():
     Y = X @ axis_rotation(2.5, "y").T + [1.0, -2.0, 3.0] + 0.01 * rng.randn(200, 3)
     assert abs(_wrap_deg(estimate_axis_rotation(X, Y, "y") - 2.5)) < 1.0
     assert abs(_wrap_deg(estimate_axis_rotation(Y, X, "y") + 2.5)) < 1.0
+
+
+def test_estimate_axis_rotation_flags_mirrored_matches():
+    rng = np.random.RandomState(0)
+    X = rng.randn(300, 3) * [2.0, 1.0, 0.5]  # wider (x) than deep (z), like a body
+    turned = X @ axis_rotation(0.3, "y").T
+    assert estimate_axis_rotation(X, turned, return_mirror=True)[1] is False
+    mirrored = turned * [-1.0, 1.0, 1.0]  # a left-right flip after the turn
+    theta, flip = estimate_axis_rotation(X, mirrored, return_mirror=True)
+    assert flip is True
+    assert abs(abs(_wrap_deg(theta - 0.3)) - 180) < 60  # reads as about a half turn
+
+
+def test_proper_pairs_drops_mirrored_unless_it_disconnects():
+    rel = {(0, 1): 0.1, (1, 2): 0.2, (0, 2): 3.0}
+    assert proper_pairs(rel, {(0, 2)}, 3) == {(0, 1): 0.1, (1, 2): 0.2}
+    assert proper_pairs(rel, {(0, 1), (1, 2)}, 3) == rel  # shape 1 would be cut off
 
 
 def test_estimate_axis_rotation_errors():

@@ -26,6 +26,7 @@ from ..geometry.alignment import (
     _rotate,
     _wrap,
     estimate_axis_rotation,
+    proper_pairs,
     synchronize_axis_rotations,
 )
 from ..shape import Shape
@@ -129,9 +130,9 @@ class AxisAligner(TransformerMixin, BaseEstimator):
                 pairs.add((min(s, int(t)), max(s, int(t))))
         return sorted(pairs)
 
-    def _angle(self, maps, shapes, s: int, t: int) -> float:
+    def _angle(self, maps, shapes, s: int, t: int) -> tuple[float, bool]:
         return estimate_axis_rotation(shapes[s].vertices, shapes[t].vertices[maps[(s, t)]],
-                                      self.axis)
+                                      self.axis, return_mirror=True)
 
     # ------------------------------------------------------------------ API
     def fit(self, shapes: Sequence[Shape], y: Any = None) -> "AxisAligner":
@@ -153,9 +154,12 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         pairs = self._pairs(len(shapes), rng)
         matcher = self._matcher().fit(shapes)
         maps = matcher.match(shapes, pairs)
-        relative = {(s, t): self._angle(maps, shapes, s, t) for s, t in pairs}
+        fits = {(s, t): self._angle(maps, shapes, s, t) for s, t in pairs}
+        mirrored = {p for p, (_, flip) in fits.items() if flip}
+        relative = proper_pairs({p: a for p, (a, _) in fits.items()}, mirrored, len(shapes))
         self.angles_, self.residuals_ = synchronize_axis_rotations(
             len(shapes), relative, outlier_angle=np.radians(float(self.outlier_angle)))
+        self.n_mirrored_pairs_ = len(mirrored)
         self.matcher_ = matcher
         self._fitted = {s.content_hash(): a for s, a in zip(shapes, self.angles_)}
         order = np.argsort(np.nan_to_num(self.residuals_, nan=np.inf), kind="stable")
@@ -183,7 +187,9 @@ class AxisAligner(TransformerMixin, BaseEstimator):
             group = [shape, *refs]
             pairs = [(0, j) for j in range(1, len(group))]
             maps = self.matcher_.match(group, pairs)
-            a = np.array([self._angle(maps, group, 0, j) for j in range(1, len(group))])
+            fits = [self._angle(maps, group, 0, j) for j in range(1, len(group))]
+            a = np.array([ang for ang, flip in fits if not flip]
+                         or [ang for ang, _ in fits])  # mirrored fits only if all are
             # circular median: the candidate closest to the others, then average its inliers
             spread = np.abs(_wrap(a[:, None] - a[None, :])).sum(1)
             centre = a[np.argmin(spread)]

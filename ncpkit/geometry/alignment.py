@@ -31,7 +31,7 @@ import numpy as np
 from ..shape import Shape
 
 __all__ = ["axis_rotation", "estimate_axis_rotation", "synchronize_axis_rotations",
-           "align_about_axis"]
+           "proper_pairs", "align_about_axis"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -69,7 +69,8 @@ def axis_rotation(angle: float, axis: Union[str, int] = "y") -> np.ndarray:
 
 def estimate_axis_rotation(source: np.ndarray, target: np.ndarray,
                            axis: Union[str, int] = "y",
-                           weights: Optional[np.ndarray] = None) -> float:
+                           weights: Optional[np.ndarray] = None, *,
+                           return_mirror: bool = False):
     """The rotation about ``axis`` that best carries matched ``source`` points onto
     ``target`` points (each centred on its weighted mean), in radians.
 
@@ -81,13 +82,18 @@ def estimate_axis_rotation(source: np.ndarray, target: np.ndarray,
     axis : {"x", "y", "z"} or int, default="y"
     weights : (n,) array, optional
         Non-negative weights (e.g. vertex areas of the source).
+    return_mirror : bool, default=False
+        Also return whether a reflection in the plane fits the matches better than any
+        rotation: the sign of a left-right flipped map, whose rotation is unreliable.
 
     Returns
     -------
-    float
-        ``theta`` in ``(-pi, pi]`` minimising
+    theta : float
+        In ``(-pi, pi]``, minimising
         ``sum_i w_i ||R(theta) (source_i - c_s) - (target_i - c_t)||^2`` (2-D Procrustes in
         the plane orthogonal to the axis).
+    mirrored : bool
+        Only with ``return_mirror``.
     """
     source = np.asarray(source, dtype=float)
     target = np.asarray(target, dtype=float)
@@ -103,7 +109,13 @@ def estimate_axis_rotation(source: np.ndarray, target: np.ndarray,
     T = target - w @ target
     sin = np.sum(w * (S[:, u] * T[:, v] - S[:, v] * T[:, u]))
     cos = np.sum(w * (S[:, u] * T[:, u] + S[:, v] * T[:, v]))
-    return float(np.arctan2(sin, cos))
+    theta = float(np.arctan2(sin, cos))
+    if not return_mirror:
+        return theta
+    # best reflection [[c, s], [s, -c]]: the same fit with one coordinate's sign flipped
+    c_ref = np.sum(w * (S[:, u] * T[:, u] - S[:, v] * T[:, v]))
+    s_ref = np.sum(w * (S[:, u] * T[:, v] + S[:, v] * T[:, u]))
+    return theta, bool(np.hypot(c_ref, s_ref) > np.hypot(sin, cos))
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -179,6 +191,17 @@ def synchronize_axis_rotations(n: int, relative: Mapping[tuple[int, int], float]
     return phi, per_shape
 
 
+def proper_pairs(relative: Mapping[tuple[int, int], float], mirrored: set, n: int
+                 ) -> dict[tuple[int, int], float]:
+    """``relative`` without the pairs whose maps fit a reflection better than a rotation
+    (left-right flips: for a body wider than deep, such a map reads as a half turn), as
+    long as the rest still connects all ``n`` shapes; else all of ``relative``."""
+    kept = {p: a for p, a in relative.items() if p not in mirrored}
+    if kept and _connected(n, np.array(list(kept), dtype=int).reshape(-1, 2)):
+        return kept
+    return dict(relative)
+
+
 def _connected(n: int, pairs: np.ndarray) -> bool:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -229,15 +252,18 @@ def align_about_axis(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.
     >>> np.round(phi, 3)
     array([ 0., -1.])
     """
-    relative = {}
+    relative, mirrored = {}, set()
     for (s, t), p2p in maps.items():
         p2p = np.asarray(p2p)
         if p2p.shape != (shapes[s].n_vertices,):
             raise ValueError(f"map ({s}, {t}) has shape {p2p.shape}; expected "
                              f"({shapes[s].n_vertices},), one entry per vertex of shape "
                              f"{shapes[s].name!r}")
-        relative[(s, t)] = estimate_axis_rotation(shapes[s].vertices,
-                                                  shapes[t].vertices[p2p], axis)
-    phi, _ = synchronize_axis_rotations(len(shapes), relative, reference=reference,
-                                        outlier_angle=outlier_angle)
+        relative[(s, t)], flip = estimate_axis_rotation(
+            shapes[s].vertices, shapes[t].vertices[p2p], axis, return_mirror=True)
+        if flip:
+            mirrored.add((s, t))
+    phi, _ = synchronize_axis_rotations(len(shapes), proper_pairs(relative, mirrored,
+                                                                  len(shapes)),
+                                        reference=reference, outlier_angle=outlier_angle)
     return [_rotate(sh, a, axis) for sh, a in zip(shapes, phi)], phi
