@@ -89,6 +89,8 @@ def neural_bias(run: Runner, data: Path) -> None:
     test = load_faust_r(data / "FAUST_r", split="test").shapes
     if run.args.quick:
         test = test[:5]
+    if run.args.align:  # label-free, on the test shapes themselves (nothing is trained)
+        test, _ = align(run, test, [])
     per_method: dict[str, list[float]] = {"nn": [], "fmap": []}
     for seed in range(3):
         for method in ("nn", "fmap"):
