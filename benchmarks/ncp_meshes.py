@@ -142,7 +142,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     if a.stage1 == "deep":
         stage1 = UnsupervisedFMapMatcher(n_iter=a.n_iter1, lam=a.lam, n_fmap=a.n_fmap,
                                          max_time=a.max_time1 or a.max_time, lr=a.lr1,
-                                         clip_grad=a.clip_grad1,
+                                         clip_grad=a.clip_grad1 or None,
                                          **common).fit(train)
         steps = stage1.n_iter_
     else:  # the paper's "independence from stage 1" ablation: an axiomatic stage 1
@@ -225,7 +225,8 @@ def main(argv=None) -> int:
     p.add_argument("--max-time", type=float, default=None, help="seconds per stage")
     p.add_argument("--max-time1", type=float, default=None, help="seconds for stage 1")
     p.add_argument("--lr1", type=float, default=1e-3, help="stage 1 learning rate")
-    p.add_argument("--clip-grad1", type=float, default=None, help="stage 1 gradient clipping")
+    p.add_argument("--clip-grad1", type=float, default=1.0,
+                   help="stage 1 gradient-norm clipping (0: none)")
     p.add_argument("--stage1", choices=("deep", "wks"), default="deep",
                    help="deep: UnsupervisedFMapMatcher; wks: WKS + fmap (DescriptorMatcher)")
     p.add_argument("--supervision-zoomout", type=int, default=None,

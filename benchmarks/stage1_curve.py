@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=3200)
     p.add_argument("--every", type=int, default=400)
     p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--clip-grad", type=float, default=1.0)
+    p.add_argument("--clip-grad", type=float, default=1.0, help="0: no clipping")
     p.add_argument("--w-lap", type=float, default=0.0)
     p.add_argument("--train-vertices", type=int, default=1000)
     p.add_argument("--n-train", type=int, default=80)
@@ -61,7 +61,7 @@ def main(argv=None) -> int:
     test = test[:: max(1, len(test) // args.test_shapes)][: args.test_shapes]
     pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]
     cache = GeodesicCache(max_bytes=4 * 2**30)
-    est = UnsupervisedFMapMatcher(n_iter=0, lr=args.lr, clip_grad=args.clip_grad,
+    est = UnsupervisedFMapMatcher(n_iter=0, lr=args.lr, clip_grad=args.clip_grad or None,
                                   w_lap=args.w_lap, train_vertices=args.train_vertices,
                                   warm_start=True, random_state=args.seed)
     rows, steps, t_train = [], 0, 0.0

@@ -21,13 +21,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DEFAULT_DATA, print_table, write_results  # noqa: E402
 
-SETTINGS = [
+SETTINGS = [  # clip_grad=1.0 became the default after these probes
     ("untrained (n_iter=0)", {"n_iter": 0}),
-    ("lr=1e-3 (default)", {}),
-    ("lr=1e-4", {"lr": 1e-4}),
-    ("lr=1e-3, w_couple=1", {"w_couple": 1.0}),
-    ("lr=1e-4, w_couple=1", {"lr": 1e-4, "w_couple": 1.0}),
-    ("lr=1e-3, clip_grad=1", {"clip_grad": 1.0}),
+    ("lr=1e-3", {"clip_grad": None}),
+    ("lr=1e-4", {"lr": 1e-4, "clip_grad": None}),
+    ("lr=1e-3, w_couple=1", {"w_couple": 1.0, "clip_grad": None}),
+    ("lr=1e-4, w_couple=1", {"lr": 1e-4, "w_couple": 1.0, "clip_grad": None}),
+    ("lr=1e-3, clip_grad=1 (default)", {}),
 ]
 
 

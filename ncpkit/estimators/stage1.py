@@ -54,12 +54,13 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         Stop training after this many seconds.
     lr : float, default=1e-3
         Adam learning rate.
-    clip_grad : float, optional
-        Clip the gradient's norm to this value before each step. The fmap solve is
-        ill-conditioned for untrained features and its first gradients are huge: on
-        FAUST_r (300 steps, ``benchmarks/stage1_probe.py``) ``clip_grad=1.0`` took the
-        error from 6.37 (untrained) to 3.66, where unclipped training made it 10.69.
-        ``None`` (the default, kept until the generated demo is re-measured) does not clip.
+    clip_grad : float or None, default=1.0
+        Clip the gradient's norm to this value before each step (``None``: no clipping).
+        The fmap solve is ill-conditioned for untrained features and its first gradients
+        are huge: on FAUST_r (300 steps, ``benchmarks/stage1_probe.py``) clipping took the
+        error from 6.37 (untrained) to 3.66, where unclipped training made it 10.69. On
+        the generated demo it changes little (stage 1 2.09 against 1.98, stage 2 1.72
+        against 1.79).
     train_vertices : int, optional
         Train on simplified copies of the shapes with about this many vertices (fast on a
         CPU); features and maps are always computed on the full shapes.
@@ -122,7 +123,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
                  width: int = 128, n_blocks: int = 4, out_channels: int = 128,
                  input_features: str = "xyz", n_iter: int = 1000,
                  max_time: Optional[float] = None, lr: float = 1e-3,
-                 clip_grad: Optional[float] = None, train_vertices: Optional[int] = None,
+                 clip_grad: Optional[float] = 1.0, train_vertices: Optional[int] = None,
                  augment: bool = True, warm_start: bool = False,
                  rotate: Optional[str] = None, up_axis: str = "y", map_method: str = "fmap",
                  zoomout: Optional[int] = None, device: str = "cpu", random_state: Any = None,
