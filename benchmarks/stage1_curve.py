@@ -40,6 +40,9 @@ def main(argv=None) -> int:
     p.add_argument("--test-shapes", type=int, default=10)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--align", action="store_true",
+                   help="turn all shapes to one heading first (AxisAligner with the energy "
+                        "WKS fmap solve: FAUST_r's pose 8 faces 90 degrees away)")
     p.add_argument("--name", default="stage1_curve")
     p.add_argument("--quick", action="store_true")
     args = p.parse_args(argv)
@@ -59,6 +62,12 @@ def main(argv=None) -> int:
     train = load_faust_r(args.data / "FAUST_r", split="train").shapes[: args.n_train]
     test = load_faust_r(args.data / "FAUST_r", split="test").shapes
     test = test[:: max(1, len(test) // args.test_shapes)][: args.test_shapes]
+    if args.align:
+        from ncpkit.estimators import AxisAligner, DescriptorMatcher
+
+        aligner = AxisAligner(DescriptorMatcher("wks", n_fmap=30, solver="energy"))
+        train = aligner.fit_transform(train)
+        test = aligner.transform(test)
     pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]
     cache = GeodesicCache(max_bytes=4 * 2**30)
     est = UnsupervisedFMapMatcher(n_iter=0, lr=args.lr, clip_grad=args.clip_grad or None,
@@ -81,7 +90,7 @@ def main(argv=None) -> int:
                      "share_above_20": round(float(np.mean(errs > 20)), 3),
                      "chunk_loss": None if loss is None else round(loss, 2),
                      "n_pairs": len(pairs), "lr": args.lr, "clip_grad": args.clip_grad,
-                     "w_lap": args.w_lap, "pair_errors": [round(float(e), 2) for e in errs]})
+                     "w_lap": args.w_lap, "aligned": args.align, "pair_errors": [round(float(e), 2) for e in errs]})
         print(f"  {steps:5d} steps  error {errs.mean():6.2f}  median {np.median(errs):6.2f}  "
               f">20: {np.mean(errs > 20):.2f}  loss {loss}  ({t_train:.0f} s)", flush=True)
         if steps >= args.steps:
