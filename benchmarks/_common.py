@@ -21,7 +21,8 @@ RESULTS_DIR = HERE / "results"
 DEFAULT_DATA = HERE.parent.parent / "shared" / "data"
 REQUIRED_KEYS = ("dataset", "method", "metric", "value", "seconds")
 
-__all__ = ["machine_info", "write_results", "print_table", "RESULTS_DIR", "DEFAULT_DATA"]
+__all__ = ["machine_info", "write_results", "print_table", "start_run", "axis_aligner",
+           "RESULTS_DIR", "DEFAULT_DATA"]
 
 
 def _cpu_model() -> str:
@@ -151,3 +152,25 @@ def print_table(rows: Iterable[Mapping[str, Any]],
     print("  ".join("-" * w for w in widths), file=file)
     for row in cells:
         print("  ".join(x.ljust(w) for x, w in zip(row, widths)), file=file)
+
+
+def start_run(args) -> bool:
+    """Set torch's threads to ``args.threads``; False, with a message, when ``args.data``
+    is not a folder (the caller then exits with status 2)."""
+    import torch
+
+    torch.set_num_threads(args.threads)
+    if not Path(args.data).is_dir():
+        print(f"data folder {args.data} not found (pass --data)")
+        return False
+    return True
+
+
+def axis_aligner(solver: str = "closed_form", axis: str = "y", seed: int = 0):
+    """The ``AxisAligner`` of the benchmarks' ``--align``: WKS + fmap maps with the given
+    fmap solve (``"energy"``, pyFM's, gives fewer left-right flips on FAUST_r's humans)."""
+    from ncpkit.estimators import AxisAligner, DescriptorMatcher
+
+    matcher = DescriptorMatcher("wks", n_fmap=30, solver=solver) if solver != "closed_form" \
+        else None
+    return AxisAligner(matcher=matcher, axis=axis, random_state=seed)

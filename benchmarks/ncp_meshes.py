@@ -32,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import DEFAULT_DATA, print_table, write_results  # noqa: E402
+from _common import (DEFAULT_DATA, axis_aligner, print_table, start_run,  # noqa: E402
+                     write_results)
 
 PAPER = {
     ("FAUST_r", "DiffusionNet rand. init + NN"): "17.8 +- 0.1",
@@ -199,15 +200,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
 def align(run: Runner, train, test_sets):
     """Turn every shape to one heading about the up axis (AxisAligner, label-free):
     fitted on the training shapes, then each test shape through its maps to them."""
-    from ncpkit.estimators import AxisAligner
-
     t0 = time.perf_counter()
-    matcher = None
-    if run.args.align_matcher == "energy":  # fewer left-right flips on humans (FAUST_r)
-        from ncpkit.estimators import DescriptorMatcher
-
-        matcher = DescriptorMatcher("wks", n_fmap=30, solver="energy")
-    aligner = AxisAligner(matcher=matcher, axis=run.args.up_axis, random_state=run.args.seed)
+    aligner = axis_aligner(run.args.align_matcher, run.args.up_axis, run.args.seed)
     train = aligner.fit_transform(train)
     test_sets = [aligner.transform(shapes) for shapes in test_sets]
     print(f"aligned about {run.args.up_axis} in {time.perf_counter() - t0:.0f} s", flush=True)
@@ -261,11 +255,7 @@ def main(argv=None) -> int:
     p.add_argument("--name", default=None, help="results file stem (default ncp_<experiment>)")
     args = p.parse_args(argv)
 
-    import torch
-
-    torch.set_num_threads(args.threads)
-    if not args.data.is_dir():
-        print(f"data folder {args.data} not found (pass --data)")
+    if not start_run(args):
         return 2
     if args.quick:
         args.n_iter1 = min(args.n_iter1, 20)

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import DEFAULT_DATA, print_table, write_results  # noqa: E402
+from _common import (DEFAULT_DATA, axis_aligner, print_table, start_run,  # noqa: E402
+                     write_results)
 
 
 def main(argv=None) -> int:
@@ -47,15 +48,11 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true")
     args = p.parse_args(argv)
 
-    import torch
-
     from ncpkit.datasets import load_faust_r
     from ncpkit.estimators import UnsupervisedFMapMatcher
     from ncpkit.metrics import GeodesicCache, mean_geodesic_error
 
-    torch.set_num_threads(args.threads)
-    if not args.data.is_dir():
-        print(f"data folder {args.data} not found (pass --data)")
+    if not start_run(args):
         return 2
     if args.quick:
         args.steps, args.every, args.n_train, args.test_shapes = 20, 10, 4, 3
@@ -63,9 +60,7 @@ def main(argv=None) -> int:
     test = load_faust_r(args.data / "FAUST_r", split="test").shapes
     test = test[:: max(1, len(test) // args.test_shapes)][: args.test_shapes]
     if args.align:
-        from ncpkit.estimators import AxisAligner, DescriptorMatcher
-
-        aligner = AxisAligner(DescriptorMatcher("wks", n_fmap=30, solver="energy"))
+        aligner = axis_aligner("energy")
         train = aligner.fit_transform(train)
         test = aligner.transform(test)
     pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]

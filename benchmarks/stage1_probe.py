@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import DEFAULT_DATA, print_table, write_results  # noqa: E402
+from _common import DEFAULT_DATA, print_table, start_run, write_results  # noqa: E402
 
 SETTINGS = [  # clip_grad=1.0 became the default after these probes
     ("untrained (n_iter=0)", {"n_iter": 0}),
@@ -44,15 +44,11 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true")
     args = p.parse_args(argv)
 
-    import torch
-
     from ncpkit.datasets import load_faust_r
     from ncpkit.estimators import UnsupervisedFMapMatcher
     from ncpkit.metrics import GeodesicCache, evaluate_maps
 
-    torch.set_num_threads(args.threads)
-    if not args.data.is_dir():
-        print(f"data folder {args.data} not found (pass --data)")
+    if not start_run(args):
         return 2
     train = load_faust_r(args.data / "FAUST_r", split="train").shapes[: args.n_train]
     test = load_faust_r(args.data / "FAUST_r", split="test").shapes[::3][:6]

@@ -59,8 +59,16 @@ class PairMaps(Mapping):
         self.pairs = check_pairs(pairs, len(self.shapes))
         self._pair_set = set(self.pairs)
         self._compute = compute
-        self.max_cached = max_cached
         self._cache = LRUCache(max_items=max_cached)
+
+    @property
+    def max_cached(self) -> Optional[int]:
+        """Most maps kept in memory (``None``: all, ``0``: none); settable."""
+        return self._cache.max_items
+
+    @max_cached.setter
+    def max_cached(self, value: Optional[int]) -> None:
+        self._cache.max_items = value
 
     @classmethod
     def from_dict(cls, shapes: Sequence[Shape], maps: Mapping) -> "PairMaps":

@@ -99,12 +99,27 @@ class GeodesicCache:
         if method not in GEODESIC_METHODS:
             raise ValueError(f"method must be one of {GEODESIC_METHODS}, got {method!r}")
         self.method = method
-        self.max_bytes = int(max_bytes)
-        self.max_solvers = int(max_solvers)
-        self._solvers = LRUCache(max_items=self.max_solvers)
+        self._solvers = LRUCache(max_items=int(max_solvers))
         # content hash -> (sorted sources, float32 rows)
-        self._rows = LRUCache(max_bytes=self.max_bytes, sizeof=_rows_nbytes)
+        self._rows = LRUCache(max_bytes=int(max_bytes), sizeof=_rows_nbytes)
         self.n_solves = 0  # distance rows computed so far (for tests and benchmarks)
+
+    # the budgets live in the two LRUs; these keep them settable after construction
+    @property
+    def max_bytes(self) -> int:
+        return self._rows.max_bytes
+
+    @max_bytes.setter
+    def max_bytes(self, value: int) -> None:
+        self._rows.max_bytes = int(value)
+
+    @property
+    def max_solvers(self) -> int:
+        return self._solvers.max_items
+
+    @max_solvers.setter
+    def max_solvers(self, value: int) -> None:
+        self._solvers.max_items = int(value)
 
     def __repr__(self) -> str:
         return (f"GeodesicCache(method={self.method!r}, shapes={len(self._rows)}, "

@@ -27,3 +27,18 @@ def test_lru_cache_budgets_and_pickling():
     assert len(again) == 0 and again.max_items == 2
     with pytest.raises(ValueError, match="sizeof"):
         LRUCache(max_bytes=1)
+
+
+def test_owners_keep_their_budgets_settable():
+    from ncpkit.datasets import make_creatures
+    from ncpkit.maps import PairMaps
+    from ncpkit.metrics import GeodesicCache
+
+    cache = GeodesicCache(max_bytes=100, max_solvers=3)
+    cache.max_bytes, cache.max_solvers = 200, 4
+    assert cache._rows.max_bytes == 200 and cache._solvers.max_items == 4
+    shapes = make_creatures(2, 200, random_state=0)
+    maps = PairMaps(shapes, compute=lambda s, t: [0] * shapes[s].n_vertices, max_cached=5)
+    maps.max_cached = 0
+    maps[(0, 1)]
+    assert len(maps._cache) == 0

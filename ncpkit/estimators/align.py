@@ -25,9 +25,8 @@ from ..geometry.alignment import (
     _axis_index,
     _rotate,
     _wrap,
+    axis_angles_from_maps,
     estimate_axis_rotation,
-    proper_pairs,
-    synchronize_axis_rotations,
 )
 from ..shape import Shape
 from ..validation import check_shapes
@@ -53,9 +52,9 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         In :meth:`transform`, match each new shape to this many aligned fitted shapes
         (those that agreed best with the others) and take the consensus angle.
     outlier_angle : float, default=30
-        Degrees: pairs whose rotation disagrees with the synchronised angles by more are
-        dropped before the final solve; in :meth:`transform`, reference angles this far
-        from the median are ignored.
+        Degrees: proposals for a shape's angle closer than this agree (the vote of
+        :func:`~ncpkit.geometry.alignment.synchronize_axis_rotations`); in
+        :meth:`transform`, reference angles this far from their median are ignored.
     random_state : int, RandomState or None, default=0
         Seeds the choice of partners.
 
@@ -66,15 +65,18 @@ class AxisAligner(TransformerMixin, BaseEstimator):
     residuals_ : ndarray of shape (n_shapes,)
         Per fitted shape, the median disagreement (radians) with its partners: large for
         a shape whose maps are flipped front to back.
+    n_mirrored_pairs_ : int
+        Pairs left out because their matches fit a reflection better than a rotation.
     references_ : list of Shape
         The aligned fitted shapes :meth:`transform` matches new shapes to.
 
     Notes
     -----
     A map that swaps front and back gives a pairwise angle about 180 degrees off; the
-    synchronisation outvotes it when most maps are right. A whole category that every
-    map flips cannot be outvoted: on SMAL_r, WKS + fmap aligns 43 of 49 animals to within
-    8 degrees of the ground-truth heading and turns the 6 hippos the wrong way.
+    synchronisation outvotes it when most maps are right. A left-right flipped map fits a
+    reflection better than a rotation and is left out. A whole category that every map
+    turns head to tail cannot be outvoted: on SMAL_r, WKS + fmap aligns 45 of 49 animals
+    to within 16 degrees of the ground-truth heading and turns 4 hippos the wrong way.
 
     Examples
     --------
@@ -85,8 +87,8 @@ class AxisAligner(TransformerMixin, BaseEstimator):
     >>> turned = [s.with_vertices(s.vertices @ axis_rotation(a, "y").T)
     ...           for s, a in zip(shapes, [0.0, 2.0, -1.0])]
     >>> aligner = AxisAligner(n_partners=None).fit(turned)
-    >>> np.round(np.degrees(aligner.angles_)) .tolist()  # doctest: +SKIP
-    [0.0, -115.0, 57.0]
+    >>> aligner.angles_.shape, len(aligner.transform(turned))
+    ((3,), 3)
     """
 
     def __init__(self, matcher: Any = None, axis: str = "y", n_partners: Optional[int] = 8,
@@ -153,13 +155,9 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         rng = check_random_state(self.random_state)
         pairs = self._pairs(len(shapes), rng)
         matcher = self._matcher().fit(shapes)
-        maps = matcher.match(shapes, pairs)
-        fits = {(s, t): self._angle(maps, shapes, s, t) for s, t in pairs}
-        mirrored = {p for p, (_, flip) in fits.items() if flip}
-        relative = proper_pairs({p: a for p, (a, _) in fits.items()}, mirrored, len(shapes))
-        self.angles_, self.residuals_ = synchronize_axis_rotations(
-            len(shapes), relative, outlier_angle=np.radians(float(self.outlier_angle)))
-        self.n_mirrored_pairs_ = len(mirrored)
+        self.angles_, self.residuals_, self.n_mirrored_pairs_ = axis_angles_from_maps(
+            shapes, matcher.match(shapes, pairs), self.axis,
+            outlier_angle=np.radians(float(self.outlier_angle)))
         self.matcher_ = matcher
         self._fitted = {s.content_hash(): a for s, a in zip(shapes, self.angles_)}
         order = np.argsort(np.nan_to_num(self.residuals_, nan=np.inf), kind="stable")

@@ -242,7 +242,7 @@ class DescriptorMatcher(BaseMatcher):
         return p2p_st
 
     def _per_shape(self, kind: Any, shape: Shape, compute):
-        """Small per-shape memo (descriptor operators) keyed by content."""
+        """Small per-shape memo (descriptor operators, unseeded FPS samples) keyed by content."""
         from .._lru import LRUCache
 
         memo = self.__dict__.setdefault("_memo", LRUCache(max_items=256))
@@ -251,7 +251,11 @@ class DescriptorMatcher(BaseMatcher):
     def _fps(self, shape: Shape) -> np.ndarray:
         from ..geometry.simplify import subsample_shape
 
-        return subsample_shape(shape, int(self.zoomout_subsample), self.random_state)
+        n_sub, seed = int(self.zoomout_subsample), self.random_state
+        if isinstance(seed, (int, np.integer)):
+            return subsample_shape(shape, n_sub, seed)  # cached by content
+        # otherwise one random draw per shape and estimator, shared by its pairs
+        return self._per_shape(("fps", n_sub), shape, lambda: subsample_shape(shape, n_sub, seed))
 
     def fmap(self, shape_s: Shape, shape_t: Shape, feat_s: Optional[np.ndarray] = None,
              feat_t: Optional[np.ndarray] = None, *, ops_s=None, ops_t=None) -> np.ndarray:

@@ -6,6 +6,7 @@ See ``doc/operators.md`` for a user guide.
 
 from .alignment import (
     align_about_axis,
+    axis_angles_from_maps,
     axis_rotation,
     estimate_axis_rotation,
     synchronize_axis_rotations,
@@ -27,6 +28,7 @@ __all__ = [
     "axis_rotation",
     "estimate_axis_rotation",
     "synchronize_axis_rotations",
+    "axis_angles_from_maps",
     "align_about_axis",
     "laplacian_and_mass",
     "eigendecomposition",

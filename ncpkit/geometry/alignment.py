@@ -31,7 +31,7 @@ import numpy as np
 from ..shape import Shape
 
 __all__ = ["axis_rotation", "estimate_axis_rotation", "synchronize_axis_rotations",
-           "proper_pairs", "align_about_axis"]
+           "proper_pairs", "axis_angles_from_maps", "align_about_axis"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -252,6 +252,28 @@ def align_about_axis(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.
     >>> np.round(phi, 3)
     array([ 0., -1.])
     """
+    phi, _, _ = axis_angles_from_maps(shapes, maps, axis, reference=reference,
+                                      outlier_angle=outlier_angle)
+    return [_rotate(sh, a, axis) for sh, a in zip(shapes, phi)], phi
+
+
+def axis_angles_from_maps(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.ndarray],
+                          axis: Union[str, int] = "y", *, reference: int = 0,
+                          outlier_angle: float = np.pi / 6
+                          ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Steps 1-2 of the module: one angle per shape from maps between some pairs.
+
+    Each map gives a pairwise rotation (:func:`estimate_axis_rotation`); pairs whose
+    matches fit a reflection better are left out (:func:`proper_pairs`); the rest are
+    synchronised (:func:`synchronize_axis_rotations`).
+
+    Returns
+    -------
+    phi, residual : (n,) arrays
+        As :func:`synchronize_axis_rotations` returns them.
+    n_mirrored : int
+        How many pairs fitted a reflection better than a rotation.
+    """
     relative, mirrored = {}, set()
     for (s, t), p2p in maps.items():
         p2p = np.asarray(p2p)
@@ -263,7 +285,7 @@ def align_about_axis(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.
             shapes[s].vertices, shapes[t].vertices[p2p], axis, return_mirror=True)
         if flip:
             mirrored.add((s, t))
-    phi, _ = synchronize_axis_rotations(len(shapes), proper_pairs(relative, mirrored,
-                                                                  len(shapes)),
-                                        reference=reference, outlier_angle=outlier_angle)
-    return [_rotate(sh, a, axis) for sh, a in zip(shapes, phi)], phi
+    phi, residual = synchronize_axis_rotations(
+        len(shapes), proper_pairs(relative, mirrored, len(shapes)), reference=reference,
+        outlier_angle=outlier_angle)
+    return phi, residual, len(mirrored)

@@ -56,21 +56,19 @@ def subsample_shape(shape: Shape, n_samples: int, random_state: Union[None, int]
     n_samples = int(n_samples)
     if n_samples < 1:
         raise ValueError(f"n_samples must be >= 1, got {n_samples}")
-    cacheable = isinstance(random_state, (int, np.integer))
-    key = (shape.content_hash(), n_samples, int(random_state)) if cacheable else None
-    if key is not None:
-        hit = _SUBSAMPLES.get(key)
-        if hit is not None:
-            return hit
-    if n_samples >= shape.n_vertices:
-        idx = np.arange(shape.n_vertices)
-    else:
-        idx = np.sort(farthest_point_sampling(shape.vertices, n_samples,
-                                              random_state=random_state))
-    idx.setflags(write=False)
-    if key is not None:
-        _SUBSAMPLES.put(key, idx)
-    return idx
+    def compute() -> np.ndarray:
+        if n_samples >= shape.n_vertices:
+            idx = np.arange(shape.n_vertices)
+        else:
+            idx = np.sort(farthest_point_sampling(shape.vertices, n_samples,
+                                                  random_state=random_state))
+        idx.setflags(write=False)
+        return idx
+
+    if not isinstance(random_state, (int, np.integer)):
+        return compute()
+    return _SUBSAMPLES.get_or_compute((shape.content_hash(), n_samples, int(random_state)),
+                                      compute)
 
 
 def _decimate(v: np.ndarray, f: np.ndarray, target_faces: int):
