@@ -168,9 +168,12 @@ def start_run(args) -> bool:
 
 def axis_aligner(solver: str = "closed_form", axis: str = "y", seed: int = 0):
     """The ``AxisAligner`` of the benchmarks' ``--align``: WKS + fmap maps with the given
-    fmap solve (``"energy"``, pyFM's, gives fewer left-right flips on FAUST_r's humans)."""
+    fmap solve (``"energy"``, pyFM's, gives fewer left-right flips on FAUST_r's humans;
+    ``"orient"``, the same with the orientation-preserving term, fewer still)."""
     from ncpkit.estimators import AxisAligner, DescriptorMatcher
 
-    matcher = DescriptorMatcher("wks", n_fmap=30, solver=solver) if solver != "closed_form" \
-        else None
+    matcher = {"closed_form": None,
+               "energy": DescriptorMatcher("wks", n_fmap=30, solver="energy"),
+               "orient": DescriptorMatcher("wks", n_fmap=30, solver="energy", lam_orient=1.0),
+               }[solver]
     return AxisAligner(matcher=matcher, axis=axis, random_state=seed)

@@ -41,9 +41,11 @@ def main(argv=None) -> int:
     p.add_argument("--test-shapes", type=int, default=10)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--align-matcher", choices=("closed_form", "energy", "orient"),
+                   default="energy", help="see ncp_meshes.py --align-matcher")
     p.add_argument("--align", action="store_true",
-                   help="turn all shapes to one heading first (AxisAligner with the energy "
-                        "WKS fmap solve: FAUST_r's pose 8 faces 90 degrees away)")
+                   help="turn all shapes to one heading first (AxisAligner on WKS fmap maps "
+                        "from --align-matcher: FAUST_r's pose 8 faces 90 degrees away)")
     p.add_argument("--name", default="stage1_curve")
     p.add_argument("--quick", action="store_true")
     args = p.parse_args(argv)
@@ -60,7 +62,7 @@ def main(argv=None) -> int:
     test = load_faust_r(args.data / "FAUST_r", split="test").shapes
     test = test[:: max(1, len(test) // args.test_shapes)][: args.test_shapes]
     if args.align:
-        aligner = axis_aligner("energy")
+        aligner = axis_aligner(args.align_matcher)
         train = aligner.fit_transform(train)
         test = aligner.transform(test)
     pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]
@@ -85,7 +87,8 @@ def main(argv=None) -> int:
                      "share_above_20": round(float(np.mean(errs > 20)), 3),
                      "chunk_loss": None if loss is None else round(loss, 2),
                      "n_pairs": len(pairs), "lr": args.lr, "clip_grad": args.clip_grad,
-                     "w_lap": args.w_lap, "aligned": args.align, "pair_errors": [round(float(e), 2) for e in errs]})
+                     "w_lap": args.w_lap,
+                     "aligned": args.align_matcher if args.align else False, "pair_errors": [round(float(e), 2) for e in errs]})
         print(f"  {steps:5d} steps  error {errs.mean():6.2f}  median {np.median(errs):6.2f}  "
               f">20: {np.mean(errs > 20):.2f}  loss {loss}  ({t_train:.0f} s)", flush=True)
         if steps >= args.steps:

@@ -14,6 +14,7 @@ from ncpkit.geometry.alignment import (
     estimate_axis_rotation,
     proper_pairs,
     synchronize_axis_rotations,
+    vote_angle,
 )
 
 
@@ -152,6 +153,30 @@ def test_axis_aligner_fit_transform_and_new_shapes(creatures):
     before = turned[1].vertices.copy()
     np.testing.assert_allclose(al.angles([turned[1]]), al.angles_[[1]])
     assert np.array_equal(turned[1].vertices, before)
+
+
+def test_vote_angle_ignores_a_half_turned_minority():
+    rng = np.random.RandomState(0)
+    right = 0.4 + np.radians(rng.uniform(-5, 5, 6))
+    flipped = 0.4 + np.pi + np.radians(rng.uniform(-10, 10, 5))
+    got = vote_angle(np.concatenate([flipped, right]), np.radians(30))
+    assert abs(_wrap_deg(got - np.mean(right))) < 1e-6
+    assert abs(_wrap_deg(vote_angle([np.pi - 0.01, -np.pi + 0.01]) - np.pi)) < 1e-6  # wraps
+    with pytest.raises(ValueError, match="at least one"):
+        vote_angle([])
+
+
+def test_axis_aligner_references_come_from_the_better_half(creatures):
+    turned = _turn(creatures, TRUE)
+    al = AxisAligner(matcher=OracleMatcher(), n_partners=None, n_references=2,
+                     random_state=1).fit(turned)
+    good = set(np.argsort(al.residuals_, kind="stable")[:3])
+    names = [s.name for s in turned]
+    picked = {names.index(r.name) for r in al.references_}
+    assert len(picked) == 2 and picked <= good
+    # as many references as fitted shapes: every shape is one
+    al = AxisAligner(matcher=OracleMatcher(), n_partners=None, n_references=50).fit(turned[:3])
+    assert len(al.references_) == 3
 
 
 def test_axis_aligner_is_an_estimator(creatures):

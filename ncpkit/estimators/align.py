@@ -24,9 +24,9 @@ from sklearn.utils.validation import check_is_fitted
 from ..geometry.alignment import (
     _axis_index,
     _rotate,
-    _wrap,
     axis_angles_from_maps,
     estimate_axis_rotation,
+    vote_angle,
 )
 from ..shape import Shape
 from ..validation import check_shapes
@@ -48,15 +48,18 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         In :meth:`fit`, match each shape to this many random others (``None``: all
         pairs, ``N (N - 1) / 2`` maps). 4-8 partners gave the same angles as all pairs on
         SMAL_r.
-    n_references : int, default=5
-        In :meth:`transform`, match each new shape to this many aligned fitted shapes
-        (those that agreed best with the others) and take the consensus angle.
+    n_references : int, default=12
+        In :meth:`transform`, match each new shape to this many aligned fitted shapes and
+        take the consensus angle (:func:`~ncpkit.geometry.alignment.vote_angle`). They
+        are drawn at random from the better-agreeing half of the fitted shapes: the very
+        best-agreeing ones tend to share one pose, so their maps to a new shape fail
+        together (with 5 of them, FAUST_r's ``tr_reg_098`` came out turned 155 degrees).
     outlier_angle : float, default=30
         Degrees: proposals for a shape's angle closer than this agree (the vote of
-        :func:`~ncpkit.geometry.alignment.synchronize_axis_rotations`); in
-        :meth:`transform`, reference angles this far from their median are ignored.
+        :func:`~ncpkit.geometry.alignment.vote_angle`, in :meth:`fit` and
+        :meth:`transform` alike).
     random_state : int, RandomState or None, default=0
-        Seeds the choice of partners.
+        Seeds the choice of partners and references.
 
     Attributes
     ----------
@@ -73,8 +76,9 @@ class AxisAligner(TransformerMixin, BaseEstimator):
     Notes
     -----
     A map that swaps front and back gives a pairwise angle about 180 degrees off; the
-    synchronisation outvotes it when most maps are right. A left-right flipped map fits a
-    reflection better than a rotation and is left out. A whole category that every map
+    synchronisation outvotes it when most maps are right. A left-right flipped map that
+    fits a reflection better than a rotation is left out; on humans many flipped maps
+    pass that test and read as a half turn, and only the vote removes them. A whole category that every map
     turns head to tail cannot be outvoted: on SMAL_r, WKS + fmap aligns 45 of 49 animals
     to within 16 degrees of the ground-truth heading and turns 4 hippos the wrong way.
 
@@ -92,7 +96,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
     """
 
     def __init__(self, matcher: Any = None, axis: str = "y", n_partners: Optional[int] = 8,
-                 n_references: int = 5, outlier_angle: float = 30.0,
+                 n_references: int = 12, outlier_angle: float = 30.0,
                  random_state: Any = 0) -> None:
         self.matcher = matcher
         self.axis = axis
@@ -132,6 +136,15 @@ class AxisAligner(TransformerMixin, BaseEstimator):
                 pairs.add((min(s, int(t)), max(s, int(t))))
         return sorted(pairs)
 
+    def _references(self, residuals: np.ndarray, rng) -> np.ndarray:
+        """Indices of the references: a random draw from the better-agreeing half."""
+        n, k = len(residuals), int(self.n_references)
+        order = np.argsort(np.nan_to_num(residuals, nan=np.inf), kind="stable")
+        pool = order[: max(k, (n + 1) // 2)]
+        if k >= len(pool):
+            return pool
+        return np.sort(rng.choice(pool, k, replace=False))
+
     def _angle(self, maps, shapes, s: int, t: int) -> tuple[float, bool]:
         return estimate_axis_rotation(shapes[s].vertices, shapes[t].vertices[maps[(s, t)]],
                                       self.axis, return_mirror=True)
@@ -160,9 +173,8 @@ class AxisAligner(TransformerMixin, BaseEstimator):
             outlier_angle=np.radians(float(self.outlier_angle)))
         self.matcher_ = matcher
         self._fitted = {s.content_hash(): a for s, a in zip(shapes, self.angles_)}
-        order = np.argsort(np.nan_to_num(self.residuals_, nan=np.inf), kind="stable")
         self.references_ = [_rotate(shapes[i], self.angles_[i], self.axis)
-                             for i in order[: int(self.n_references)]]
+                             for i in self._references(self.residuals_, rng)]
         self.n_shapes_fit_ = len(shapes)
         return self
 
@@ -170,8 +182,9 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         """The rotation (radians) :meth:`transform` applies to each shape.
 
         Fitted shapes (by content) get their synchronised angle; a new shape is matched to
-        :attr:`references_` and gets the circular median of the angles that carry it onto
-        them (outliers beyond ``outlier_angle`` dropped, then averaged).
+        :attr:`references_` and gets the consensus (:func:`~ncpkit.geometry.alignment.vote_angle`)
+        of the angles that carry it onto them; fits that a reflection explains better are
+        left out unless all are.
         """
         check_is_fitted(self)
         shapes = check_shapes(shapes, min_shapes=1)
@@ -188,11 +201,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
             fits = [self._angle(maps, group, 0, j) for j in range(1, len(group))]
             a = np.array([ang for ang, flip in fits if not flip]
                          or [ang for ang, _ in fits])  # mirrored fits only if all are
-            # circular median: the candidate closest to the others, then average its inliers
-            spread = np.abs(_wrap(a[:, None] - a[None, :])).sum(1)
-            centre = a[np.argmin(spread)]
-            near = np.abs(_wrap(a - centre)) <= np.radians(float(self.outlier_angle))
-            out[i] = _wrap(centre + np.mean(_wrap(a[near] - centre)))
+            out[i] = vote_angle(a, np.radians(float(self.outlier_angle)))
         return out
 
     def transform(self, shapes: Sequence[Shape]) -> list[Shape]:

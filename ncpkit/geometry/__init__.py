@@ -10,6 +10,7 @@ from .alignment import (
     axis_rotation,
     estimate_axis_rotation,
     synchronize_axis_rotations,
+    vote_angle,
 )
 from .descriptors import hks, hks_times, wks, wks_energies
 from .geodesics import GEODESIC_METHODS, GeodesicSolver, geodesic_distances
@@ -28,6 +29,7 @@ __all__ = [
     "axis_rotation",
     "estimate_axis_rotation",
     "synchronize_axis_rotations",
+    "vote_angle",
     "axis_angles_from_maps",
     "align_about_axis",
     "laplacian_and_mass",

@@ -17,8 +17,12 @@ as WKS + fmap, without labels:
 Convention: ``theta_st`` is the rotation (radians, right-handed about the axis) that
 carries shape ``s`` onto shape ``t``; absolute angles ``phi`` carry each shape into the
 common frame, so ``theta_st = phi_s - phi_t`` and the reference shape has ``phi = 0``.
-A left-right flipped map barely moves the estimate (the long axis of a body dominates the
-fit); a front-back flipped one turns it by about 180 degrees.
+A front-back flipped map turns the estimate by about 180 degrees. So does a left-right
+flipped one on a shape wider than it is deep (a standing human: mirroring across the
+sagittal plane differs from a half turn only by the thin front-back extent); on a long
+shape such as a quadruped it barely moves the estimate. The estimate can test whether a
+reflection fits better (``return_mirror=True``), but on humans that test catches only
+part of the flips: the vote over many pairs is what makes the angles robust.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import numpy as np
 from ..shape import Shape
 
 __all__ = ["axis_rotation", "estimate_axis_rotation", "synchronize_axis_rotations",
-           "proper_pairs", "axis_angles_from_maps", "align_about_axis"]
+           "proper_pairs", "vote_angle", "axis_angles_from_maps", "align_about_axis"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -122,6 +126,34 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+def vote_angle(proposals: np.ndarray, outlier_angle: float = np.pi / 6) -> float:
+    """The consensus of several proposals for one angle.
+
+    The proposal with the most others within ``outlier_angle`` of it (radians) is the
+    centre; the result is the circular mean of the proposals near the centre. Unlike a
+    plain circular mean, a minority that is 180 degrees off (a front-back flipped map)
+    does not pull the result.
+
+    Parameters
+    ----------
+    proposals : (m,) array
+        Angles in radians, ``m >= 1``.
+    outlier_angle : float, default=pi/6
+
+    Returns
+    -------
+    float
+        An angle in ``[-pi, pi)``.
+    """
+    prop = np.asarray(proposals, dtype=float).ravel()
+    if prop.size == 0:
+        raise ValueError("vote_angle needs at least one proposal")
+    agree = np.abs(_wrap(prop[:, None] - prop[None, :])) <= outlier_angle
+    centre = prop[np.argmax(agree.sum(1))]
+    near = np.abs(_wrap(prop - centre)) <= outlier_angle
+    return float(_wrap(centre + np.mean(_wrap(prop[near] - centre))))
+
+
 def synchronize_axis_rotations(n: int, relative: Mapping[tuple[int, int], float], *,
                                reference: int = 0, outlier_angle: float = np.pi / 6,
                                n_refine: int = 5) -> tuple[np.ndarray, np.ndarray]:
@@ -178,10 +210,7 @@ def synchronize_axis_rotations(n: int, relative: Mapping[tuple[int, int], float]
             # phi_i = theta_it + phi_t for pairs (i, t); phi_i = phi_s - theta_si for (s, i)
             prop = np.concatenate([theta[s == i] + phi[t[s == i]],
                                    phi[s[t == i]] - theta[t == i]])
-            agree = np.abs(_wrap(prop[:, None] - prop[None, :])) <= outlier_angle
-            centre = prop[np.argmax(agree.sum(1))]
-            near = np.abs(_wrap(prop - centre)) <= outlier_angle
-            new[i] = _wrap(centre + np.mean(_wrap(prop[near] - centre)))
+            new[i] = vote_angle(prop, outlier_angle)
         done = np.allclose(new, phi, atol=1e-9)
         phi = new
         if done:
