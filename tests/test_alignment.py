@@ -210,7 +210,8 @@ def test_axis_aligner_smal_headings(shared_data):
     ref = shapes[0]
     gt = np.array([estimate_axis_rotation(s.vertices[s.correspondence],
                                           ref.vertices[ref.correspondence]) for s in shapes])
-    ok = np.abs(_wrap_deg(al.angles_ - gt)) < 20
+    d = al.angles_ - gt
+    ok = np.abs(_wrap_deg(d - vote_angle(d))) < 20  # up to one turn of the whole set
     assert ok.mean() >= 0.8, [s.name for s, g in zip(shapes, ok) if not g]
 
 
@@ -228,3 +229,20 @@ def test_axis_aligner_in_a_pipeline(creatures):
     assert pipe[-1].n_iter_ == 2
     assert np.isfinite(pipe.score(turned[4:]))  # the new shapes are aligned first
 
+
+
+def test_axis_aligner_turns_back_faust_pose_8(shared_data):
+    """FAUST_r's pose 8 faces about 90 degrees away, and WKS maps from it often flip left
+    and right (a half turn on a human): the orientation term and the vote over several
+    references still turn it back."""
+    from ncpkit.datasets import load_faust_r
+    from ncpkit.estimators import DescriptorMatcher
+
+    shapes = load_faust_r(shared_data / "FAUST_r", split="all").shapes
+    fit, new = shapes[:80:8], [shapes[94], shapes[98]]
+    matcher = DescriptorMatcher("wks", n_fmap=30, solver="energy", lam_orient=1.0)
+    al = AxisAligner(matcher=matcher, n_partners=4).fit(fit)
+    for s in al.transform(new):
+        err = [estimate_axis_rotation(s.vertices[s.correspondence],
+                                      r.vertices[r.correspondence]) for r in al.references_]
+        assert abs(np.median(_wrap_deg(err))) < 20, (s.name, _wrap_deg(err))

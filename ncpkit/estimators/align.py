@@ -40,8 +40,11 @@ class AxisAligner(TransformerMixin, BaseEstimator):
     Parameters
     ----------
     matcher : matcher, optional
-        Gives the rough maps the rotations are read from. Default
-        ``DescriptorMatcher("wks", n_fmap=30)`` (cloned in :meth:`fit`).
+        Gives the rough maps the rotations are read from (cloned in :meth:`fit`). Default,
+        for meshes, ``DescriptorMatcher("wks", n_fmap=30, solver="energy",
+        lam_orient=1.0)``: the orientation-preserving term removes most left-right flips,
+        which on humans read as half turns (about 2 s a 5k-vertex pair); for point clouds,
+        which have no orientation, ``DescriptorMatcher("wks", n_fmap=30)``.
     axis : {"x", "y", "z"}, default="y"
         The up axis shared by the collection.
     n_partners : int or None, default=8
@@ -78,9 +81,12 @@ class AxisAligner(TransformerMixin, BaseEstimator):
     A map that swaps front and back gives a pairwise angle about 180 degrees off; the
     synchronisation outvotes it when most maps are right. A left-right flipped map that
     fits a reflection better than a rotation is left out; on humans many flipped maps
-    pass that test and read as a half turn, and only the vote removes them. A whole category that every map
-    turns head to tail cannot be outvoted: on SMAL_r, WKS + fmap aligns 45 of 49 animals
-    to within 16 degrees of the ground-truth heading and turns 4 hippos the wrong way.
+    pass that test and read as a half turn too, which is why the default matcher adds the
+    orientation-preserving term. A whole category that every map turns head to tail
+    cannot be outvoted. Measured against the ground-truth headings (``doc/data.md``):
+    SMAL_r, 45 of 49 animals within 16 degrees (4 hippos reversed); FAUST_r fitted on
+    every other training shape, all 20 test shapes within 5 degrees (without the
+    orientation term ``tr_reg_094`` came out 163 degrees off).
 
     Examples
     --------
@@ -119,10 +125,12 @@ class AxisAligner(TransformerMixin, BaseEstimator):
             raise ValueError(f"outlier_angle must be in (0, 180] degrees, got "
                              f"{self.outlier_angle!r}")
 
-    def _matcher(self):
+    def _matcher(self, shapes: Sequence[Shape]):
         if self.matcher is None:
             from .baselines import DescriptorMatcher
 
+            if all(s.faces is not None for s in shapes):
+                return DescriptorMatcher("wks", n_fmap=30, solver="energy", lam_orient=1.0)
             return DescriptorMatcher("wks", n_fmap=30)
         return clone(self.matcher)
 
@@ -167,7 +175,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         shapes = check_shapes(shapes, min_shapes=2)
         rng = check_random_state(self.random_state)
         pairs = self._pairs(len(shapes), rng)
-        matcher = self._matcher().fit(shapes)
+        matcher = self._matcher(shapes).fit(shapes)
         self.angles_, self.residuals_, self.n_mirrored_pairs_ = axis_angles_from_maps(
             shapes, matcher.match(shapes, pairs), self.axis,
             outlier_angle=np.radians(float(self.outlier_angle)))
