@@ -66,18 +66,28 @@ class Runner:
 
     def evaluate(self, dataset: str, method: str, matcher, shapes, seconds_fit: float,
                  **extra) -> float:
-        from ncpkit.metrics import evaluate_maps
+        from ncpkit.metrics import pair_errors
 
         pairs = test_pairs(len(shapes))
         if self.args.max_pairs:
             pairs = pairs[:: max(1, len(pairs) // self.args.max_pairs)][: self.args.max_pairs]
         t0 = time.perf_counter()
-        err = evaluate_maps(matcher.match(shapes, pairs), shapes, pairs=pairs, cache=self.cache)
+        errs = pair_errors(matcher.match(shapes, pairs), shapes, pairs=pairs, cache=self.cache)
         seconds = seconds_fit + time.perf_counter() - t0
+        e = np.array(list(errs.values()))
+        err = float(e.mean())
+        # per shape, the mean over its pairs: names the shapes a large mean comes from
+        per_shape = {sh.name: round(float(np.mean([v for (s, t), v in errs.items()
+                                                   if i in (s, t)])), 2)
+                     for i, sh in enumerate(shapes) if any(i in p for p in errs)}
+        worst = sorted(per_shape.items(), key=lambda kv: -kv[1])[:3]
         row = {"dataset": dataset, "method": method, "metric": "geodesic_error_x100",
                "value": round(err, 3), "seconds": round(seconds, 1), "n_pairs": len(pairs),
+               "median": round(float(np.median(e)), 3),
+               "share_above_20": round(float(np.mean(e > 20)), 3),
                "cpu_minutes_so_far": round(cpu_minutes(), 1), "geodesics": "heat",
-               "paper": PAPER.get((dataset, method)), **extra}
+               "paper": PAPER.get((dataset, method)), **extra,
+               "worst_shapes": worst, "pair_errors": [round(float(v), 2) for v in e]}
         self.rows.append(row)
         print(f"  {dataset:<30} {method:<34} {err:7.2f}  ({seconds:.0f} s)", flush=True)
         return err
@@ -301,7 +311,8 @@ def main(argv=None) -> int:
     for r in run.rows:
         r.setdefault("total_wall_minutes", round(total / 60, 1))
         r.setdefault("aligned", args.align_matcher if args.align else False)
-    print_table(run.rows)
+    print_table([{k: v for k, v in r.items() if k not in ("pair_errors", "worst_shapes")}
+                 for r in run.rows])
     print(write_results(name, run.rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0
 

@@ -40,7 +40,9 @@ def _fmt(v) -> str:
 
 def table(rows: list[dict]) -> list[str]:
     keys = [k for k in PREFERRED if any(k in r for r in rows)]
-    extra = sorted({k for r in rows for k in r} - set(keys))
+    extra = sorted({k for r in rows for k in r
+                    if not (isinstance(r[k], list) and len(r[k]) > 3)}  # e.g. pair_errors
+                   - set(keys))
     extra = [k for k in extra if sum(k in r for r in rows) >= max(1, len(rows) // 2)][:4]
     cols = keys + extra
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]

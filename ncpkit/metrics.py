@@ -37,6 +37,7 @@ __all__ = [
     "label_transfer_iou",
     "geodesic_error_scorer",
     "evaluate_maps",
+    "pair_errors",
     "cycle_consistency_scorer",
 ]
 
@@ -622,9 +623,10 @@ def geodesic_error_scorer(estimator: Any, X: Sequence[Shape], y: Any = None, *,
     return -evaluate_maps(maps, shapes, pairs=pairs, method=method, cache=cache)
 
 
-def evaluate_maps(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
-                  method: str = "heat", cache: Optional[GeodesicCache] = None) -> float:
-    """Mean geodesic error (x100 on unit-area shapes) of maps against the ground truth.
+def pair_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
+                method: str = "heat", cache: Optional[GeodesicCache] = None
+                ) -> dict[tuple[int, int], float]:
+    """Mean geodesic error (x100 on unit-area shapes) of each map against the ground truth.
 
     Parameters
     ----------
@@ -641,20 +643,34 @@ def evaluate_maps(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterabl
 
     Returns
     -------
-    float
-        The mean over pairs of :func:`mean_geodesic_error`.
+    dict {(s, t): float}
+        In the order of ``pairs``; :func:`mean_geodesic_error` of each map.
     """
     from .validation import check_pairs
 
     shapes = list(shapes)
     pairs = check_pairs(list(maps) if pairs is None else pairs, len(shapes))
     if not pairs:
-        raise ValueError("evaluate_maps: no pairs to evaluate")
+        raise ValueError("no pairs to evaluate")
     cache = _default_cache(method) if cache is None else cache
     # group by target so each target's rows are solved while they are hot in the cache
-    errs = [mean_geodesic_error(maps[(s, t)], shapes[s], shapes[t], solver=cache)
-            for s, t in sorted(pairs, key=lambda p: (p[1], p[0]))]
-    return float(np.mean(errs))
+    errs = {(s, t): mean_geodesic_error(maps[(s, t)], shapes[s], shapes[t], solver=cache)
+            for s, t in sorted(pairs, key=lambda p: (p[1], p[0]))}
+    return {p: errs[p] for p in pairs}
+
+
+def evaluate_maps(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
+                  method: str = "heat", cache: Optional[GeodesicCache] = None) -> float:
+    """Mean geodesic error (x100 on unit-area shapes) of maps against the ground truth.
+
+    The mean over pairs of :func:`pair_errors` (same parameters).
+
+    Returns
+    -------
+    float
+    """
+    return float(np.mean(list(pair_errors(maps, shapes, pairs=pairs, method=method,
+                                          cache=cache).values())))
 
 
 def cycle_consistency_scorer(estimator: Any, X: Sequence[Shape], y: Any = None, *,

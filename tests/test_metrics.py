@@ -218,3 +218,8 @@ def test_evaluate_maps_matches_scorer():
     expect = np.mean([0.0, M.mean_geodesic_error(maps[(2, 1)], shapes[2], shapes[1])])
     assert err == pytest.approx(expect)
     assert M.evaluate_maps(maps, shapes, pairs=[(0, 1)]) == 0.0
+    per = M.pair_errors(maps, shapes, pairs=[(2, 1), (0, 1)])
+    assert list(per) == [(2, 1), (0, 1)]  # the order asked, whatever the evaluation order
+    assert per[(0, 1)] == 0.0 and per[(2, 1)] == pytest.approx(2 * expect)
+    with pytest.raises(ValueError, match="no pairs"):
+        M.pair_errors(maps, shapes, pairs=[])
