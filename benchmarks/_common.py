@@ -166,13 +166,13 @@ def start_run(args) -> bool:
     return True
 
 
-def axis_aligner(solver: str = "closed_form", axis: str = "y", seed: int = 0):
+def axis_aligner(solver: str = "orient", axis: str = "y", seed: int = 0):
     """The ``AxisAligner`` of the benchmarks' ``--align``: WKS + fmap maps with the given
     fmap solve (``"energy"``, pyFM's, gives fewer left-right flips on FAUST_r's humans;
     ``"orient"``, the same with the orientation-preserving term, fewer still)."""
     from ncpkit.estimators import AxisAligner, DescriptorMatcher
 
-    matcher = {"closed_form": None,
+    matcher = {"closed_form": DescriptorMatcher("wks", n_fmap=30),
                "energy": DescriptorMatcher("wks", n_fmap=30, solver="energy"),
                "orient": DescriptorMatcher("wks", n_fmap=30, solver="energy", lam_orient=1.0),
                }[solver]

@@ -247,10 +247,11 @@ def main(argv=None) -> int:
                    help="turn all shapes to one heading about --up-axis first (AxisAligner: "
                         "WKS + fmap maps, angular synchronisation; no labels)")
     p.add_argument("--align-matcher", choices=("closed_form", "energy", "orient"),
-                   default="closed_form",
+                   default="orient",
                    help="fmap solve of the WKS maps the alignment reads (energy: pyFM's, "
-                        "with descriptor commutativity; orient: energy plus the "
-                        "orientation-preserving term, fewest left-right flips on humans)")
+                        "with descriptor commutativity; orient, AxisAligner's default for "
+                        "meshes: energy plus the orientation-preserving term, fewest "
+                        "left-right flips on humans)")
     p.add_argument("--zoomout", type=int, default=100)
     p.add_argument("--max-train-pairs", type=int, default=None)
     p.add_argument("--max-pairs", type=int, default=None, help="evaluate a subset of pairs")

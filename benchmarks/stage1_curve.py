@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--align-matcher", choices=("closed_form", "energy", "orient"),
-                   default="energy", help="see ncp_meshes.py --align-matcher")
+                   default="orient", help="see ncp_meshes.py --align-matcher")
     p.add_argument("--align", action="store_true",
                    help="turn all shapes to one heading first (AxisAligner on WKS fmap maps "
                         "from --align-matcher: FAUST_r's pose 8 faces 90 degrees away)")
