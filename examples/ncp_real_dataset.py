@@ -1,7 +1,9 @@
 """NCP-UN on a real dataset: stage 1, stage 2, their maps and Princeton curves.
 
-Trains stage 1 (unsupervised deep functional maps) and stage 2 (NCP) on the training split
-of SMAL_r or FAUST_r, evaluates both on test pairs, and saves
+Turns every shape to one heading about +y (``AxisAligner``, label-free: SMAL_r's animals
+and FAUST_r's pose 8 face different ways, and the networks read xyz), trains stage 1
+(unsupervised deep functional maps) and stage 2 (NCP) on the training split of SMAL_r or
+FAUST_r, evaluates both on test pairs, and saves
 
 * ``<out>_maps_stage1.png`` and ``<out>_maps_stage2.png``: one test pair, the target
   coloured by its coordinates and the colours pulled back to the source through the
@@ -33,10 +35,12 @@ def main() -> None:
     p.add_argument("--n-test", type=int, default=6, help="test shapes to evaluate")
     p.add_argument("--out", default="ncp_example")
     p.add_argument("--force", action="store_true")
+    p.add_argument("--no-align", dest="align", action="store_false",
+                   help="skip the heading alignment (a few minutes at 5k vertices)")
     args = p.parse_args()
 
     from ncpkit.datasets import load_faust_r, load_smal_r
-    from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher
+    from ncpkit.estimators import AxisAligner, NCPRefiner, UnsupervisedFMapMatcher
     from ncpkit.metrics import GeodesicCache, geodesic_errors
     from ncpkit.viz import plot_map, plot_princeton, save_figure
 
@@ -44,6 +48,9 @@ def main() -> None:
     train = loader(args.data, split="train").shapes[: args.n_train]
     test = loader(args.data, split="test").shapes[: args.n_test]
     print(f"{len(train)} training shapes, {len(test)} test shapes from {args.data}")
+    if args.align:  # aligned copies: same vertices, faces and ground truth
+        aligner = AxisAligner(axis="y").fit(train)
+        train, test = aligner.transform(train), aligner.transform(test)
 
     common = dict(n_iter=args.n_iter, train_vertices=2000, random_state=0, verbose=True)
     stage1 = UnsupervisedFMapMatcher(**common).fit(train)
