@@ -8,6 +8,8 @@ Two settings, both label-free (the ground truth only scores the result):
 - ``FAUST_r``: fit on every ``--faust-step``-th training shape, then turn the 20 test
   shapes through their maps to the references (``transform``); each test shape is scored
   by the median of its ground-truth heading against the references.
+- ``SCAPE_a`` (``--datasets scape``): 10 shapes turned through their maps to an aligner
+  fitted on FAUST_r, scored against their own consensus (no ground truth across datasets).
 
 The ground-truth heading of a pair is the 2-D Procrustes rotation between its
 template-corresponding points (``estimate_axis_rotation`` on the ``.vts`` rows).
@@ -85,11 +87,35 @@ def faust(args, solver):
                 [s.name for s in test], seconds, args.tol)
 
 
+def scape(args, solver):
+    """SCAPE_a turned through its maps to an aligner fitted on FAUST_r (the frame a network
+    trained on FAUST_r expects). SCAPE_a has no ground truth to FAUST_r, so each shape is
+    scored against the consensus heading of the SCAPE_a shapes themselves; the row's
+    ``as_loaded_deg`` gives their ground-truth headings before alignment."""
+    from ncpkit.datasets import load_faust_r, load_scape_a
+    from ncpkit.geometry.alignment import vote_angle
+
+    train = load_faust_r(args.data / "FAUST_r", split="train").shapes[:: 2 * args.faust_step]
+    shapes = load_scape_a(args.data / "SCAPE_a", frame="faust").shapes
+    shapes = shapes[:: max(1, len(shapes) // 10)][:10]
+    if args.quick:
+        train, shapes = train[:5], shapes[:3]
+    t0 = time.perf_counter()
+    out = axis_aligner(solver).fit(train).transform(shapes)
+    seconds = time.perf_counter() - t0
+    head = np.array([_gt(s, out[0]) for s in out])
+    row = _row("SCAPE_a", solver, f"fit on {len(train)} FAUST_r training shapes, "
+               f"{len(shapes)} SCAPE_a shapes transformed", _deg(head - vote_angle(head)),
+               [s.name for s in shapes], seconds, args.tol)
+    row["as_loaded_deg"] = [round(float(a), 1) for a in _deg([_gt(s, shapes[0]) for s in shapes])]
+    return row
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
     p.add_argument("--matchers", default="closed_form,energy,orient")
-    p.add_argument("--datasets", default="smal,faust")
+    p.add_argument("--datasets", default="smal,faust", help="any of smal,faust,scape")
     p.add_argument("--smal-partners", type=int, default=4)
     p.add_argument("--faust-step", type=int, default=2)
     p.add_argument("--tol", type=float, default=20.0)
@@ -102,7 +128,7 @@ def main(argv=None) -> int:
     rows = []
     for dataset in args.datasets.split(","):
         for solver in args.matchers.split(","):
-            rows.append({"smal": smal, "faust": faust}[dataset](args, solver))
+            rows.append({"smal": smal, "faust": faust, "scape": scape}[dataset](args, solver))
             print(f"  {rows[-1]['dataset']:<8} {solver:<12} {rows[-1]['value']:.3f}  "
                   f"off: {rows[-1]['off']}", flush=True)
     print_table([{k: v for k, v in r.items() if k != "off"} for r in rows])
