@@ -101,11 +101,13 @@ def scape(args, solver):
     if args.quick:
         train, shapes = train[:5], shapes[:3]
     t0 = time.perf_counter()
-    out = axis_aligner(solver).fit(train).transform(shapes)
+    al = axis_aligner(solver).set_params(joint_transform=args.joint).fit(train)
+    out = al.transform(shapes)
     seconds = time.perf_counter() - t0
     head = np.array([_gt(s, out[0]) for s in out])
     row = _row("SCAPE_a", solver, f"fit on {len(train)} FAUST_r training shapes, "
-               f"{len(shapes)} SCAPE_a shapes transformed", _deg(head - vote_angle(head)),
+               f"{len(shapes)} SCAPE_a shapes transformed"
+               + (" jointly" if args.joint else ""), _deg(head - vote_angle(head)),
                [s.name for s in shapes], seconds, args.tol)
     row["as_loaded_deg"] = [round(float(a), 1) for a in _deg([_gt(s, shapes[0]) for s in shapes])]
     return row
@@ -119,6 +121,9 @@ def main(argv=None) -> int:
     p.add_argument("--smal-partners", type=int, default=4)
     p.add_argument("--faust-step", type=int, default=2)
     p.add_argument("--tol", type=float, default=20.0)
+    p.add_argument("--joint", action="store_true",
+                   help="SCAPE_a: AxisAligner(joint_transform=True), the new shapes "
+                        "synchronised among themselves first")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true")
     p.add_argument("--name", default=None)

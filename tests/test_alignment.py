@@ -166,6 +166,18 @@ def test_vote_angle_ignores_a_half_turned_minority():
         vote_angle([])
 
 
+def test_axis_aligner_joint_transform(creatures):
+    turned = _turn(creatures, TRUE)
+    al = AxisAligner(matcher=OracleMatcher(), n_partners=2, n_references=2).fit(turned[:3])
+    each = al.angles(turned[3:])
+    joint = al.set_params(joint_transform=True).angles(turned[3:])
+    np.testing.assert_allclose(_wrap_deg(joint), _wrap_deg(-TRUE[3:]), atol=5.0)
+    np.testing.assert_allclose(_wrap_deg(joint - each), 0.0, atol=5.0)
+    assert len(al.transform(turned[3:])) == 3
+    # one shape alone has nothing to synchronise with: the per-shape rule
+    np.testing.assert_allclose(al.angles(turned[3:4]), each[:1])
+
+
 def test_axis_aligner_references_come_from_the_better_half(creatures):
     turned = _turn(creatures, TRUE)
     al = AxisAligner(matcher=OracleMatcher(), n_partners=None, n_references=2,

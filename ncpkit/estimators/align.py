@@ -24,6 +24,7 @@ from sklearn.utils.validation import check_is_fitted
 from ..geometry.alignment import (
     _axis_index,
     _rotate,
+    _wrap,
     axis_angles_from_maps,
     estimate_axis_rotation,
     vote_angle,
@@ -61,6 +62,12 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         Degrees: proposals for a shape's angle closer than this agree (the vote of
         :func:`~ncpkit.geometry.alignment.vote_angle`, in :meth:`fit` and
         :meth:`transform` alike).
+    joint_transform : bool, default=False
+        In :meth:`transform`, align the shapes passed together as one collection: first
+        among themselves, then turned as a whole to the fitted frame by one angle voted
+        over all their maps to the references. For a new collection that is easier to
+        match within itself than to the fitted one (another dataset, another remeshing).
+        The result then depends on which shapes are passed together.
     random_state : int, RandomState or None, default=0
         Seeds the choice of partners and references.
 
@@ -103,12 +110,13 @@ class AxisAligner(TransformerMixin, BaseEstimator):
 
     def __init__(self, matcher: Any = None, axis: str = "y", n_partners: Optional[int] = 8,
                  n_references: int = 12, outlier_angle: float = 30.0,
-                 random_state: Any = 0) -> None:
+                 joint_transform: bool = False, random_state: Any = 0) -> None:
         self.matcher = matcher
         self.axis = axis
         self.n_partners = n_partners
         self.n_references = n_references
         self.outlier_angle = outlier_angle
+        self.joint_transform = joint_transform
         self.random_state = random_state
 
     # ------------------------------------------------------------------ helpers
@@ -186,30 +194,43 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         self.n_shapes_fit_ = len(shapes)
         return self
 
+    def _reference_proposals(self, shape: Shape) -> np.ndarray:
+        """Angles that carry ``shape`` onto each reference (reflection-explained fits
+        left out unless all are)."""
+        group = [shape, *self.references_]
+        maps = self.matcher_.match(group, [(0, j) for j in range(1, len(group))])
+        fits = [self._angle(maps, group, 0, j) for j in range(1, len(group))]
+        return np.array([ang for ang, flip in fits if not flip]
+                        or [ang for ang, _ in fits])
+
     def angles(self, shapes: Sequence[Shape]) -> np.ndarray:
         """The rotation (radians) :meth:`transform` applies to each shape.
 
-        Fitted shapes (by content) get their synchronised angle; a new shape is matched to
-        :attr:`references_` and gets the consensus (:func:`~ncpkit.geometry.alignment.vote_angle`)
-        of the angles that carry it onto them; fits that a reflection explains better are
-        left out unless all are.
+        With ``joint_transform=False``, fitted shapes (by content) get their synchronised
+        angle, and a new shape is matched to :attr:`references_` and gets the consensus
+        (:func:`~ncpkit.geometry.alignment.vote_angle`) of the angles that carry it onto
+        them; fits that a reflection explains better are left out unless all are. With
+        ``joint_transform=True`` the shapes are first synchronised among themselves
+        (``n_partners`` maps each, as in :meth:`fit`), then turned as a whole by the
+        consensus of every shape's proposals from the references.
         """
         check_is_fitted(self)
         shapes = check_shapes(shapes, min_shapes=1)
+        tol = np.radians(float(self.outlier_angle))
+        if self.joint_transform and len(shapes) > 1:
+            rng = check_random_state(self.random_state)
+            pairs = self._pairs(len(shapes), rng)
+            phi, _, _ = axis_angles_from_maps(shapes, self.matcher_.match(shapes, pairs),
+                                              self.axis, outlier_angle=tol)
+            # phi_i + g carries shape i into the fitted frame: one g for the whole set
+            offsets = np.concatenate([self._reference_proposals(s) - phi[i]
+                                      for i, s in enumerate(shapes)])
+            return _wrap(phi + vote_angle(offsets, tol))
         out = np.empty(len(shapes))
-        refs = self.references_
         for i, shape in enumerate(shapes):
             known = self._fitted.get(shape.content_hash())
-            if known is not None:
-                out[i] = known
-                continue
-            group = [shape, *refs]
-            pairs = [(0, j) for j in range(1, len(group))]
-            maps = self.matcher_.match(group, pairs)
-            fits = [self._angle(maps, group, 0, j) for j in range(1, len(group))]
-            a = np.array([ang for ang, flip in fits if not flip]
-                         or [ang for ang, _ in fits])  # mirrored fits only if all are
-            out[i] = vote_angle(a, np.radians(float(self.outlier_angle)))
+            out[i] = known if known is not None else vote_angle(
+                self._reference_proposals(shape), tol)
         return out
 
     def transform(self, shapes: Sequence[Shape]) -> list[Shape]:
