@@ -212,6 +212,7 @@ def align(run: Runner, train, test_sets):
     fitted on the training shapes, then each test shape through its maps to them."""
     t0 = time.perf_counter()
     aligner = axis_aligner(run.args.align_matcher, run.args.up_axis, run.args.seed)
+    aligner.set_params(joint_transform=run.args.align_joint)
     train = aligner.fit_transform(train)
     test_sets = [aligner.transform(shapes) for shapes in test_sets]
     print(f"aligned about {run.args.up_axis} in {time.perf_counter() - t0:.0f} s", flush=True)
@@ -252,6 +253,9 @@ def main(argv=None) -> int:
                         "with descriptor commutativity; orient, AxisAligner's default for "
                         "meshes: energy plus the orientation-preserving term, fewest "
                         "left-right flips on humans)")
+    p.add_argument("--align-joint", action="store_true",
+                   help="align each test set among itself first, then turn it as a whole "
+                        "(AxisAligner(joint_transform=True); for SCAPE_a)")
     p.add_argument("--zoomout", type=int, default=100)
     p.add_argument("--max-train-pairs", type=int, default=None)
     p.add_argument("--max-pairs", type=int, default=None, help="evaluate a subset of pairs")
@@ -311,7 +315,8 @@ def main(argv=None) -> int:
     name = args.name or f"ncp_{args.experiment}" + ("_quick" if args.quick else "")
     for r in run.rows:
         r.setdefault("total_wall_minutes", round(total / 60, 1))
-        r.setdefault("aligned", args.align_matcher if args.align else False)
+        r.setdefault("aligned", (args.align_matcher + (" joint" if args.align_joint else ""))
+                     if args.align else False)
     print_table([{k: v for k, v in r.items() if k not in ("pair_errors", "worst_shapes")}
                  for r in run.rows])
     print(write_results(name, run.rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
