@@ -176,6 +176,8 @@ def test_axis_aligner_joint_transform(creatures):
     assert len(al.transform(turned[3:])) == 3
     # one shape alone has nothing to synchronise with: the per-shape rule
     np.testing.assert_allclose(al.angles(turned[3:4]), each[:1])
+    # the fitted shapes keep their fitted angles
+    np.testing.assert_allclose(al.angles(turned[:3]), al.angles_)
 
 
 def test_axis_aligner_references_come_from_the_better_half(creatures):

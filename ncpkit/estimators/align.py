@@ -210,13 +210,16 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         angle, and a new shape is matched to :attr:`references_` and gets the consensus
         (:func:`~ncpkit.geometry.alignment.vote_angle`) of the angles that carry it onto
         them; fits that a reflection explains better are left out unless all are. With
-        ``joint_transform=True`` the shapes are first synchronised among themselves
-        (``n_partners`` maps each, as in :meth:`fit`), then turned as a whole by the
-        consensus of every shape's proposals from the references.
+        ``joint_transform=True`` and some shapes new, the shapes are first synchronised
+        among themselves (``n_partners`` maps each, as in :meth:`fit`), then turned as a
+        whole by the consensus of every shape's proposals from the references.
         """
         check_is_fitted(self)
         shapes = check_shapes(shapes, min_shapes=1)
         tol = np.radians(float(self.outlier_angle))
+        known = [self._fitted.get(s.content_hash()) for s in shapes]
+        if all(k is not None for k in known):  # e.g. fit_transform: the fitted angles
+            return np.array(known, dtype=float)
         if self.joint_transform and len(shapes) > 1:
             rng = check_random_state(self.random_state)
             pairs = self._pairs(len(shapes), rng)
@@ -226,12 +229,8 @@ class AxisAligner(TransformerMixin, BaseEstimator):
             offsets = np.concatenate([self._reference_proposals(s) - phi[i]
                                       for i, s in enumerate(shapes)])
             return _wrap(phi + vote_angle(offsets, tol))
-        out = np.empty(len(shapes))
-        for i, shape in enumerate(shapes):
-            known = self._fitted.get(shape.content_hash())
-            out[i] = known if known is not None else vote_angle(
-                self._reference_proposals(shape), tol)
-        return out
+        return np.array([k if k is not None else vote_angle(self._reference_proposals(s), tol)
+                         for s, k in zip(shapes, known)])
 
     def transform(self, shapes: Sequence[Shape]) -> list[Shape]:
         """Rotated copies of the shapes (faces, names and ground truth kept)."""
