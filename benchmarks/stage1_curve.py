@@ -88,7 +88,8 @@ def main(argv=None) -> int:
                      "chunk_loss": None if loss is None else round(loss, 2),
                      "n_pairs": len(pairs), "lr": args.lr, "clip_grad": args.clip_grad,
                      "w_lap": args.w_lap,
-                     "aligned": args.align_matcher if args.align else False, "pair_errors": [round(float(e), 2) for e in errs]})
+                     "aligned": args.align_matcher if args.align else False,
+                     "pair_errors": [round(float(e), 2) for e in errs]})
         print(f"  {steps:5d} steps  error {errs.mean():6.2f}  median {np.median(errs):6.2f}  "
               f">20: {np.mean(errs > 20):.2f}  loss {loss}  ({t_train:.0f} s)", flush=True)
         if steps >= args.steps:

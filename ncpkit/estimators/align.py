@@ -137,7 +137,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         if self.matcher is None:
             from .baselines import DescriptorMatcher
 
-            if all(s.faces is not None for s in shapes):
+            if all(s.is_mesh for s in shapes):
                 return DescriptorMatcher("wks", n_fmap=30, solver="energy", lam_orient=1.0)
             return DescriptorMatcher("wks", n_fmap=30)
         return clone(self.matcher)
