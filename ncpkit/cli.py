@@ -1,6 +1,8 @@
 """The ``ncpkit`` command: ``demo``, ``info``, ``fit`` and ``match``.
 
-Run ``ncpkit COMMAND --help`` for each command's options.
+Run ``ncpkit COMMAND --help`` for each command's options. A problem with the input (a
+missing or unreadable file, a bad model file, shapes a method cannot use) is reported as
+one line on stderr, ``ncpkit: error: <file>: <problem>``, with exit status 2.
 """
 
 from __future__ import annotations
@@ -15,7 +17,27 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-SHAPE_EXTENSIONS = (".off", ".ply", ".obj", ".stl")
+from .io import ModelFileError
+from .shape import Shape, ShapeError
+
+#: Point sets read as text, one point ``x y z`` a line (``.xyz`` goes through trimesh).
+POINT_TEXT_EXTENSIONS = (".txt", ".pts")
+SHAPE_EXTENSIONS = (".off", ".ply", ".obj", ".stl", ".xyz") + POINT_TEXT_EXTENSIONS
+
+
+class CommandError(Exception):
+    """A problem with the user's input, printed as one line (exit status 2).
+
+    Parameters
+    ----------
+    problem : str
+        What is wrong.
+    path : str, optional
+        The file or folder concerned; the message reads ``<path>: <problem>``.
+    """
+
+    def __init__(self, problem: str, path: Optional[str] = None) -> None:
+        super().__init__(f"{path}: {problem}" if path is not None else problem)
 
 
 def _print(*args) -> None:
@@ -26,7 +48,7 @@ def _print(*args) -> None:
 def cmd_demo(args: argparse.Namespace) -> int:
     """NCP-UN on the generated default data: stage 1 vs stage 2 error on held-out shapes."""
     from .datasets import make_creatures
-    from .estimators import DescriptorMatcher, NCPRefiner, UnsupervisedFMapMatcher
+    from .estimators import DescriptorMatcher, make_ncp_pipeline
     from .geometry import precompute_operators
     from .metrics import evaluate_maps
 
@@ -55,13 +77,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     base = DescriptorMatcher(descriptor="wks", method="fmap", k=args.k).fit(train)
     report("WKS + FMAP (axiomatic)", base, time.perf_counter() - t0)
-    common = dict(k=args.k, width=args.width, n_blocks=4, random_state=args.seed,
-                  verbose=args.verbose, n_threads=args.threads)
+    pipe = make_ncp_pipeline(k=args.k, width=args.width, n_blocks=4, n_iter=args.n_iter,
+                             random_state=args.seed, verbose=args.verbose,
+                             n_threads=args.threads)
     t0 = time.perf_counter()
-    stage1 = UnsupervisedFMapMatcher(n_iter=args.n_iter, **common).fit(train)
+    stage1 = pipe.named_steps["stage1"].fit(train)
     report("stage 1 (unsup. deep fmaps)", stage1, time.perf_counter() - t0)
     t0 = time.perf_counter()
-    stage2 = NCPRefiner(n_iter=args.n_iter, **common).fit(stage1.transform(train))
+    stage2 = pipe.named_steps["stage2"].fit(stage1.transform(train))
     report("stage 2 (NCP, nearest nb.)", stage2, time.perf_counter() - t0)
     gain = 100 * (rows[1][1] - rows[2][1]) / rows[1][1]
     _print(f"\nstage 2 vs stage 1: {gain:+.0f}% (lower error is better)")
@@ -71,14 +94,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------- info
 def cmd_info(args: argparse.Namespace) -> int:
     """Vertices, faces, area, components and problems of shape files."""
-    from .shape import Shape, ShapeError, load_shape, shape_problems
+    from .shape import load_shape, shape_problems
 
     status = 0
     for path in args.files:
         try:
             s = load_shape(path, validate=False, unreferenced="keep")
-        except (ShapeError, FileNotFoundError) as exc:
-            _print(f"{path}: {exc}")
+        except FileNotFoundError:
+            _print(f"{path}: no such file")
+            status = 1
+            continue
+        except ShapeError as exc:
+            _print(f"{path}: {_shape_problem(path, exc)}")
             status = 1
             continue
         kind = "mesh" if s.is_mesh else "point cloud"
@@ -109,39 +136,101 @@ def _shape_files(inputs: Sequence[str]) -> list[str]:
             found = sorted(f for f in glob.glob(os.path.join(item, "*"))
                            if f.lower().endswith(SHAPE_EXTENSIONS))
             if not found:
-                raise SystemExit(f"ncpkit: no shape files ({', '.join(SHAPE_EXTENSIONS)}) in {item}")
+                raise CommandError(f"no shape files ({', '.join(SHAPE_EXTENSIONS)}) in this "
+                                   "folder", item)
             files += found
         elif os.path.isfile(item):
             files.append(item)
         else:
-            raise SystemExit(f"ncpkit: {item}: no such file or folder")
+            raise CommandError("no such file or folder", item)
     return files
 
 
-def _load_normalized(paths: Sequence[str]):
+def _short_reason(exc: Optional[BaseException], fallback: str) -> str:
+    """A few words on why a reader failed (no module names, no tracebacks)."""
+    if exc is None:
+        return fallback
+    if isinstance(exc, (ImportError, UnicodeError)):
+        # trimesh decodes unknown bytes as text (and may need an optional codec module)
+        return "neither text nor a known binary mesh format"
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return text if len(text) <= 100 else text[:97] + "..."
+
+
+def _shape_problem(path: str, exc: ShapeError) -> str:
+    """What is wrong with a shape file, without the path (the caller names it once)."""
+    msg = str(exc)
+    unread = f"could not read {path}: "
+    if msg.startswith(unread):
+        # load_shape wraps the reader's exception (``from None`` keeps it as context)
+        reason = _short_reason(exc.__context__, msg[len(unread):])
+        return f"not a readable mesh or point cloud ({reason})"
+    if msg.startswith(f"{path}: "):
+        msg = msg[len(path) + 2:]
+    return msg
+
+
+def _read_points(path: str) -> Shape:
+    """A point cloud from a text file holding ``x y z`` (more columns are ignored) a line."""
+    try:
+        a = np.loadtxt(path, ndmin=2, comments="#")
+    except ValueError as exc:  # UnicodeDecodeError is a ValueError
+        raise CommandError(f"not a readable point cloud ({_short_reason(exc, '')})",
+                           path) from None
+    if a.shape[0] == 0 or a.shape[1] < 3:
+        raise CommandError(f"not a readable point cloud (expected 'x y z' on each line, "
+                           f"got {a.shape[1] if a.size else 0} numbers)", path)
+    return Shape(a[:, :3], None, name=Path(path).stem)
+
+
+def _load_normalized_one(path: str) -> Shape:
+    """Read one shape file and normalise it as the API does: unit area for a mesh,
+    unit mass (``scale="mass"``) for a point cloud."""
     from .shape import load_shape
 
-    return [load_shape(p).normalized() for p in paths]
+    if not os.path.isfile(path):
+        raise CommandError("no such file", path)
+    try:
+        if path.lower().endswith(POINT_TEXT_EXTENSIONS):
+            shape = _read_points(path)
+        else:
+            shape = load_shape(path)
+        return shape.normalized(scale="area" if shape.is_mesh else "mass")
+    except ShapeError as exc:
+        raise CommandError(_shape_problem(path, exc), path) from None
+
+
+def _load_normalized(paths: Sequence[str]) -> list[Shape]:
+    return [_load_normalized_one(p) for p in paths]
+
+
+def _refuse_existing_out(out: Path, force: bool) -> None:
+    if out.exists() and not force:
+        raise CommandError("exists; pass --force to overwrite it", str(out))
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
     """Train NCP-UN (stage 1 then stage 2) on a folder of meshes and save stage 2."""
-    from .estimators import NCPRefiner, UnsupervisedFMapMatcher
+    from .estimators import make_ncp_pipeline
     from .io import save_model
 
     out = Path(args.out)
-    if out.exists() and not args.force:
-        raise SystemExit(f"ncpkit: {out} exists; pass --force to overwrite it")
+    _refuse_existing_out(out, args.force)
     files = _shape_files(args.inputs)
     if len(files) < 2:
-        raise SystemExit("ncpkit fit: needs at least two shapes")
+        raise CommandError(f"fit needs at least two shapes, got {len(files)}")
     shapes = _load_normalized(files)
-    _print(f"fitting NCP-UN on {len(shapes)} shapes")
-    common = dict(k=args.k, random_state=args.seed, verbose=True,
-                  train_vertices=args.train_vertices, max_time=args.max_time)
-    stage1 = UnsupervisedFMapMatcher(n_iter=args.n_iter_stage1, **common).fit(shapes)
-    stage2 = NCPRefiner(n_iter=args.n_iter_stage2, map_method=args.map_method,
-                        **common).fit(stage1.transform(shapes))
+    n1 = args.n_iter if args.n_iter_stage1 is None else args.n_iter_stage1
+    n2 = args.n_iter if args.n_iter_stage2 is None else args.n_iter_stage2
+    _print(f"fitting NCP-UN on {len(shapes)} shapes ({n1} + {n2} steps)")
+    pipe = make_ncp_pipeline(stage1={"n_iter": n1},
+                             stage2={"n_iter": n2, "map_method": args.map_method},
+                             k=args.k, width=args.width, random_state=args.seed,
+                             verbose=True, train_vertices=args.train_vertices,
+                             max_time=args.max_time, n_threads=args.threads)
+    pipe.fit(shapes)
+    stage2 = pipe.named_steps["stage2"]
+    stage2.set_params(verbose=False)  # the saved model predicts quietly
     save_model(stage2, out, overwrite=args.force)
     _print(f"saved {out}")
     return 0
@@ -152,10 +241,9 @@ def cmd_match(args: argparse.Namespace) -> int:
     from .io import load_model, save_map
 
     out = Path(args.out)
-    if out.exists() and not args.force:
-        raise SystemExit(f"ncpkit: {out} exists; pass --force to overwrite it")
-    model = load_model(args.model)
+    _refuse_existing_out(out, args.force)
     a, b = _load_normalized([args.a, args.b])
+    model = load_model(args.model)
     p2p_ab = model.match([a, b], pairs=[(0, 1)])[(0, 1)]
     save_map(p2p_ab, out, source=os.path.basename(args.a), target=os.path.basename(args.b),
              n_target=b.n_vertices, one_based=args.one_based, overwrite=args.force)
@@ -190,9 +278,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("inputs", nargs="+", help="a folder of meshes or mesh files")
     f.add_argument("--out", required=True, help="model file to write")
     f.add_argument("--force", action="store_true", help="overwrite an existing --out")
-    f.add_argument("--n-iter-stage1", type=int, default=1000)
-    f.add_argument("--n-iter-stage2", type=int, default=1000)
-    f.add_argument("--k", type=int, default=128)
+    f.add_argument("--n-iter", type=int, default=1000, help="training steps of each stage")
+    f.add_argument("--n-iter-stage1", type=int, default=None,
+                   help="stage-1 steps (default: --n-iter)")
+    f.add_argument("--n-iter-stage2", type=int, default=None,
+                   help="stage-2 steps (default: --n-iter)")
+    f.add_argument("--k", type=int, default=128, help="eigenpairs per shape")
+    f.add_argument("--width", type=int, default=128, help="network width")
+    f.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: torch's; 1 on a busy machine)")
     f.add_argument("--train-vertices", type=int, default=2000)
     f.add_argument("--map-method", choices=("nn", "fmap"), default="nn")
     f.add_argument("--max-time", type=float, default=None, help="seconds per stage")
@@ -201,8 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("match", help="map shape A to shape B with a saved model")
     m.add_argument("model")
-    m.add_argument("a")
-    m.add_argument("b")
+    m.add_argument("a", help="mesh or point cloud (.off .ply .obj .stl .xyz, or .txt/.pts "
+                             "with 'x y z' a line)")
+    m.add_argument("b", help="mesh or point cloud")
     m.add_argument("--out", required=True, help="map file to write")
     m.add_argument("--force", action="store_true", help="overwrite an existing --out")
     m.add_argument("--one-based", action="store_true", help="write 1-based indices")
@@ -210,9 +305,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _error(message: str) -> int:
+    first = message.strip().splitlines()[0] if message.strip() else "failed"
+    print(f"ncpkit: error: {first}", file=sys.stderr, flush=True)
+    return 2
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the ``ncpkit`` command; returns the exit status.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 on success, 1 when ``info`` found problems, 2 for a problem with the input (one
+        line on stderr: ``ncpkit: error: <file>: <problem>``). Bad options exit through
+        argparse, also with status 2.
+    """
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except (CommandError, ShapeError, ModelFileError, FileNotFoundError, FileExistsError,
+            ValueError) as exc:  # ValueError: the library's validation of the inputs
+        return _error(str(exc))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -27,6 +27,8 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import re
+import zipfile
 from pathlib import Path
 from typing import Any, Optional
 
@@ -36,6 +38,8 @@ __all__ = ["save_model", "load_model", "save_map", "load_map", "ModelFileError"]
 
 MODEL_FORMAT = "ncpkit-model"
 MODEL_VERSION = 1
+#: Names a model file may set on the estimator: scikit-learn's fitted attributes (``name_``).
+_FITTED_NAME = re.compile(r"[a-z][a-z0-9_]*_")
 
 
 class ModelFileError(ValueError):
@@ -48,6 +52,16 @@ def _registry() -> dict[str, type]:
     return {c.__name__: c for c in (NCPRefiner, UnsupervisedFMapMatcher)}
 
 
+def _unpickling_reason(exc: BaseException) -> str:
+    """The telling part of torch's weights-only refusal (it names the refused global)."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    m = re.search(r"Unsupported global: GLOBAL (\S+)", text)
+    if m:
+        return f"it names {m.group(1)}"
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    return lines[-1][:120] if lines else type(exc).__name__
+
+
 def _refuse_existing(path: Path, overwrite: bool) -> None:
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True (--force) to replace it")
@@ -57,7 +71,23 @@ def save_model(estimator: Any, path: "str | os.PathLike[str]", *, overwrite: boo
     """Write a fitted :class:`~ncpkit.estimators.NCPRefiner` or
     :class:`~ncpkit.estimators.UnsupervisedFMapMatcher` to ``path``.
 
-    Never overwrites an existing file unless ``overwrite=True``.
+    Never overwrites an existing file unless ``overwrite=True``. The estimator's
+    parameters are stored as they are (``verbose`` included: set it on a clone before
+    saving for a quiet model); the estimator is not modified.
+
+    Parameters
+    ----------
+    estimator : NCPRefiner or UnsupervisedFMapMatcher
+        Fitted.
+    path : path-like
+        The file to write (written to ``path.part`` first, then renamed).
+    overwrite : bool, default=False
+        Replace an existing file.
+
+    Returns
+    -------
+    Path
+        ``path``.
     """
     import torch
 
@@ -66,14 +96,14 @@ def save_model(estimator: Any, path: "str | os.PathLike[str]", *, overwrite: boo
     name = type(estimator).__name__
     if name not in _registry():
         raise TypeError(f"save_model: cannot save a {name}; supported: {sorted(_registry())}")
-    state, extra = estimator._export_state()
+    fitted = estimator.get_fitted_state()
     payload = {
         "format": MODEL_FORMAT,
         "version": MODEL_VERSION,
         "class": name,
         "params_json": json.dumps(estimator.get_params(deep=False)),
-        "extra_json": json.dumps(extra),
-        "state_dict": {k: v.detach().cpu() for k, v in state.items()},
+        "extra_json": json.dumps(fitted["attributes"]),
+        "state_dict": {k: v.detach().cpu() for k, v in fitted["weights"].items()},
     }
     tmp = path.with_name(path.name + ".part")
     torch.save(payload, tmp)
@@ -84,23 +114,40 @@ def save_model(estimator: Any, path: "str | os.PathLike[str]", *, overwrite: boo
 def load_model(path: "str | os.PathLike[str]", *, device: Optional[str] = None) -> Any:
     """Read a model written by :func:`save_model`; runs no code from the file.
 
+    Parameters
+    ----------
+    path : path-like
+        A file written by :func:`save_model`.
+    device : str, optional
+        Overrides the stored ``device`` parameter (e.g. ``"cuda"``).
+
+    Returns
+    -------
+    NCPRefiner or UnsupervisedFMapMatcher
+        Fitted, with the stored parameters.
+
     Raises
     ------
+    FileNotFoundError
+        If there is no such file.
     ModelFileError
-        If the file holds anything but plain data (e.g. a pickled object), is damaged, or is
-        not an ncpkit model.
+        If the file holds anything but plain data (e.g. a pickled object), is damaged, is
+        not an ncpkit model, has parameters the estimator does not know, or weights that
+        do not fit its parameters.
     """
     import torch
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"model file not found: {path}")
+        raise FileNotFoundError(f"{path}: no such model file")
+    if not zipfile.is_zipfile(path):  # save_model writes torch's zip format
+        raise ModelFileError(f"{path}: not a readable ncpkit model (not a torch zip file)")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         raise ModelFileError(
             f"{path}: refused, the file holds objects other than plain data and tensors "
-            f"(it may have been tampered with): {str(exc).splitlines()[0]}") from None
+            f"(it may have been tampered with): {_unpickling_reason(exc)}") from None
     except Exception as exc:  # zip/format errors
         raise ModelFileError(f"{path}: not a readable ncpkit model ({type(exc).__name__}: "
                              f"{exc})") from None
@@ -118,10 +165,29 @@ def load_model(path: "str | os.PathLike[str]", *, device: Optional[str] = None) 
         state = payload["state_dict"]
     except (KeyError, TypeError, json.JSONDecodeError) as exc:
         raise ModelFileError(f"{path}: damaged model file ({exc})") from None
+    if not isinstance(params, dict) or not isinstance(extra, dict) or \
+            not isinstance(state, dict):
+        raise ModelFileError(f"{path}: damaged model file (parameters, attributes and "
+                             "weights must be dicts)")
+    known = set(cls._get_param_names())
+    unknown = sorted(str(p) for p in params if p not in known)
+    if unknown:
+        raise ModelFileError(f"{path}: {cls.__name__} has no parameter"
+                             f"{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
+                             "(written by another version of ncpkit?)")
+    odd = sorted(str(a) for a in extra if not _FITTED_NAME.fullmatch(str(a)) or a == "network_")
+    if odd:
+        raise ModelFileError(f"{path}: damaged model file ({', '.join(map(repr, odd[:3]))} "
+                             "are not fitted attributes)")
     if device is not None:
         params["device"] = device
-    est = cls(**params)
-    est._import_state(state, extra)
+    try:
+        est = cls(**params)
+        est.set_fitted_state({"weights": state, "attributes": extra})
+    except (ValueError, TypeError, KeyError, RuntimeError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ModelFileError(f"{path}: the stored weights or attributes do not fit a "
+                             f"{cls.__name__} with the stored parameters ({reason})") from None
     return est
 
 
@@ -149,7 +215,7 @@ def load_map(path: "str | os.PathLike[str]", *, one_based: Optional[bool] = None
     """Read a map file into a 0-based int64 array (see the module docstring)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"map file not found: {path}")
+        raise FileNotFoundError(f"{path}: no such map file")
     base_from_header = None
     with open(path) as fh:
         for line in fh:

@@ -13,18 +13,132 @@ shape ``t``, an int64 array of length ``n_s`` with values in ``[0, n_t)`` (``p2p
 
 from __future__ import annotations
 
+import pickle
 from collections.abc import Mapping, Sequence
-from typing import Callable, Iterator, Optional
+from typing import Any, Callable, Iterator, Optional
 
 import numpy as np
 
 from ._lru import LRUCache
 from .shape import Shape
-from .validation import check_p2p, check_pairs
+from .validation import check_maps, check_p2p, check_pairs
 
-__all__ = ["PairMaps", "MatchedShapes"]
+__all__ = ["PairMaps", "MatchedShapes", "PairwiseCompute", "RefineCompute"]
 
 Pair = tuple[int, int]
+
+
+# ---------------------------------------------------------------------- compute callables
+class PairwiseCompute:
+    """The ``compute`` of a matcher's :class:`PairMaps`: ``p2p_st`` from features.
+
+    ``compute(s, t)`` returns ``matcher.match_pair(shapes[s], shapes[t], F_s, F_t)``, where
+    ``F_i`` is ``features[i]`` when given, else ``matcher.predict([shapes[i]])[0]``,
+    computed on first use and kept. Unlike a closure, it pickles (with the matcher and the
+    shapes; features computed here are left out of the pickle and computed again).
+
+    Parameters
+    ----------
+    matcher : object
+        Has ``match_pair(shape_s, shape_t, feat_s, feat_t) -> p2p_st`` and, unless every
+        feature is given, ``predict(shapes) -> list of (n_i, d) arrays`` (per-vertex
+        features), as :class:`~ncpkit.estimators.BaseMatcher` has.
+    shapes : sequence of Shape
+        The collection the pair indices refer to (the same list as the PairMaps').
+    features : sequence of ndarray, optional
+        Per-vertex features of every shape, if already computed.
+
+    Examples
+    --------
+    In ``BaseMatcher.match``: ``PairMaps(shapes, pairs, compute=PairwiseCompute(self,
+    shapes), max_cached=...)``; in ``transform``: ``PairwiseCompute(self, shapes,
+    features)``.
+    """
+
+    def __init__(self, matcher: Any, shapes: Sequence[Shape],
+                 features: Optional[Sequence[np.ndarray]] = None) -> None:
+        self.matcher = matcher
+        self.shapes = list(shapes)
+        if features is not None and len(features) != len(self.shapes):
+            raise ValueError(f"features: {len(features)} arrays for {len(self.shapes)} shapes")
+        self._features: dict[int, np.ndarray] = (
+            {} if features is None else dict(enumerate(features)))
+        self._embedded_here = features is None
+
+    def feature(self, i: int) -> np.ndarray:
+        """Per-vertex features of shape ``i`` (predicted on first use when not given)."""
+        f = self._features.get(i)
+        if f is None:
+            f = self.matcher.predict([self.shapes[i]])[0]
+            self._features[i] = f
+        return f
+
+    def __call__(self, s: int, t: int) -> np.ndarray:
+        return self.matcher.match_pair(self.shapes[s], self.shapes[t], self.feature(s),
+                                       self.feature(t))
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        if self._embedded_here:  # features computed lazily: recompute them after loading
+            state["_features"] = {}
+        return state
+
+    def __repr__(self) -> str:
+        return f"PairwiseCompute({type(self.matcher).__name__}, {len(self.shapes)} shapes)"
+
+
+class RefineCompute:
+    """The ``compute`` of a refiner's :class:`PairMaps`: ``p2p_st`` refined from a map.
+
+    ``compute(s, t)`` returns ``refiner.refine(shapes[s], shapes[t], maps[(s, t)])``. It
+    pickles with the refiner, the shapes and the input maps (a picklable Mapping, e.g.
+    another :class:`PairMaps`).
+
+    Parameters
+    ----------
+    refiner : object
+        Has ``refine(shape_s, shape_t, p2p_st) -> p2p_st``.
+    shapes : sequence of Shape
+        The collection the pair indices refer to.
+    maps : Mapping {(s, t): p2p_st}
+        The maps to refine.
+
+    Examples
+    --------
+    In ``ZoomOutRefiner.match``: ``PairMaps(shape_list, pairs, compute=RefineCompute(self,
+    shape_list, src), max_cached=...)``.
+    """
+
+    def __init__(self, refiner: Any, shapes: Sequence[Shape], maps: Mapping) -> None:
+        self.refiner = refiner
+        self.shapes = list(shapes)
+        self.maps = maps
+
+    def __call__(self, s: int, t: int) -> np.ndarray:
+        return self.refiner.refine(self.shapes[s], self.shapes[t], self.maps[(s, t)])
+
+    def __repr__(self) -> str:
+        return f"RefineCompute({type(self.refiner).__name__}, {len(self.shapes)} shapes)"
+
+
+class _StoredMaps:
+    """``compute`` of :meth:`PairMaps.from_dict`: reads already computed maps."""
+
+    def __init__(self, maps: dict[Pair, np.ndarray]) -> None:
+        self.maps = maps
+
+    def __call__(self, s: int, t: int) -> np.ndarray:
+        return self.maps[(s, t)]
+
+
+class _ParentMaps:
+    """``compute`` of :meth:`PairMaps.subset`: reads the parent (and its cache)."""
+
+    def __init__(self, parent: "PairMaps") -> None:
+        self.parent = parent
+
+    def __call__(self, s: int, t: int) -> np.ndarray:
+        return self.parent[(s, t)]
 
 
 class PairMaps(Mapping):
@@ -37,7 +151,9 @@ class PairMaps(Mapping):
     pairs : iterable of (int, int), optional
         The pairs this mapping holds; all ordered pairs ``s != t`` by default.
     compute : callable ``(s, t) -> p2p_st``
-        Computes one map; called at most once per pair while the pair stays cached.
+        Computes one map; called at most once per pair while the pair stays cached. To
+        pickle the PairMaps it must be picklable (not a lambda or a local function): see
+        :class:`PairwiseCompute` and :class:`RefineCompute`.
     max_cached : int or None, default=64
         How many computed maps to keep (least recently used are dropped). ``None`` keeps
         all of them (only for small collections).
@@ -72,12 +188,23 @@ class PairMaps(Mapping):
 
     @classmethod
     def from_dict(cls, shapes: Sequence[Shape], maps: Mapping) -> "PairMaps":
-        """Wrap already computed maps (validated against the shapes)."""
-        from .validation import check_maps
+        """Wrap already computed maps (validated against the shapes).
 
+        Parameters
+        ----------
+        shapes : sequence of Shape
+            The collection the pair indices refer to.
+        maps : Mapping {(s, t): p2p_st} or iterable of (s, t, p2p_st)
+            Accepted as by :func:`ncpkit.validation.check_maps` (a :class:`PairMaps` of
+            another collection is refused).
+
+        Returns
+        -------
+        PairMaps
+            Holding the validated maps (it pickles with them).
+        """
         checked = check_maps(maps, list(shapes))
-        out = cls(shapes, list(checked), compute=lambda s, t: checked[(s, t)], max_cached=0)
-        return out
+        return cls(shapes, list(checked), compute=_StoredMaps(checked), max_cached=0)
 
     def __getitem__(self, pair: Pair) -> np.ndarray:
         try:
@@ -116,7 +243,7 @@ class PairMaps(Mapping):
         missing = [p for p in pairs if p not in self._pair_set]
         if missing:
             raise KeyError(f"pairs {missing[:3]} are not in this collection of maps")
-        return PairMaps(self.shapes, pairs, compute=lambda s, t: self[(s, t)], max_cached=0)
+        return PairMaps(self.shapes, pairs, compute=_ParentMaps(self), max_cached=0)
 
     def to_dict(self) -> dict[Pair, np.ndarray]:
         """Compute every map and return them as a plain dict (beware: N^2 maps)."""
@@ -127,8 +254,15 @@ class PairMaps(Mapping):
                 f"{len(self._cache)} computed)")
 
     def __getstate__(self) -> dict:
-        # The compute closure may hold a fitted network: keep it (estimators pickle); the
-        # LRUCache pickles empty.
+        # ``compute`` may hold a fitted network: keep it (estimators pickle); the LRUCache
+        # pickles empty, so computed maps are computed again after loading.
+        compute = self._compute
+        qualname = getattr(compute, "__qualname__", "")
+        if "<lambda>" in qualname or "<locals>" in qualname:
+            raise pickle.PicklingError(
+                f"cannot pickle a PairMaps whose compute is the local function {qualname!r}; "
+                "build it with a top-level callable (ncpkit.maps.PairwiseCompute or "
+                "RefineCompute), or pickle PairMaps.from_dict(shapes, maps.to_dict())")
         return dict(self.__dict__)
 
 

@@ -117,12 +117,33 @@ def check_pairs(pairs: Optional[Iterable[Any]], n_shapes: int, *,
 def check_maps(maps: Any, shapes: Sequence[Shape]) -> dict[tuple[int, int], np.ndarray]:
     """Normalise the ``maps`` given to a stage-2 fit into ``{(s, t): p2p_st}``.
 
-    Accepted: a Mapping ``{(s, t): p2p_st}`` (e.g. :class:`ncpkit.maps.PairMaps`), or an
-    iterable of ``(s, t, p2p_st)`` triples. Each map is checked against the shapes it joins.
+    Parameters
+    ----------
+    maps : Mapping or iterable
+        A Mapping ``{(s, t): p2p_st}`` (e.g. :class:`ncpkit.maps.PairMaps`), or an iterable
+        of ``(s, t, p2p_st)`` triples. Each map is checked against the shapes it joins: a
+        length of ``shapes[s].n_vertices``, values in ``[0, shapes[t].n_vertices)``.
+    shapes : sequence of Shape
+        The collection the indices refer to. A :class:`ncpkit.maps.MatchedShapes` counts
+        as its own shapes.
+
+    Returns
+    -------
+    dict
+        ``{(s, t): p2p_st}`` with int64 arrays.
+
+    Raises
+    ------
+    ValueError
+        For a map of the wrong length or range, a bad pair, no maps, or a
+        :class:`~ncpkit.maps.PairMaps` computed on another collection than ``shapes``
+        (the message names the first index whose shapes differ, and both names).
     """
     if maps is None:
         raise ValueError("maps is None: pass the (noisy) maps to fit on, or put a stage-1 "
                          "matcher before this estimator in a Pipeline")
+    shapes = list(shapes)
+    _check_same_collection(maps, shapes)
     items = maps.items() if isinstance(maps, Mapping) else (((m[0], m[1]), m[2]) for m in maps)
     out: dict[tuple[int, int], np.ndarray] = {}
     for key, p2p in items:
@@ -135,6 +156,30 @@ def check_maps(maps: Any, shapes: Sequence[Shape]) -> dict[tuple[int, int], np.n
     if not out:
         raise ValueError("maps: no maps given")
     return out
+
+
+def _check_same_collection(maps: Any, shapes: list[Shape]) -> None:
+    """Refuse maps that know their collection (``maps.shapes``) when it is not ``shapes``.
+
+    Shapes compare by identity first, then by :meth:`Shape.content_hash` (cached on each
+    shape, so a second check costs nothing): a pickled and reloaded collection still
+    matches, a normalised or different one does not.
+    """
+    from .maps import PairMaps  # maps imports this module
+
+    if not isinstance(maps, PairMaps):
+        return
+    theirs = maps.shapes
+    if len(theirs) != len(shapes):
+        raise ValueError(f"maps: computed on a collection of {len(theirs)} shapes, but "
+                         f"{len(shapes)} shapes were given (pass the shapes the maps were "
+                         "computed on)")
+    for i, (a, b) in enumerate(zip(theirs, shapes)):
+        if a is not b and a.content_hash() != b.content_hash():
+            same = " (same name, other geometry)" if a.name == b.name else ""
+            raise ValueError(f"maps: computed on another collection: shape {i} is "
+                             f"{a.name!r} in the maps but {b.name!r} here{same} (pass the "
+                             "shapes the maps were computed on)")
 
 
 def check_features(features: Any, shape: Shape, *, name: str = "features") -> np.ndarray:

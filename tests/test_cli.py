@@ -29,8 +29,9 @@ def test_fit_then_match_and_never_overwrite(mesh_dir, tmp_path, capsys):
     args = ["fit", str(mesh_dir), "--out", str(model), "--n-iter-stage1", "2",
             "--n-iter-stage2", "2", "--k", "40", "--train-vertices", "200"]
     assert main(args) == 0 and model.is_file()
-    with pytest.raises(SystemExit, match="--force"):
-        main(args)
+    capsys.readouterr()
+    assert main(args) == 2
+    assert "--force" in capsys.readouterr().err
     out = tmp_path / "map.txt"
     a, b = mesh_dir / "creature_000.off", mesh_dir / "creature_001.off"
     assert main(["match", str(model), str(a), str(b), "--out", str(out)]) == 0
@@ -38,8 +39,9 @@ def test_fit_then_match_and_never_overwrite(mesh_dir, tmp_path, capsys):
     assert p2p.shape == (300,) and p2p.min() >= 0 and p2p.max() < 300
     assert "0-based" in out.read_text().splitlines()[3]
     before = out.read_text()
-    with pytest.raises(SystemExit, match="exists"):
-        main(["match", str(model), str(a), str(b), "--out", str(out)])
+    capsys.readouterr()
+    assert main(["match", str(model), str(a), str(b), "--out", str(out)]) == 2
+    assert "exists" in capsys.readouterr().err
     assert out.read_text() == before
     assert main(["match", str(model), str(a), str(b), "--out", str(out), "--force",
                  "--one-based"]) == 0

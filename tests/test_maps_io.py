@@ -96,3 +96,33 @@ def test_map_file_round_trip_and_no_overwrite(tmp_path):
     (tmp_path / "junk.txt").write_text("a\nb\n")
     with pytest.raises(ValueError, match="one integer per line"):
         load_map(tmp_path / "junk.txt")
+
+
+def test_check_maps_refuses_maps_of_another_collection():
+    from ncpkit.datasets import make_creatures
+
+    S = make_creatures(6, 200, random_state=0)
+    p2p = {(0, 1): np.arange(S[2].n_vertices) % S[3].n_vertices}
+    other = PairMaps.from_dict(S[2:6], p2p)  # computed on S[2:6], indices 0..3
+    with pytest.raises(ValueError, match=r"shape 0 is 'creature_002' in the maps but "
+                                         r"'creature_000' here"):
+        check_maps(other, S[:4])
+    with pytest.raises(ValueError, match="collection of 4 shapes, but 5"):
+        check_maps(other, S[:5])
+    with pytest.raises(ValueError, match="another collection"):
+        PairMaps.from_dict(S[:4], other)
+    # the same collection: the same objects, a copy (same geometry) or a MatchedShapes
+    assert set(check_maps(other, S[2:6])) == {(0, 1)}
+    assert set(check_maps(other, [s.copy() for s in S[2:6]])) == {(0, 1)}
+    ms = MatchedShapes(S[2:6], [np.zeros((s.n_vertices, 1)) for s in S[2:6]], other)
+    assert set(check_maps(ms.maps, ms)) == {(0, 1)}
+    # renamed but the same geometry is the same shape; moved geometry is not
+    moved = [S[2].normalized()] + list(S[3:6])
+    with pytest.raises(ValueError, match="same name, other geometry"):
+        check_maps(other, moved)
+    # plain dicts are checked by lengths and ranges against the shapes given
+    with pytest.raises(ValueError, match=r"maps\[\(0, 1\)\].*'creature_000' -> "
+                                         r"'creature_001'.*entries but"):
+        check_maps({(0, 1): np.zeros(S[0].n_vertices + 1, int)}, S[:4])
+    with pytest.raises(ValueError, match=r"maps\[\(0, 1\)\].*\[0, "):
+        check_maps({(0, 1): np.full(S[0].n_vertices, S[1].n_vertices)}, S[:4])
