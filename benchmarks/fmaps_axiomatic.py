@@ -79,7 +79,7 @@ def run_dataset(label, shapes, pairs, args):
     for descr in args.descriptors:
         base = DescriptorMatcher(descr, **common).fit(shapes)
         t0 = time.perf_counter()
-        feats = base.embed(shapes)
+        feats = base.predict(shapes)
         t_descr = time.perf_counter() - t0
         for method in args.methods:
             for zo in (None, args.zoomout):
@@ -90,7 +90,7 @@ def run_dataset(label, shapes, pairs, args):
                 errs, secs = [], 0.0
                 for s, t in pairs:
                     t1 = time.perf_counter()
-                    p2p = m._map_pair(shapes[s], shapes[t], feats[s], feats[t])
+                    p2p = m.match_pair(shapes[s], shapes[t], feats[s], feats[t])
                     secs += time.perf_counter() - t1
                     errs.append(mean_geodesic_error(p2p, shapes[s], shapes[t], solver=cache))
                 row = dict(dataset=label, method=name, metric="mean geodesic error x100",

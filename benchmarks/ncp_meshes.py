@@ -144,17 +144,22 @@ def neural_bias_solvers(run: Runner, data: Path) -> None:
 
 def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     """Stage 1 on ``train``, stage 2 on its maps, evaluated on every test collection."""
-    from ncpkit.estimators import DescriptorMatcher, NCPRefiner, UnsupervisedFMapMatcher
+    from sklearn.base import clone
+
+    from ncpkit.estimators import DescriptorMatcher, make_ncp_pipeline
 
     a = run.args
-    common = dict(k=128, train_vertices=a.train_vertices, random_state=a.seed, verbose=a.verbose,
-                  augment=a.augment, rotate=a.rotate, up_axis=a.up_axis, input_features=a.input)
+    pipe = make_ncp_pipeline(
+        k=128, train_vertices=a.train_vertices, random_state=a.seed, verbose=a.verbose,
+        augment=a.augment, rotate=a.rotate, up_axis=a.up_axis, input_features=a.input,
+        n_fmap=a.n_fmap, lam=a.lam,
+        stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
+                    clip_grad=a.clip_grad1 or None),
+        stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
+                    max_train_pairs=a.max_train_pairs))
     t0 = time.perf_counter()
     if a.stage1 == "deep":
-        stage1 = UnsupervisedFMapMatcher(n_iter=a.n_iter1, lam=a.lam, n_fmap=a.n_fmap,
-                                         max_time=a.max_time1 or a.max_time, lr=a.lr1,
-                                         clip_grad=a.clip_grad1 or None,
-                                         **common).fit(train)
+        stage1 = pipe["stage1"].fit(train)
         steps = stage1.n_iter_
     else:  # the paper's "independence from stage 1" ablation: an axiomatic stage 1
         stage1 = DescriptorMatcher(descriptor="wks", n_fmap=a.n_fmap,
@@ -177,9 +182,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     if a.supervision_zoomout:  # stage 2 learns from the ZoomOut-refined stage-1 maps
         stage1.set_params(zoomout=a.supervision_zoomout)
     supervision = stage1.transform(train)
-    stage2 = NCPRefiner(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
-                        max_train_pairs=a.max_train_pairs, n_fmap=a.n_fmap, lam=a.lam,
-                        **common).fit(supervision)
+    stage2 = pipe["stage2"].fit(supervision)
     t_stage2 = time.perf_counter() - t0
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
           f"{t_stage2:.0f} s", flush=True)
@@ -197,9 +200,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             stage2.set_params(zoomout=None)
     if a.repeat_stage2:  # the paper's optional second round: stage 2 on stage 2's maps
         t0 = time.perf_counter()
-        again = NCPRefiner(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
-                           max_train_pairs=a.max_train_pairs, n_fmap=a.n_fmap, lam=a.lam,
-                           **common).fit(stage2.transform(train))
+        again = clone(pipe["stage2"]).fit(stage2.transform(train))
         t_again = time.perf_counter() - t0
         print(f"stage 2 repeated: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
         for name, shapes in tests.items():

@@ -40,7 +40,7 @@ def main() -> None:
     args = p.parse_args()
 
     from ncpkit.datasets import load_faust_r, load_smal_r
-    from ncpkit.estimators import AxisAligner, NCPRefiner, UnsupervisedFMapMatcher
+    from ncpkit.estimators import AxisAligner, make_ncp_pipeline
     from ncpkit.metrics import GeodesicCache, geodesic_errors
     from ncpkit.viz import plot_map, plot_princeton, save_figure
 
@@ -52,9 +52,9 @@ def main() -> None:
         aligner = AxisAligner(axis="y").fit(train)
         train, test = aligner.transform(train), aligner.transform(test)
 
-    common = dict(n_iter=args.n_iter, train_vertices=2000, random_state=0, verbose=True)
-    stage1 = UnsupervisedFMapMatcher(**common).fit(train)
-    stage2 = NCPRefiner(**common).fit(stage1.transform(train))
+    ncp = make_ncp_pipeline(n_iter=args.n_iter, train_vertices=2000, random_state=0,
+                            verbose=True).fit(train)  # stage 2 learns from stage 1's maps
+    stage1, stage2 = ncp["stage1"], ncp["stage2"]
 
     pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]
     cache = GeodesicCache()

@@ -8,7 +8,8 @@ from sklearn.pipeline import make_pipeline
 
 from ncpkit import Shape
 from ncpkit.estimators.baselines import DescriptorMatcher
-from ncpkit.estimators.refine import ZoomOutRefiner, zoomout_refine
+from ncpkit.estimators import ZoomOutRefiner
+from ncpkit.fmaps import zoomout_refine
 from ncpkit.maps import MatchedShapes, PairMaps
 
 
@@ -58,10 +59,10 @@ def test_descriptor_nn_and_commutativity_variants(twins):
     np.testing.assert_array_equal(dc.match(shapes, [(1, 0)])[(1, 0)], perm)
 
 
-def test_embed_is_permutation_equivariant_and_clone(twins):
+def test_predict_is_permutation_equivariant_and_clone(twins):
     shapes, perm = twins
     m = DescriptorMatcher("hks", n_descr=16, k=30, n_fmap=20)
-    feats = m.fit(shapes).embed(shapes)
+    feats = m.fit(shapes).predict(shapes)
     assert [f.shape for f in feats] == [(s.n_vertices, 16) for s in shapes]
     # intrinsic descriptors move with the vertices
     np.testing.assert_allclose(feats[1], feats[0][perm], rtol=1e-6, atol=1e-9)

@@ -19,8 +19,10 @@ from sklearn.utils.estimator_checks import (
 
 from ncpkit import estimators
 
-ESTIMATORS = [getattr(estimators, name) for name in estimators.__all__ if name != "BaseMatcher"]
-MATCHERS = [cls for cls in ESTIMATORS if issubclass(cls, estimators.BaseMatcher)]
+ESTIMATORS = [estimators.UnsupervisedFMapMatcher, estimators.NCPRefiner,
+              estimators.DescriptorMatcher, estimators.ZoomOutRefiner, estimators.AxisAligner]
+MATCHERS = [cls for cls in ESTIMATORS
+            if issubclass(cls, (estimators.BaseMatcher, estimators.BaseMapRefiner))]
 
 
 @pytest.mark.parametrize("cls", ESTIMATORS, ids=lambda c: c.__name__)
@@ -53,3 +55,128 @@ def test_unfitted_aligner_refuses_to_transform():
 
     with pytest.raises(NotFittedError):
         estimators.AxisAligner().transform(make_creatures(2, 200, random_state=0))
+
+
+# ---------------------------------------------------------------------- parameters
+from dataclasses import fields  # noqa: E402
+
+import numpy as np  # noqa: E402
+from sklearn.utils._param_validation import InvalidParameterError  # noqa: E402
+
+from ncpkit.datasets import make_creatures  # noqa: E402
+
+TINY = dict(width=8, n_blocks=1, k=20, out_channels=8, random_state=0)
+
+
+@pytest.fixture(scope="module")
+def small():
+    return make_creatures(4, 200, random_state=0)
+
+
+@pytest.mark.parametrize("cls", ESTIMATORS, ids=lambda c: c.__name__)
+def test_every_parameter_has_a_constraint(cls):
+    # scikit-learn's own validation (_fit_context) checks exactly the declared constraints
+    assert set(cls._parameter_constraints) == set(cls().get_params(deep=False))
+
+
+def test_shared_parameters_are_declared_once():
+    shared = set(estimators.NetworkMatcher.shared_parameter_names())
+    assert {"k", "width", "n_iter", "lr", "train_vertices", "n_threads"} <= shared
+    for cls in (estimators.UnsupervisedFMapMatcher, estimators.NCPRefiner):
+        own = {f.name for f in fields(cls)} - shared
+        # a subclass re-declares a shared field only to change its default
+        redeclared = set(cls.__dataclass_fields__) & shared & set(vars(cls))
+        assert redeclared <= {"map_method", "clip_grad"}, redeclared
+        assert shared <= set(cls().get_params())
+        assert own.isdisjoint(shared)
+        assert "{shared_parameters}" not in cls.__doc__ and "train_vertices :" in cls.__doc__
+
+
+@pytest.mark.parametrize("bad, name", [
+    (dict(n_iter=20.0), "n_iter"), (dict(n_iter="20"), "n_iter"), (dict(n_fmap=0), "n_fmap"),
+    (dict(max_time=-1), "max_time"), (dict(lr=0), "lr"), (dict(rotate="yes"), "rotate"),
+    (dict(dropout=1.0), "dropout"), (dict(input_features="rgb"), "input_features"),
+])
+def test_bad_parameters_are_named_before_any_work(small, bad, name):
+    maps = {(0, 1): np.zeros(small[0].n_vertices, int)}
+    with pytest.raises(InvalidParameterError, match=f"'{name}' parameter of NCPRefiner"):
+        estimators.NCPRefiner(**{**TINY, **bad}).fit(small, maps)
+    with pytest.raises(InvalidParameterError, match=name):
+        estimators.UnsupervisedFMapMatcher(**{**TINY, **bad}).fit(small)
+
+
+def test_n_fmap_is_checked_against_k_only_where_an_fmap_is_solved(small):
+    maps = {(0, 1): np.zeros(small[0].n_vertices, int)}
+    # NCPRefiner's default reads maps by nearest neighbours: n_fmap=30 > k=20 is fine
+    estimators.NCPRefiner(n_iter=1, **TINY).fit(small, maps)
+    with pytest.raises(ValueError, match="n_fmap=30 must be <= k=20"):
+        estimators.NCPRefiner(n_iter=1, map_method="fmap", **TINY).fit(small, maps)
+    with pytest.raises(ValueError, match="n_fmap=30 must be <= k=20"):
+        estimators.UnsupervisedFMapMatcher(n_iter=1, **TINY).fit(small)
+    with pytest.raises(InvalidParameterError, match="'k_init' parameter"):
+        estimators.ZoomOutRefiner(k_init=0).fit(small)
+    with pytest.raises(InvalidParameterError, match="'descriptor' parameter"):
+        estimators.DescriptorMatcher("sift").fit(small)
+    with pytest.raises(InvalidParameterError, match="'n_references' parameter"):
+        estimators.AxisAligner(n_references=0).fit(small)
+
+
+def test_make_ncp_pipeline_routes_shared_parameters(small):
+    pipe = estimators.make_ncp_pipeline(n_iter=2, stage2={"loss": "nce"}, **TINY)
+    assert pipe["stage1"].width == pipe["stage2"].width == 8
+    assert pipe["stage2"].loss == "nce" and pipe["stage1"].map_method == "fmap"
+    assert clone(pipe).get_params()["stage2__width"] == 8
+    with pytest.raises(TypeError, match="loss"):
+        estimators.make_ncp_pipeline(loss="nce")
+
+
+# ---------------------------------------------------------------------- verbs
+def test_one_meaning_per_verb(small):
+    maps = {(0, 1): np.zeros(small[0].n_vertices, int)}
+    fitted = [estimators.UnsupervisedFMapMatcher(n_iter=1, n_fmap=10, **TINY).fit(small),
+              estimators.NCPRefiner(n_iter=1, **TINY).fit(small, maps),
+              estimators.DescriptorMatcher("wks", k=20, n_fmap=10).fit(small)]
+    for m in fitted:
+        feats = m.predict(small[:2])  # predict: features
+        assert [f.shape[0] for f in feats] == [s.n_vertices for s in small[:2]]
+        p2p = m.match(small[:2], [(0, 1)])[(0, 1)]  # match: maps
+        np.testing.assert_array_equal(m.match_pair(small[0], small[1]), p2p)
+        out = m.transform(small[:2])  # transform: MatchedShapes
+        assert len(out.features) == 2 and (0, 1) in out.maps
+    refiner = estimators.ZoomOutRefiner(k_init=10, k_final=15, k=20)
+    assert not hasattr(refiner, "predict")  # a map refiner has no features
+    assert isinstance(refiner, estimators.BaseMapRefiner)
+
+
+# ---------------------------------------------------------------------- defects
+def test_diverged_training_says_so_and_keeps_finite_weights(small):
+    from ncpkit.nn import TrainingDivergedWarning
+
+    maps = {(0, 1): np.zeros(small[0].n_vertices, int), (1, 2): np.zeros(small[1].n_vertices, int)}
+    with pytest.warns(TrainingDivergedWarning, match="stage 2: training diverged at step"):
+        m = estimators.NCPRefiner(n_iter=30, lr=1e3, **TINY).fit(small, maps)
+    assert m.diverged_ and m.n_iter_ < 30
+    feats = m.predict(small[2:])
+    assert all(np.isfinite(f).all() for f in feats)
+    assert np.isfinite(m.loss_curve_).all()
+
+
+def test_non_finite_features_are_refused(small):
+    import torch
+
+    m = estimators.NCPRefiner(n_iter=1, **TINY).fit(small, {(0, 1): np.zeros(200, int)})
+    with torch.no_grad():
+        next(m.network_.parameters()).fill_(float("nan"))
+    with pytest.raises(ValueError, match="not finite"):
+        m.predict(small[:1])
+
+
+def test_shapes_in_other_units_give_the_same_maps(small):
+    mm = [s.with_vertices(s.vertices * 100.0 + 7.0) for s in small]
+    m = estimators.DescriptorMatcher("wks", k=30, n_fmap=20).fit(small)
+    np.testing.assert_array_equal(m.match(mm, [(0, 1)])[(0, 1)],
+                                  m.match(small, [(0, 1)])[(0, 1)])
+    s1 = estimators.UnsupervisedFMapMatcher(n_iter=3, n_fmap=10, **TINY)
+    a = clone(s1).fit(small).match(small, [(0, 1)])[(0, 1)]
+    b = clone(s1).fit(mm).match(mm, [(0, 1)])[(0, 1)]
+    np.testing.assert_array_equal(a, b)

@@ -187,9 +187,9 @@ def test_bad_maps_get_clear_errors(creatures, maps, match):
 def test_stage1_coupling_loss_trains(creatures):
     m = UnsupervisedFMapMatcher(n_iter=5, w_couple=1.0, n_fmap=10, **TINY).fit(creatures[:3])
     assert m.n_iter_ == 5 and np.isfinite(m.loss_curve_).all()
-    with pytest.raises(ValueError, match="w_couple must be >= 0"):
+    with pytest.raises(ValueError, match="w_couple"):
         UnsupervisedFMapMatcher(n_iter=1, w_couple=-1.0, **TINY).fit(creatures[:2])
-    with pytest.raises(ValueError, match="tau must be > 0"):
+    with pytest.raises(ValueError, match="tau"):
         UnsupervisedFMapMatcher(n_iter=1, tau=0.0, **TINY).fit(creatures[:2])
 
 
@@ -199,7 +199,7 @@ def test_stage1_gradient_clipping(creatures):
                                       **TINY).fit(creatures[:3])
     assert plain.loss_curve_[0] == pytest.approx(clipped.loss_curve_[0])  # same start
     assert plain.loss_curve_[1:] != pytest.approx(clipped.loss_curve_[1:])  # other steps
-    with pytest.raises(ValueError, match="clip_grad must be > 0"):
+    with pytest.raises(ValueError, match="clip_grad"):
         UnsupervisedFMapMatcher(n_iter=1, clip_grad=0.0, **TINY).fit(creatures[:2])
 
 
@@ -210,7 +210,7 @@ def test_other_bad_inputs(creatures):
         UnsupervisedFMapMatcher(n_iter=1, **TINY).fit(creatures[:1])
     with pytest.raises(ValueError, match="empty"):
         UnsupervisedFMapMatcher(n_iter=1, **TINY).fit([])
-    with pytest.raises(ValueError, match="loss must be"):
+    with pytest.raises(ValueError, match="'loss' parameter"):
         NCPRefiner(loss="bogus", **TINY).fit(creatures[:2], {(0, 1): np.zeros(400, int)})
     from sklearn.exceptions import NotFittedError
 

@@ -3,21 +3,26 @@
 =============================  ======================================================
 ``UnsupervisedFMapMatcher``    stage 1: unsupervised deep functional maps
 ``NCPRefiner``                 stage 2: a fresh network fitted on noisy maps
+``make_ncp_pipeline``          both stages in a ``Pipeline``, shared parameters once
 ``DescriptorMatcher``          axiomatic baselines: HKS / WKS / xyz + NN or FMAP
 ``ZoomOutRefiner``             ZoomOut refinement of any matcher's maps
 ``AxisAligner``                turn shapes to one heading about the up axis (no labels)
 =============================  ======================================================
 
-Every matcher has ``fit``, ``embed`` (per-vertex features), ``match`` (lazy maps),
-``transform`` (shapes + features + maps for the next Pipeline step) and ``score``.
+One meaning per verb: matchers ``predict`` per-vertex features, ``match`` maps (lazy
+:class:`~ncpkit.maps.PairMaps`) and ``transform`` shapes into
+:class:`~ncpkit.maps.MatchedShapes` for the next ``Pipeline`` step; map refiners
+(``ZoomOutRefiner``) have no features and ``match`` / ``transform`` only.
 """
 
-from ._base import BaseMatcher
+from ._base import BaseMapRefiner, BaseMatcher, unit_area
+from ._network import NetworkMatcher
 from .align import AxisAligner
 from .baselines import DescriptorMatcher
-from .ncp import NCPRefiner
+from .ncp import NCPRefiner, make_ncp_pipeline
 from .refine import ZoomOutRefiner
 from .stage1 import UnsupervisedFMapMatcher
 
-__all__ = ["AxisAligner", "BaseMatcher", "DescriptorMatcher", "NCPRefiner",
-           "UnsupervisedFMapMatcher", "ZoomOutRefiner"]
+__all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "DescriptorMatcher", "NCPRefiner",
+           "NetworkMatcher", "UnsupervisedFMapMatcher", "ZoomOutRefiner", "make_ncp_pipeline",
+           "unit_area"]

@@ -1,6 +1,11 @@
-"""Machinery shared by the matchers that train a DiffusionNet (stage 1 and stage 2).
+"""The shared layer of the matchers that train a DiffusionNet (stage 1 and stage 2).
 
-Everything torch lives here and in :mod:`ncpkit.nn`; the estimators only see numpy.
+:class:`NetworkMatcher` declares, once, the parameters both stages have (network, training,
+augmentation, how maps are read off the features, runtime) and their constraints; each
+stage is a dataclass subclass that adds its own. Dataclasses give the explicit keyword-only
+``__init__`` that scikit-learn's ``get_params`` / ``clone`` read, without copying twenty
+parameters between classes. Everything torch is in :mod:`ncpkit.nn`; this module imports it
+lazily, so that ``import ncpkit.estimators`` stays light.
 
 Training speed on a CPU comes from choices measured in ``benchmarks/training_speed.py``:
 operators are computed once per shape (and cached on disk), networks are trained on
@@ -10,17 +15,96 @@ ones (DiffusionNet is discretisation-agnostic), losses look at sampled vertices.
 
 from __future__ import annotations
 
-import time
-from contextlib import contextmanager
-from dataclasses import dataclass
-from typing import Any, Callable, Optional, Sequence
+from dataclasses import dataclass, fields
+from numbers import Integral, Real
+from typing import Any, Callable, ClassVar, Optional, Sequence
 
 import numpy as np
+from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import check_is_fitted
 
+from ..fmaps import features_to_p2p, fmap_to_p2p, solve_fmap, zoomout_refine
+from ..geometry import compute_operators, precompute_operators, simplify
 from ..shape import Shape
-from ._base import BaseMatcher
+from ..validation import check_shapes
+from ._base import BaseMatcher, unit_area, warn_if_degenerate
 
-__all__ = ["NetworkMatcher", "TrainShape"]
+__all__ = ["NetworkMatcher", "TrainShape", "SHARED_PARAMETERS_DOC"]
+
+_positive_int = [Interval(Integral, 1, None, closed="left")]
+_optional_positive_int = [Interval(Integral, 1, None, closed="left"), None]
+
+#: numpydoc text of the shared parameters; each subclass's docstring shows it in place of
+#: ``{shared_parameters}``.
+SHARED_PARAMETERS_DOC = """\
+k : int, default=128
+    Eigenpairs of the operators used by the network's diffusion.
+width, n_blocks, out_channels : int, default=(128, 4, 128)
+    DiffusionNet size (NCP supplement defaults).
+dropout : float, default=0.0
+    Dropout probability inside DiffusionNet's MLPs (the reference implementation uses
+    0.5; ``0`` turns it off, as the NCP supplement's configuration does not mention it).
+input_features : {"xyz", "hks", "wks"}, default="xyz"
+    What the network reads at each vertex.
+n_input_descr : int, default=16
+    HKS times / WKS energies of a descriptor input (``input_features`` "hks" or "wks").
+n_iter : int, default=1000
+    Training steps (one random pair per step).
+max_time : float, optional
+    Stop training after this many seconds.
+lr : float, default=1e-3
+    Adam learning rate.
+clip_grad : float or None, default=None
+    Clip the gradient's norm to this value before each step (``None``: no clipping).
+train_vertices : int, optional
+    Train on simplified copies of the shapes with about this many vertices (fast on a
+    CPU); features and maps are always computed on the full shapes.
+augment : bool, default=True
+    Data augmentation of xyz input during training (supplement): random scaling by a
+    factor in ``[1 - scale_spread, 1 + scale_spread]`` and Gaussian jitter of standard
+    deviation ``jitter``.
+scale_spread : float, default=0.1
+    Half-width of the random scaling range (the paper's [0.9, 1.1]).
+jitter : float, default=0.01
+    Standard deviation of the jitter (unit-area shapes).
+rotate : {None, "up", "so3"}, default=None
+    Random rotations during training: about ``up_axis``, or uniform on SO(3). The paper
+    rotates its inputs; with xyz input on consistently aligned data, rotations make the
+    network learn an invariance it does not need, and on a CPU budget of a few hundred
+    steps they cost accuracy (on the generated default, stage 2 after 100 steps: 1.6
+    without rotations, 8.1 with ``"up"``). Use them for data of mixed orientation.
+up_axis : {"x", "y", "z"}, default="y"
+    The vertical axis for ``rotate="up"`` ("y" for FAUST_r, "z" for
+    :func:`~ncpkit.datasets.make_creatures`).
+warm_start : bool, default=False
+    Continue training the fitted network on a new ``fit`` (a fresh optimiser each time)
+    instead of starting from a new one.
+n_fmap : int, default=30
+    Size of the functional maps (where an fmap is solved).
+lam : float, default=1e-3
+    Weight of the Laplacian-commutativity regulariser in the fmap solve; ``0`` disables it.
+mask : {"resolvent", "squared_difference"}, default="resolvent"
+    Which regulariser mask: the resolvent mask of DPFM/ULRSSM or the squared
+    eigenvalue-difference mask of GeomFMaps (their ``lam`` scales differ; see
+    :func:`ncpkit.fmaps.laplacian_mask`).
+zoomout : int, optional
+    Refine every predicted map with ZoomOut up to this spectral size (``<= k``).
+zoomout_init : int, default=20
+    Spectral size ZoomOut starts from.
+zoomout_subsample : int or None, default=2000
+    ZoomOut iterates on this many farthest-point samples per shape, then converts once
+    densely (dense ZoomOut costs about 20 s a pair at 5k vertices here); ``None``: dense.
+device : str, default="cpu"
+random_state : int, RandomState or None, default=None
+verbose : bool, default=False
+    Progress bars.
+n_jobs : int, optional
+    Parallel operator precomputation.
+n_threads : int, optional
+    Torch intra-op threads while training and predicting (restored afterwards); ``None``
+    leaves torch's setting. On a shared machine, 1 thread per process avoids the
+    oversubscription that made steps 15x slower here
+    (``benchmarks/results/training_speed.json``)."""
 
 
 @dataclass
@@ -33,93 +117,140 @@ class TrainShape:
     from_original: Optional[np.ndarray]  # original vertex -> train vertex
 
 
-@contextmanager
-def torch_threads(n: Optional[int]):
-    """Run a block with ``n`` torch intra-op threads (``None``: leave the setting alone)."""
-    import torch
-
-    if n is None:
-        yield
-        return
-    old = torch.get_num_threads()
-    torch.set_num_threads(int(n))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
-
-
-def _resolve_device(device: Any):
-    import torch
-
-    dev = torch.device(device if device is not None else "cpu")
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"device={device!r} was asked for but CUDA is not available here")
-    return dev
-
-
+@dataclass(eq=False, repr=False, kw_only=True)
 class NetworkMatcher(BaseMatcher):
-    """Base of the DiffusionNet matchers: network building, features, persistence.
+    """Base of the DiffusionNet matchers: the shared parameters, network, features, state.
 
-    Subclasses set their parameters in ``__init__`` (all stored as given) and implement
-    ``fit``; they must have the parameters ``k``, ``width``, ``n_blocks``,
-    ``out_channels``, ``input_features``, ``device``, ``random_state``, ``verbose``,
-    ``n_jobs``, ``n_threads`` used here.
+    Shapes that are not unit-area and centred (scans in millimetres, say) are normalised
+    internally (:func:`~ncpkit.estimators.unit_area`); maps are vertex indices, so they
+    need no mapping back.
+
+    Parameters
+    ----------
+    {shared_parameters}
     """
 
-    def _validate_params(self) -> None:
-        """Checks shared by the network matchers; subclasses add their own."""
-        if self.n_fmap > self.k:
-            raise ValueError(f"n_fmap={self.n_fmap} must be <= k={self.k}")
-        if self.mask not in ("resolvent", "squared_difference"):
-            raise ValueError(f"mask must be 'resolvent' or 'squared_difference', got {self.mask!r}")
-        if self.map_method not in ("fmap", "nn"):
-            raise ValueError(f"map_method must be 'fmap' or 'nn', got {self.map_method!r}")
-        if self.n_iter < 0:
-            raise ValueError(f"n_iter must be >= 0, got {self.n_iter}")
+    k: int = 128
+    width: int = 128
+    n_blocks: int = 4
+    out_channels: int = 128
+    dropout: float = 0.0
+    input_features: str = "xyz"
+    n_input_descr: int = 16
+    n_iter: int = 1000
+    max_time: Optional[float] = None
+    lr: float = 1e-3
+    clip_grad: Optional[float] = None
+    train_vertices: Optional[int] = None
+    augment: bool = True
+    scale_spread: float = 0.1
+    jitter: float = 0.01
+    rotate: Optional[str] = None
+    up_axis: str = "y"
+    warm_start: bool = False
+    map_method: str = "nn"
+    n_fmap: int = 30
+    lam: float = 1e-3
+    mask: str = "resolvent"
+    zoomout: Optional[int] = None
+    zoomout_init: int = 20
+    zoomout_subsample: Optional[int] = 2000
+    device: str = "cpu"
+    random_state: Any = None
+    verbose: bool = False
+    n_jobs: Optional[int] = None
+    n_threads: Optional[int] = None
+
+    _parameter_constraints: ClassVar[dict] = {
+        "k": _positive_int,
+        "width": _positive_int,
+        "n_blocks": _positive_int,
+        "out_channels": _positive_int,
+        "dropout": [Interval(Real, 0, 1, closed="left")],
+        "input_features": [StrOptions({"xyz", "hks", "wks"})],
+        "n_input_descr": _positive_int,
+        "n_iter": [Interval(Integral, 0, None, closed="left")],
+        "max_time": [Interval(Real, 0, None, closed="neither"), None],
+        "lr": [Interval(Real, 0, None, closed="neither")],
+        "clip_grad": [Interval(Real, 0, None, closed="neither"), None],
+        "train_vertices": [Interval(Integral, 4, None, closed="left"), None],
+        "augment": ["boolean"],
+        "scale_spread": [Interval(Real, 0, 1, closed="left")],
+        "jitter": [Interval(Real, 0, None, closed="left")],
+        "rotate": [StrOptions({"up", "so3"}), None],
+        "up_axis": [StrOptions({"x", "y", "z"})],
+        "warm_start": ["boolean"],
+        "map_method": [StrOptions({"nn", "fmap"})],
+        "n_fmap": _positive_int,
+        "lam": [Interval(Real, 0, None, closed="left")],
+        "mask": [StrOptions({"resolvent", "squared_difference"})],
+        "zoomout": _optional_positive_int,
+        "zoomout_init": _positive_int,
+        "zoomout_subsample": _optional_positive_int,
+        "device": [str],
+        "random_state": ["random_state"],
+        "verbose": ["verbose"],
+        "n_jobs": [Integral, None],
+        "n_threads": _optional_positive_int,
+    }
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.__doc__ and "{shared_parameters}" in cls.__doc__:
+            indent = " " * 4
+            text = "\n".join(indent + line if line else line
+                             for line in SHARED_PARAMETERS_DOC.splitlines())
+            cls.__doc__ = cls.__doc__.replace(indent + "{shared_parameters}", text)
+
+    @classmethod
+    def shared_parameter_names(cls) -> list[str]:
+        """Names of the parameters every network matcher has (declared here, once)."""
+        return [f.name for f in fields(NetworkMatcher)]
+
+    # ---------------------------------------------------------------- validation
+    def _uses_fmap(self) -> bool:
+        """Whether a functional map of size ``n_fmap`` is solved (training or maps)."""
+        return self.map_method == "fmap"
+
+    def _check_consistency(self) -> None:
+        """Checks between parameters (each parameter alone is checked by scikit-learn)."""
+        if self._uses_fmap() and self.n_fmap > self.k:
+            raise ValueError(f"n_fmap={self.n_fmap} must be <= k={self.k} (the fmap needs "
+                             "that many eigenpairs)")
+        if self.zoomout is not None and not self.zoomout_init <= self.zoomout <= self.k:
+            raise ValueError(f"zoomout={self.zoomout} must lie in [zoomout_init="
+                             f"{self.zoomout_init}, k={self.k}]")
 
     # ---------------------------------------------------------------- building
-    def _in_channels(self) -> int:
-        kind = self.input_features
-        if kind == "xyz":
-            return 3
-        if kind in ("hks", "wks"):
-            return 16
-        raise ValueError(f"input_features must be 'xyz', 'hks' or 'wks', got {kind!r}")
-
     def _make_network(self, seed: Optional[int]):
-        from ..nn import DiffusionNet
+        from ..nn import DiffusionNet, input_channels, resolve_device
 
-        net = DiffusionNet(in_channels=self._in_channels(), out_channels=self.out_channels,
-                           width=self.width, n_blocks=self.n_blocks, random_state=seed)
-        return net.to(_resolve_device(self.device))
+        net = DiffusionNet(in_channels=input_channels(self.input_features, self.n_input_descr),
+                           out_channels=self.out_channels, width=self.width,
+                           n_blocks=self.n_blocks, dropout=self.dropout or False,
+                           random_state=seed)
+        return net.to(resolve_device(self.device))
 
-    def _operators(self, shapes: Sequence[Shape]):
-        from ..geometry import precompute_operators
+    def _tensors(self, shapes: Sequence[Shape]) -> list:
+        from ..nn import ShapeTensors, resolve_device
 
         for s in shapes:
             if s.n_vertices <= self.k:
                 raise ValueError(f"shape {s.name!r} has {s.n_vertices} vertices: it needs more "
                                  f"than k={self.k} for its spectrum (lower k)")
-        return precompute_operators(list(shapes), k=self.k, gradients=True,
-                                    n_jobs=self.n_jobs, verbose=bool(self.verbose))
-
-    def _tensors(self, shapes: Sequence[Shape]):
-        from ..nn import ShapeTensors
-
-        dev = _resolve_device(self.device)
-        ops = self._operators(shapes)
-        return [ShapeTensors.from_operators(o, s.vertices, device=dev) for s, o in zip(shapes, ops)]
+        ops = precompute_operators(list(shapes), k=self.k, gradients=True,
+                                   n_jobs=self.n_jobs, verbose=bool(self.verbose))
+        dev = resolve_device(self.device)
+        return [ShapeTensors.from_operators(o, s.vertices, device=dev)
+                for s, o in zip(shapes, ops)]
 
     def _prepare_training(self, shapes: Sequence[Shape], rng: np.random.RandomState
                           ) -> list[TrainShape]:
         """Simplify (when ``train_vertices`` asks for it) and build the tensors."""
         train_shapes, to_orig, from_orig = [], [], []
-        target = getattr(self, "train_vertices", None)
+        target = self.train_vertices
         for s in shapes:
             if target is not None and s.is_mesh and s.n_vertices > target:
-                from ..geometry import simplify
-
                 small, to_o, from_o = simplify(s, target, random_state=rng.randint(2**31 - 1),
                                                return_from_original=True)
                 train_shapes.append(small)
@@ -134,67 +265,32 @@ class NetworkMatcher(BaseMatcher):
                                                               from_orig)]
 
     def _input(self, tensors, augment: bool = False, generator=None):
-        """Network input of one shape (xyz, optionally augmented, or HKS/WKS)."""
-        import torch
+        """Network input of one shape (augmented during training)."""
+        from ..nn import network_input
 
-        if self.input_features == "xyz":
-            x = tensors.xyz
-            if augment and (self.augment or self.rotate):
-                from ..nn import augment as _augment
-
-                x = _augment(x, generator=generator, rotate=self.rotate or False,
+        aug = augment and self.augment
+        return network_input(tensors, self.input_features, self.n_input_descr,
+                             generator=generator, rotate=self.rotate if augment else None,
                              up_axis=self.up_axis,
-                             scale=(0.9, 1.1) if self.augment else None,
-                             jitter=0.01 if self.augment else None)
-            return x
-        cached = getattr(tensors, "_ncpkit_descriptor", None)
-        if cached is None:  # computed once per shape, not at every step
-            from ..geometry import hks, wks
+                             scale=(1 - self.scale_spread, 1 + self.scale_spread)
+                             if aug else None,
+                             jitter=self.jitter if aug else None)
 
-            evals = tensors.evals.cpu().numpy().astype(float)
-            evecs = tensors.evecs.cpu().numpy().astype(float)
-            d = (hks(evals, evecs, n_times=16) if self.input_features == "hks"
-                 else wks(evals, evecs, n_energies=16))
-            cached = torch.as_tensor(d, dtype=tensors.xyz.dtype, device=tensors.xyz.device)
-            tensors._ncpkit_descriptor = cached
-        return cached
+    # ---------------------------------------------------------------- training
+    def _train(self, step: Callable[[int], Any], desc: str) -> None:
+        """Run the shared training loop; sets ``loss_curve_``, ``n_iter_``, ``fit_time_``."""
+        from ..nn import fit_network
 
-    # ---------------------------------------------------------------- training loop
-    def _run_training(self, step: Callable[[int], Any], n_iter: int, desc: str) -> list[float]:
-        """Adam over ``network_`` for ``n_iter`` steps or ``max_time`` seconds."""
-        import torch
-        from tqdm.auto import tqdm
-
-        opt = torch.optim.Adam(self.network_.parameters(), lr=self.lr)
-        self.network_.train()
-        losses: list[float] = []
-        t0 = time.perf_counter()
-        bar = tqdm(total=n_iter, desc=desc, disable=not self.verbose, leave=False)
-        # stage 1 differentiates through a linear solve that is ill-conditioned for
-        # untrained features: clipping keeps the first steps from wrecking the network
-        # (benchmarks/results/stage1_probe_clip.json). Only stage 1 has the parameter.
-        clip = getattr(self, "clip_grad", None)
-        with torch_threads(self.n_threads):
-            for it in range(n_iter):
-                opt.zero_grad(set_to_none=True)
-                loss = step(it)
-                loss.backward()
-                if clip is not None:
-                    torch.nn.utils.clip_grad_norm_(self.network_.parameters(), clip)
-                opt.step()
-                losses.append(float(loss.detach()))
-                bar.update(1)
-                if it % 20 == 0:
-                    bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4g}")
-                if self.max_time is not None and time.perf_counter() - t0 > self.max_time:
-                    break
-        bar.close()
-        self.network_.eval()
-        self.fit_time_ = time.perf_counter() - t0
-        return losses
+        result = fit_network(self.network_, step, n_iter=self.n_iter, lr=self.lr,
+                             max_time=self.max_time, clip_grad=self.clip_grad,
+                             n_threads=self.n_threads, verbose=bool(self.verbose), desc=desc)
+        self.loss_curve_ = result.losses
+        self.n_iter_ = len(result.losses)
+        self.fit_time_ = result.seconds
+        self.diverged_ = result.diverged_at is not None
 
     # ---------------------------------------------------------------- features
-    def embed(self, shapes: Sequence[Shape]) -> list[np.ndarray]:
+    def predict(self, shapes: Sequence[Shape]) -> list[np.ndarray]:
         """Per-vertex features of the fitted network, at each shape's full resolution.
 
         Returns
@@ -202,76 +298,85 @@ class NetworkMatcher(BaseMatcher):
         list of ndarray of shape (n_i, out_channels), float32
         """
         import torch
-        from sklearn.utils.validation import check_is_fitted
 
-        from ..validation import check_shapes
+        from ..nn import torch_threads
 
         check_is_fitted(self, "network_")
         shapes = check_shapes(shapes)
         out = []
         self.network_.eval()
         with torch.no_grad(), torch_threads(self.n_threads):
-            for t in self._tensors(shapes):
-                out.append(self.network_(self._input(t), t).cpu().numpy())
+            for s, t in zip(shapes, self._tensors(unit_area(shapes))):
+                feat = self.network_(self._input(t), t).cpu().numpy()
+                warn_if_degenerate(feat, s, type(self).__name__)
+                out.append(feat)
         return out
 
-    def _spectra(self, shape: Shape, k: int):
-        from ..geometry import compute_operators
-
-        ops = compute_operators(shape, k=max(k, 1), gradients=False)
-        return ops
-
-    def _map_from_features(self, shape_s: Shape, shape_t: Shape, feat_s: np.ndarray,
-                           feat_t: np.ndarray, method: str) -> np.ndarray:
-        """``p2p_st`` from features: nearest neighbours or the fmap pipeline."""
-        from ..fmaps import features_to_p2p, fmap_to_p2p, solve_fmap_torch
-
-        if method == "nn":
+    def match_pair(self, shape_s: Shape, shape_t: Shape, feat_s: Optional[np.ndarray] = None,
+                   feat_t: Optional[np.ndarray] = None) -> np.ndarray:
+        """``p2p_st`` from the features: nearest neighbours or the fmap pipeline
+        (``map_method``), then ZoomOut when ``zoomout`` is set."""
+        feat_s, feat_t = self._pair_features(shape_s, shape_t, feat_s, feat_t)
+        shape_s, shape_t = unit_area([shape_s, shape_t])
+        if self.map_method == "nn":
             p2p_st = features_to_p2p(feat_t, feat_s)
-        elif method == "fmap":
-            import torch
-
-            k = self.n_fmap
-            ops_s, ops_t = self._spectra(shape_s, self.k), self._spectra(shape_t, self.k)
-            A_t = torch.as_tensor(ops_t.evecs_trans[:k] @ feat_t, dtype=torch.float64)
-            A_s = torch.as_tensor(ops_s.evecs_trans[:k] @ feat_s, dtype=torch.float64)
-            C_ts = solve_fmap_torch(A_t, A_s, torch.tensor(ops_t.evals[:k]),
-                                    torch.tensor(ops_s.evals[:k]), lam=self.lam,
-                                    mask=self.mask).numpy()
-            p2p_st = fmap_to_p2p(C_ts, ops_t.evecs[:, :k], ops_s.evecs[:, :k])
         else:
-            raise ValueError(f"map_method must be 'nn' or 'fmap', got {method!r}")
+            k = self.n_fmap
+            ops_s = compute_operators(shape_s, k=self.k, gradients=False)
+            ops_t = compute_operators(shape_t, k=self.k, gradients=False)
+            A_t = ops_t.evecs_trans[:k] @ feat_t.astype(float)
+            A_s = ops_s.evecs_trans[:k] @ feat_s.astype(float)
+            C_ts = solve_fmap(A_t, A_s, ops_t.evals[:k], ops_s.evals[:k], lam_lap=self.lam,
+                              mask=self.mask)
+            p2p_st = fmap_to_p2p(C_ts, ops_t.evecs[:, :k], ops_s.evecs[:, :k])
         if self.zoomout is not None:
-            from .refine import zoomout_refine
-
-            # iterations on 2000 farthest-point samples (dense ZoomOut costs ~20 s a pair
-            # at 5k vertices here), one dense conversion at the end
-            p2p_st = zoomout_refine(shape_s, shape_t, p2p_st, k_init=min(20, int(self.zoomout)),
-                                    k_final=int(self.zoomout), n_subsample=2000, k=self.k)
+            p2p_st = zoomout_refine(shape_s, shape_t, p2p_st,
+                                    k_init=min(self.zoomout_init, self.zoomout),
+                                    k_final=self.zoomout, n_subsample=self.zoomout_subsample,
+                                    k=self.k)
         return p2p_st
 
     # ---------------------------------------------------------------- persistence
-    def _export_state(self) -> tuple[dict, dict]:
-        """Weights and the small fitted attributes (plain data), for :mod:`ncpkit.io`."""
-        from sklearn.utils.validation import check_is_fitted
+    def get_fitted_state(self) -> dict:
+        """The network's weights and the small fitted attributes, as plain data.
 
+        Returns
+        -------
+        dict
+            ``{"weights": state_dict (CPU tensors), "attributes": {...}}``; the input of
+            :meth:`set_fitted_state` and of :func:`ncpkit.io.save_model`.
+        """
         check_is_fitted(self, "network_")
-        extra = {"n_iter_": int(self.n_iter_), "loss_curve_": [float(x) for x in self.loss_curve_],
-                 "fit_time_": float(self.fit_time_)}
-        return dict(self.network_.state_dict()), extra
+        attributes = {"n_iter_": int(self.n_iter_),
+                      "loss_curve_": [float(x) for x in self.loss_curve_],
+                      "fit_time_": float(self.fit_time_),
+                      "diverged_": bool(getattr(self, "diverged_", False))}
+        attributes.update(self._extra_fitted_state())
+        weights = {k: v.detach().cpu() for k, v in self.network_.state_dict().items()}
+        return {"weights": weights, "attributes": attributes}
 
-    def _import_state(self, state: dict, extra: dict) -> None:
+    def _extra_fitted_state(self) -> dict:
+        """Fitted attributes of a subclass, for :meth:`get_fitted_state`."""
+        return {}
+
+    def set_fitted_state(self, state: dict) -> None:
+        """Rebuild the network from the parameters and load ``state`` into it.
+
+        Raises
+        ------
+        ValueError
+            When the weights do not fit a network with these parameters.
+        """
         net = self._make_network(seed=0)
         try:
-            net.load_state_dict(state)
-        except (RuntimeError, KeyError) as exc:
+            net.load_state_dict(state["weights"])
+        except (RuntimeError, KeyError, TypeError) as exc:
             raise ValueError(f"weights do not fit a {type(self).__name__} with these "
                              f"parameters: {exc}") from None
         net.eval()
         self.network_ = net
-        self.n_iter_ = int(extra["n_iter_"])
-        self.loss_curve_ = list(extra["loss_curve_"])
-        self.fit_time_ = float(extra["fit_time_"])
+        for name, value in state.get("attributes", {}).items():
+            setattr(self, name, value)
 
     def __getstate__(self) -> dict:
         # Pickle the weights as CPU tensors so a model trained on a GPU loads anywhere
@@ -279,7 +384,8 @@ class NetworkMatcher(BaseMatcher):
         state = dict(self.__dict__)
         net = state.pop("network_", None)
         if net is not None:
-            state["_network_state"] = {k: v.detach().cpu() for k, v in net.state_dict().items()}
+            state["_network_state"] = {k: v.detach().cpu()
+                                         for k, v in net.state_dict().items()}
         return state
 
     def __setstate__(self, state: dict) -> None:

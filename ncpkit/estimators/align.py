@@ -14,11 +14,13 @@ collection through their maps to a few of its aligned shapes.
 
 from __future__ import annotations
 
+from numbers import Integral, Real
 from typing import Any, Optional, Sequence
 
 import numpy as np
-from sklearn.base import BaseEstimator, TransformerMixin, clone
+from sklearn.base import BaseEstimator, TransformerMixin, _fit_context, clone
 from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import HasMethods, Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from ..geometry.alignment import (
@@ -31,6 +33,7 @@ from ..geometry.alignment import (
 )
 from ..shape import Shape
 from ..validation import check_shapes
+from .baselines import DescriptorMatcher
 
 __all__ = ["AxisAligner"]
 
@@ -119,24 +122,19 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         self.joint_transform = joint_transform
         self.random_state = random_state
 
-    # ------------------------------------------------------------------ helpers
-    def _check_params(self) -> None:
-        _axis_index(self.axis)
-        if self.n_partners is not None and (not isinstance(self.n_partners, (int, np.integer))
-                                            or self.n_partners < 1):
-            raise ValueError(f"n_partners must be a positive integer or None, got "
-                             f"{self.n_partners!r}")
-        if not isinstance(self.n_references, (int, np.integer)) or self.n_references < 1:
-            raise ValueError(f"n_references must be a positive integer, got "
-                             f"{self.n_references!r}")
-        if not 0 < float(self.outlier_angle) <= 180:
-            raise ValueError(f"outlier_angle must be in (0, 180] degrees, got "
-                             f"{self.outlier_angle!r}")
+    _parameter_constraints: dict = {
+        "matcher": [HasMethods(["fit", "match"]), None],
+        "axis": [StrOptions({"x", "y", "z"}), Interval(Integral, 0, 2, closed="both")],
+        "n_partners": [Interval(Integral, 1, None, closed="left"), None],
+        "n_references": [Interval(Integral, 1, None, closed="left")],
+        "outlier_angle": [Interval(Real, 0, 180, closed="right")],
+        "joint_transform": ["boolean"],
+        "random_state": ["random_state"],
+    }
 
+    # ------------------------------------------------------------------ helpers
     def _matcher(self, shapes: Sequence[Shape]):
         if self.matcher is None:
-            from .baselines import DescriptorMatcher
-
             if all(s.is_mesh for s in shapes):
                 return DescriptorMatcher("wks", n_fmap=30, solver="energy", lam_orient=1.0)
             return DescriptorMatcher("wks", n_fmap=30)
@@ -166,6 +164,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
                                       self.axis, return_mirror=True)
 
     # ------------------------------------------------------------------ API
+    @_fit_context(prefer_skip_nested_validation=False)
     def fit(self, shapes: Sequence[Shape], y: Any = None) -> "AxisAligner":
         """Estimate one rotation per shape from rough maps between them.
 
@@ -179,7 +178,6 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         -------
         self
         """
-        self._check_params()
         shapes = check_shapes(shapes, min_shapes=2)
         rng = check_random_state(self.random_state)
         pairs = self._pairs(len(shapes), rng)
@@ -188,7 +186,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
             shapes, matcher.match(shapes, pairs), self.axis,
             outlier_angle=np.radians(float(self.outlier_angle)))
         self.matcher_ = matcher
-        self._fitted = {s.content_hash(): a for s, a in zip(shapes, self.angles_)}
+        self._angles_by_content_ = {s.content_hash(): a for s, a in zip(shapes, self.angles_)}
         self.references_ = [_rotate(shapes[i], self.angles_[i], self.axis)
                              for i in self._references(self.residuals_, rng)]
         self.n_shapes_fit_ = len(shapes)
@@ -217,7 +215,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         check_is_fitted(self)
         shapes = check_shapes(shapes, min_shapes=1)
         tol = np.radians(float(self.outlier_angle))
-        known = [self._fitted.get(s.content_hash()) for s in shapes]
+        known = [self._angles_by_content_.get(s.content_hash()) for s in shapes]
         if all(k is not None for k in known):  # e.g. fit_transform: the fitted angles
             return np.array(known, dtype=float)
         if self.joint_transform and len(shapes) > 1:

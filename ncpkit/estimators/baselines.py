@@ -7,19 +7,31 @@ WKS + FMAP). Nothing is learned: :meth:`DescriptorMatcher.fit` only validates.
 
 from __future__ import annotations
 
+import hashlib
+from numbers import Integral, Real
 from typing import Any, Optional, Sequence
 
 import numpy as np
+from sklearn.base import _fit_context
+from sklearn.utils._param_validation import Interval, StrOptions
 
+from .._lru import LRUCache
+from ..fmaps import (constant_coefficient, descriptor_operators, features_to_p2p, fmap_to_p2p,
+                     orientation_operators, solve_fmap, spectral_descriptors, zoomout)
+from ..geometry import compute_operators, hks, subsample_shape, wks
 from ..shape import Shape
 from ..validation import check_shapes
-from ._base import BaseMatcher
+from ._base import BaseMatcher, unit_area
 
 __all__ = ["DescriptorMatcher"]
 
-_DESCRIPTORS = ("wks", "hks", "xyz")
-_METHODS = ("nn", "fmap")
-_SOLVERS = ("closed_form", "energy")
+_positive_int = [Interval(Integral, 1, None, closed="left")]
+_optional_weight = [Interval(Real, 0, None, closed="left"), None]
+
+#: Per-shape operators of the fmap energy (descriptor and orientation operators) and
+#: unseeded farthest-point samples, keyed by shape content and parameters. Module-level,
+#: not in the estimator, so that they are never pickled with it.
+_PER_SHAPE = LRUCache(max_items=256)
 
 
 class DescriptorMatcher(BaseMatcher):
@@ -133,30 +145,37 @@ class DescriptorMatcher(BaseMatcher):
         self.zoomout_subsample = zoomout_subsample
         self.random_state = random_state
 
+    _parameter_constraints: dict = {
+        "descriptor": [StrOptions({"wks", "hks", "xyz"})],
+        "n_descr": _positive_int,
+        "k": _positive_int,
+        "method": [StrOptions({"nn", "fmap"})],
+        "n_fmap": _positive_int,
+        "solver": [StrOptions({"closed_form", "energy"})],
+        "lam": _optional_weight,
+        "mask": [StrOptions({"squared_difference", "resolvent"}), None],
+        "descr_step": _positive_int,
+        "normalize_descr": ["boolean"],
+        "lam_desc_comm": _optional_weight,
+        "lam_orient": [Interval(Real, 0, None, closed="left")],
+        "orient_reversing": ["boolean"],
+        "optimizer": [StrOptions({"exact", "lbfgs"})],
+        "zoomout": [Interval(Integral, 1, None, closed="left"), None],
+        "zoomout_init": _positive_int,
+        "zoomout_step": _positive_int,
+        "zoomout_subsample": [Interval(Integral, 1, None, closed="left"), None],
+        "random_state": [Interval(Integral, 0, None, closed="left"), None],
+    }
+
     # ------------------------------------------------------------------ params
-    def _check_params(self) -> None:
-        if self.descriptor not in _DESCRIPTORS:
-            raise ValueError(f"descriptor must be one of {_DESCRIPTORS}, got "
-                             f"{self.descriptor!r}")
-        if self.method not in _METHODS:
-            raise ValueError(f"method must be one of {_METHODS}, got {self.method!r}")
-        for name in ("n_descr", "k", "n_fmap", "descr_step", "zoomout_init", "zoomout_step"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    def _check_consistency(self) -> None:
+        """Checks between parameters (each alone is checked by scikit-learn)."""
         if self.method == "fmap" and self.n_fmap > self.k:
             raise ValueError(f"n_fmap={self.n_fmap} needs k >= n_fmap eigenpairs (k={self.k})")
         if self.zoomout is not None:
             start = self.n_fmap if self.method == "fmap" else self.zoomout_init
             if not (start <= int(self.zoomout) <= self.k):
                 raise ValueError(f"zoomout={self.zoomout} must lie in [{start}, k={self.k}]")
-        if self.solver not in _SOLVERS:
-            raise ValueError(f"solver must be one of {_SOLVERS}, got {self.solver!r}")
-        if self.optimizer not in ("exact", "lbfgs"):
-            raise ValueError(f"optimizer must be 'exact' or 'lbfgs', got {self.optimizer!r}")
-        lam, _, lam_dc = self._weights()
-        if lam < 0 or lam_dc < 0 or self.lam_orient < 0:
-            raise ValueError("lam, lam_desc_comm and lam_orient must be >= 0")
         if self.lam_orient > 0 and self.solver != "energy":
             raise ValueError("lam_orient > 0 needs solver='energy'")
 
@@ -171,6 +190,7 @@ class DescriptorMatcher(BaseMatcher):
         return lam, mask, dc
 
     # ------------------------------------------------------------------ API
+    @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, shapes: Sequence[Shape], y: Any = None) -> "DescriptorMatcher":
         """Validate the parameters and the shapes (nothing is learned).
 
@@ -183,24 +203,21 @@ class DescriptorMatcher(BaseMatcher):
         -------
         self
         """
-        self._check_params()
+        self._check_consistency()
         shapes = check_shapes(shapes, min_shapes=1)
         self.n_shapes_fit_ = len(shapes)
         return self
 
     def _ops(self, shape: Shape):
-        from ..geometry import compute_operators
-
         k = min(int(self.k), shape.n_vertices - 1)
         # the in-process LRU and the disk cache make repeated calls cheap
         return compute_operators(shape, k=k, gradients=False)
 
-    def embed(self, shapes: Sequence[Shape]) -> list[np.ndarray]:
-        """Per-vertex descriptors ``(n_i, n_descr)`` (``(n_i, 3)`` for ``"xyz"``)."""
-        from ..geometry import hks, wks
-
-        self._check_params()
-        shapes = check_shapes(shapes)
+    def predict(self, shapes: Sequence[Shape]) -> list[np.ndarray]:
+        """Per-vertex descriptors ``(n_i, n_descr)`` (``(n_i, 3)`` for ``"xyz"``), of the
+        shapes normalised to unit area where they are not (:func:`unit_area`)."""
+        self._check_consistency()
+        shapes = unit_area(check_shapes(shapes))
         out = []
         for s in shapes:
             if self.descriptor == "xyz":
@@ -211,10 +228,12 @@ class DescriptorMatcher(BaseMatcher):
             out.append(f(ops.evals, ops.evecs, self.n_descr))
         return out
 
-    def _map_pair(self, shape_s: Shape, shape_t: Shape, feat_s: np.ndarray,
-                  feat_t: np.ndarray) -> np.ndarray:
-        from ..fmaps import features_to_p2p, fmap_to_p2p, zoomout
-
+    def match_pair(self, shape_s: Shape, shape_t: Shape, feat_s: Optional[np.ndarray] = None,
+                   feat_t: Optional[np.ndarray] = None) -> np.ndarray:
+        """``p2p_st`` from the descriptors: nearest neighbours or the fmap (``method``),
+        then ZoomOut when ``zoomout`` is set."""
+        feat_s, feat_t = self._pair_features(shape_s, shape_t, feat_s, feat_t)
+        shape_s, shape_t = unit_area([shape_s, shape_t])
         ops_s = ops_t = None
         C_ts = None
         if self.method == "nn":
@@ -242,20 +261,16 @@ class DescriptorMatcher(BaseMatcher):
         return p2p_st
 
     def _per_shape(self, kind: Any, shape: Shape, compute):
-        """Small per-shape memo (descriptor operators, unseeded FPS samples) keyed by content."""
-        from .._lru import LRUCache
-
-        memo = self.__dict__.setdefault("_memo", LRUCache(max_items=256))
-        return memo.get_or_compute((kind, shape.content_hash()), compute)
+        """Per-shape operators (descriptor, orientation) keyed by content and parameters."""
+        return _PER_SHAPE.get_or_compute((kind, shape.content_hash()), compute)
 
     def _fps(self, shape: Shape) -> np.ndarray:
-        from ..geometry.simplify import subsample_shape
-
         n_sub, seed = int(self.zoomout_subsample), self.random_state
         if isinstance(seed, (int, np.integer)):
             return subsample_shape(shape, n_sub, seed)  # cached by content
         # otherwise one random draw per shape and estimator, shared by its pairs
-        return self._per_shape(("fps", n_sub), shape, lambda: subsample_shape(shape, n_sub, seed))
+        return self._per_shape(("fps", n_sub, id(self)), shape,
+                               lambda: subsample_shape(shape, n_sub, seed))
 
     def fmap(self, shape_s: Shape, shape_t: Shape, feat_s: Optional[np.ndarray] = None,
              feat_t: Optional[np.ndarray] = None, *, ops_s=None, ops_t=None) -> np.ndarray:
@@ -264,10 +279,8 @@ class DescriptorMatcher(BaseMatcher):
         ``C_ts`` maps spectral coefficients of ``shape_t`` to those of ``shape_s``, so that
         ``fmap_to_p2p(C_ts, evecs_t, evecs_s)`` is the map from ``s`` to ``t``.
         """
-        from ..fmaps import solve_fmap, spectral_descriptors
-
-        if feat_s is None or feat_t is None:
-            feat_s, feat_t = self.embed([shape_s, shape_t])
+        feat_s, feat_t = self._pair_features(shape_s, shape_t, feat_s, feat_t)
+        shape_s, shape_t = unit_area([shape_s, shape_t])
         ops_s = self._ops(shape_s) if ops_s is None else ops_s
         ops_t = self._ops(shape_t) if ops_t is None else ops_t
         k = min(int(self.n_fmap), ops_s.k, ops_t.k)
@@ -282,8 +295,6 @@ class DescriptorMatcher(BaseMatcher):
                 self._descr_ops(shape_t, F_t, ops_t, k), self._descr_ops(shape_s, F_s, ops_s, k)))
         if self.solver == "closed_form":
             return solve_fmap(A, B, ops_t.evals, ops_s.evals, lam_lap=lam, mask=mask, **kw)
-        from ..fmaps import constant_coefficient
-
         if self.lam_orient > 0:
             R_t = self._orient_ops(shape_t, F_t, ops_t, k)
             R_s = self._orient_ops(shape_s, F_s, ops_s, k)
@@ -305,15 +316,11 @@ class DescriptorMatcher(BaseMatcher):
 
     def _descr_ops(self, shape: Shape, F: np.ndarray, ops, k: int) -> np.ndarray:
         """Descriptor-multiplication operators of one shape, computed once per shape."""
-        from ..fmaps import descriptor_operators
-
         key = ("dops", k, _array_key(F))
         return self._per_shape(key, shape, lambda: descriptor_operators(
             F, ops.evecs[:, :k], ops.evecs_trans[:k]))
 
     def _orient_ops(self, shape: Shape, F: np.ndarray, ops, k: int) -> np.ndarray:
-        from ..fmaps import orientation_operators
-
         if shape.faces is None:
             raise ValueError(f"shape {shape.name!r}: lam_orient > 0 needs a triangle mesh "
                              "(faces is None)")
@@ -321,14 +328,8 @@ class DescriptorMatcher(BaseMatcher):
         return self._per_shape(key, shape, lambda: orientation_operators(
             shape.vertices, shape.faces, F, ops.evecs[:, :k]))
 
-    def predict(self, shapes: Sequence[Shape], pairs: Any = None):
-        """Maps between the shapes asked (lazy): same as :meth:`match`."""
-        return self.match(shapes, pairs)
-
 
 def _array_key(a: np.ndarray) -> str:
     """Content key of an array (memo keys for per-shape operators)."""
-    import hashlib
-
     a = np.ascontiguousarray(a)
     return hashlib.blake2b(a.view(np.uint8).ravel(), digest_size=16).hexdigest() + str(a.shape)

@@ -9,21 +9,28 @@ supervision, on the training shapes and on new ones.
 
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence
+from dataclasses import dataclass
+from numbers import Integral, Real
+from typing import Any, ClassVar, Optional, Sequence
 
 import numpy as np
+from sklearn.base import _fit_context
+from sklearn.pipeline import Pipeline
 from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import Interval, StrOptions
 
+from ..fmaps import p2p_to_fmap
 from ..maps import MatchedShapes
 from ..shape import Shape
 from ..validation import check_maps, check_shapes
+from ._base import unit_area
 from ._network import NetworkMatcher
+from .stage1 import UnsupervisedFMapMatcher
 
-__all__ = ["NCPRefiner"]
-
-_LOSSES = ("lie", "nce", "fmap")
+__all__ = ["NCPRefiner", "make_ncp_pipeline"]
 
 
+@dataclass(eq=False, repr=False, kw_only=True)
 class NCPRefiner(NetworkMatcher):
     """Fit a fresh network on noisy maps; predict features that give better maps.
 
@@ -31,28 +38,21 @@ class NCPRefiner(NetworkMatcher):
     ----------
     loss : {"lie", "nce", "fmap"}, default="lie"
         ``"lie"``: soft-correspondence loss of Marin et al. 2020 (supplement eq. LIE);
-        ``"nce"``: PointInfoNCE (tau = ``tau``); ``"fmap"``: supervised functional-map loss
-        of GeomFMaps (NCP-UN_fmap).
+        ``"nce"``: PointInfoNCE (temperature ``tau``); ``"fmap"``: supervised
+        functional-map loss of GeomFMaps (NCP-UN_fmap).
     map_method : {"nn", "fmap"}, default="nn"
         How maps are read off the features: nearest neighbours in feature space, or the
         fmap pipeline ("Stage2 + fmap" in the paper).
-    n_fmap, lam, mask :
-        Functional-map size, regulariser weight and mask for ``loss="fmap"`` and
-        ``map_method="fmap"`` (see :class:`UnsupervisedFMapMatcher`).
-    zoomout : int, optional
-        Refine predicted maps with ZoomOut up to this spectral size.
     n_samples : int, default=1000
         Source vertices sampled per step for the LIE and NCE losses (memory-bounded).
     tau : float, default=0.07
         PointInfoNCE temperature.
     max_train_pairs : int, optional
         Train on at most this many (randomly chosen) of the given pairs.
-    warm_start : bool, default=False
-        Continue training the fitted network on a new ``fit`` instead of starting fresh
-        ("repeat stage 2" is a second ``NCPRefiner`` in the Pipeline instead).
-    k, width, n_blocks, out_channels, input_features, n_iter, max_time, lr, train_vertices,
-    augment, rotate, up_axis, device, random_state, verbose, n_jobs, n_threads :
-        As for :class:`UnsupervisedFMapMatcher`.
+
+    Other Parameters
+    ----------------
+    {shared_parameters}
 
     Attributes
     ----------
@@ -60,12 +60,13 @@ class NCPRefiner(NetworkMatcher):
     n_iter_ : int
     loss_curve_ : list of float
     fit_time_ : float
+    diverged_ : bool
+        Whether training stopped at a non-finite loss (see ``TrainingDivergedWarning``).
     n_train_pairs_ : int
 
     Examples
     --------
     >>> from ncpkit.datasets import make_creatures
-    >>> from ncpkit.estimators import NCPRefiner
     >>> shapes = make_creatures(3, 300, random_state=0)
     >>> noisy = {(0, 1): np.zeros(shapes[0].n_vertices, int)}
     >>> feats = NCPRefiner(n_iter=2, width=16, n_blocks=1, k=20,
@@ -74,52 +75,27 @@ class NCPRefiner(NetworkMatcher):
     (300, 128)
     """
 
-    def __init__(self, loss: str = "lie", map_method: str = "nn", n_fmap: int = 30,
-                 lam: float = 1e-3, mask: str = "resolvent", zoomout: Optional[int] = None,
-                 n_samples: int = 1000, tau: float = 0.07, max_train_pairs: Optional[int] = None,
-                 warm_start: bool = False, k: int = 128, width: int = 128, n_blocks: int = 4,
-                 out_channels: int = 128, input_features: str = "xyz", n_iter: int = 1000,
-                 max_time: Optional[float] = None, lr: float = 1e-3,
-                 train_vertices: Optional[int] = None, augment: bool = True,
-                 rotate: Optional[str] = None, up_axis: str = "y",
-                 device: str = "cpu", random_state: Any = None, verbose: bool = False,
-                 n_jobs: Optional[int] = None, n_threads: Optional[int] = None) -> None:
-        self.loss = loss
-        self.map_method = map_method
-        self.n_fmap = n_fmap
-        self.lam = lam
-        self.mask = mask
-        self.zoomout = zoomout
-        self.n_samples = n_samples
-        self.tau = tau
-        self.max_train_pairs = max_train_pairs
-        self.warm_start = warm_start
-        self.k = k
-        self.width = width
-        self.n_blocks = n_blocks
-        self.out_channels = out_channels
-        self.input_features = input_features
-        self.n_iter = n_iter
-        self.max_time = max_time
-        self.lr = lr
-        self.train_vertices = train_vertices
-        self.augment = augment
-        self.rotate = rotate
-        self.up_axis = up_axis
-        self.device = device
-        self.random_state = random_state
-        self.verbose = verbose
-        self.n_jobs = n_jobs
-        self.n_threads = n_threads
+    loss: str = "lie"
+    n_samples: int = 1000
+    tau: float = 0.07
+    max_train_pairs: Optional[int] = None
 
-    def _validate_params(self) -> None:
-        super()._validate_params()
-        if self.loss not in _LOSSES:
-            raise ValueError(f"loss must be one of {_LOSSES}, got {self.loss!r}")
-        if self.n_samples < 1:
-            raise ValueError(f"n_samples must be >= 1, got {self.n_samples}")
+    _parameter_constraints: ClassVar[dict] = {
+        **NetworkMatcher._parameter_constraints,
+        "loss": [StrOptions({"lie", "nce", "fmap"})],
+        "n_samples": [Interval(Integral, 1, None, closed="left")],
+        "tau": [Interval(Real, 0, None, closed="neither")],
+        "max_train_pairs": [Interval(Integral, 1, None, closed="left"), None],
+    }
+
+    def _uses_fmap(self) -> bool:
+        return self.loss == "fmap" or self.map_method == "fmap"
+
+    def _extra_fitted_state(self) -> dict:
+        return {"n_train_pairs_": int(self.n_train_pairs_)}
 
     # ---------------------------------------------------------------- fit
+    @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, shapes: Sequence[Shape], maps: Any = None) -> "NCPRefiner":
         """Train a fresh network so that its features induce ``maps``.
 
@@ -134,25 +110,26 @@ class NCPRefiner(NetworkMatcher):
             ``shapes`` is a MatchedShapes. (In a Pipeline, the ``y`` passed to ``fit``
             lands here; leave it ``None`` there.)
         """
-        import torch
+        from ..nn import ncp_loss, torch_generator
 
-        from ..nn import torch_generator
-
-        self._validate_params()
+        self._check_consistency()
         rng = check_random_state(self.random_state)
         if maps is None and isinstance(shapes, MatchedShapes):
             maps = shapes.maps
         if maps is None:
             raise ValueError("NCPRefiner.fit needs maps: pass fit(shapes, maps) or put a "
                              "stage-1 matcher before it in a Pipeline")
+        shapes_in = shapes
         shapes = check_shapes(shapes, min_shapes=2, allow_point_clouds=False)
         pairs = list(maps.keys()) if hasattr(maps, "keys") else None
         if pairs is not None and self.max_train_pairs is not None and \
                 len(pairs) > self.max_train_pairs:
             keep = rng.choice(len(pairs), self.max_train_pairs, replace=False)
-            pairs = [pairs[i] for i in sorted(keep)]
-            maps = {p: maps[p] for p in pairs}
-        maps = check_maps(maps, shapes)  # reads lazy maps once: int arrays, small
+            chosen = [pairs[i] for i in sorted(keep)]
+            maps = maps.subset(chosen) if hasattr(maps, "subset") else \
+                {p: maps[p] for p in chosen}
+        maps = check_maps(maps, shapes_in)  # reads lazy maps once: int arrays, small
+        shapes = unit_area(shapes)
         seed = int(rng.randint(0, 2**31 - 1))
         gen = torch_generator(seed)
         train = self._prepare_training(shapes, rng)
@@ -160,12 +137,24 @@ class NCPRefiner(NetworkMatcher):
         if not (self.warm_start and hasattr(self, "network_")):
             self.network_ = self._make_network(seed)
         self.n_train_pairs_ = len(supervision)
-        step = self._make_step(train, supervision, rng, gen)
-        self.loss_curve_ = self._run_training(step, self.n_iter, "stage 2")
-        self.n_iter_ = len(self.loss_curve_)
+        fmaps = self._supervision_fmaps(train, supervision) if self.loss == "fmap" else None
+
+        def step(_: int):
+            j = int(rng.randint(len(supervision)))
+            s, t, p2p = supervision[j]
+            ts, tt = train[s].tensors, train[t].tensors
+            F_s = self.network_(self._input(ts, True, gen), ts)
+            F_t = self.network_(self._input(tt, True, gen), tt)
+            return ncp_loss(self.loss, F_s, F_t, p2p, ts, tt, n_samples=self.n_samples,
+                            tau=self.tau, generator=gen,
+                            C_ts=None if fmaps is None else fmaps[j], n_fmap=self.n_fmap,
+                            lam=self.lam, mask=self.mask)
+
+        self._train(step, "stage 2")
         return self
 
-    def _supervision(self, train, maps) -> list[tuple[int, int, Any]]:
+    @staticmethod
+    def _supervision(train, maps) -> list[tuple[int, int, Any]]:
         """Maps moved to the training resolution, as torch index tensors."""
         import torch
 
@@ -179,48 +168,49 @@ class NCPRefiner(NetworkMatcher):
             out.append((s, t, torch.as_tensor(p2p, dtype=torch.long, device=dev)))
         return out
 
-    def _make_step(self, train, supervision, rng, gen):
+    def _supervision_fmaps(self, train, supervision) -> list:
+        """The fmap ``C_ts`` (k_s, k_t) of each supervision map ``p2p_st``, for loss="fmap"."""
         import torch
 
-        from ..nn import lie_loss, point_info_nce_loss, supervised_fmap_loss
-
         k = self.n_fmap
-        if self.loss == "fmap":
-            from ..fmaps import p2p_to_fmap, solve_fmap_torch
-
-            C_gt = []
-            for s, t, p2p in supervision:
-                ts, tt = train[s].tensors, train[t].tensors
-                # p2p_st <-> C_ts (k_s, k_t) = Phi_s^+ Pi_st Phi_t
-                C = p2p_to_fmap(p2p.cpu().numpy(), tt.evecs[:, :k].cpu().numpy(),
-                                ts.evecs[:, :k].cpu().numpy(), train[s].tensors.mass.cpu().numpy())
-                C_gt.append(torch.as_tensor(C, dtype=ts.xyz.dtype, device=ts.xyz.device))
-
-        def step(_: int):
-            j = int(rng.randint(len(supervision)))
-            s, t, p2p = supervision[j]
+        out = []
+        for s, t, p2p in supervision:
             ts, tt = train[s].tensors, train[t].tensors
-            F_s = self.network_(self._input(ts, True, gen), ts)
-            F_t = self.network_(self._input(tt, True, gen), tt)
-            if self.loss == "lie":
-                return lie_loss(F_s, F_t, p2p, tt.xyz, n_samples=self.n_samples, generator=gen)
-            if self.loss == "nce":
-                n = p2p.shape[0]
-                m = min(self.n_samples, n)
-                rows = torch.randperm(n, generator=gen)[:m].to(p2p.device)
-                return point_info_nce_loss(F_s, F_t, rows, p2p[rows], tau=self.tau)
-            A_s = ts.evecs_trans[:k] @ F_s
-            A_t = tt.evecs_trans[:k] @ F_t
-            C_ts = solve_fmap_torch(A_t, A_s, tt.evals[:k], ts.evals[:k], lam=self.lam,
-                                    mask=self.mask)
-            return supervised_fmap_loss(C_ts, C_gt[j])
+            C = p2p_to_fmap(p2p.cpu().numpy(), tt.evecs[:, :k].cpu().numpy(),
+                            ts.evecs[:, :k].cpu().numpy(), ts.mass.cpu().numpy())
+            out.append(torch.as_tensor(C, dtype=ts.xyz.dtype, device=ts.xyz.device))
+        return out
 
-        return step
 
-    # ---------------------------------------------------------------- predict
-    def predict(self, shapes: Sequence[Shape]) -> list[np.ndarray]:
-        """Feature embeddings of (new) shapes: a list of ``(n_i, out_channels)`` arrays."""
-        return self.embed(shapes)
+def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] = None,
+                      **shared: Any) -> Pipeline:
+    """NCP-UN as a ``Pipeline``: stage 1 then stage 2, the shared parameters given once.
 
-    def _map_pair(self, shape_s, shape_t, feat_s, feat_t) -> np.ndarray:
-        return self._map_from_features(shape_s, shape_t, feat_s, feat_t, self.map_method)
+    Parameters
+    ----------
+    stage1, stage2 : dict, optional
+        Parameters of :class:`UnsupervisedFMapMatcher` / :class:`NCPRefiner` alone (they
+        override ``shared``).
+    **shared
+        Parameters both stages have (:meth:`NetworkMatcher.shared_parameter_names`:
+        ``k``, ``width``, ``n_iter``, ``train_vertices``, ``random_state``, ...).
+
+    Returns
+    -------
+    Pipeline
+        Steps ``"stage1"`` and ``"stage2"``; ``fit(shapes)`` trains both, stage 2 on the
+        maps of stage 1.
+
+    Examples
+    --------
+    >>> pipe = make_ncp_pipeline(width=16, n_iter=10, stage2={"loss": "nce"})
+    >>> pipe["stage1"].width, pipe["stage2"].width, pipe["stage2"].loss
+    (16, 16, 'nce')
+    """
+    names = set(NetworkMatcher.shared_parameter_names())
+    unknown = sorted(set(shared) - names)
+    if unknown:
+        raise TypeError(f"make_ncp_pipeline: {unknown} are not parameters both stages have; "
+                        "give stage-specific ones in stage1={...} or stage2={...}")
+    return Pipeline([("stage1", UnsupervisedFMapMatcher(**{**shared, **(stage1 or {})})),
+                     ("stage2", NCPRefiner(**{**shared, **(stage2 or {})}))])

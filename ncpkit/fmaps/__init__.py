@@ -11,7 +11,7 @@ from .losses import (bijectivity_loss, coupling_loss, laplacian_commutativity_lo
 from .solvers import (constant_coefficient, descriptor_operators, effective_n_descriptors,
                       energy_normalizers, fmap_energy, laplacian_mask, orientation_operators,
                       solve_fmap, solve_fmap_torch, spectral_descriptors)
-from .zoomout import zoomout
+from .zoomout import zoomout, zoomout_refine
 
 __all__ = [
     "laplacian_mask",
@@ -30,6 +30,7 @@ __all__ = [
     "nearest_neighbors",
     "soft_p2p_torch",
     "zoomout",
+    "zoomout_refine",
     "bijectivity_loss",
     "orthogonality_loss",
     "laplacian_commutativity_loss",

@@ -9,14 +9,17 @@ M-orthonormal), and one final dense conversion gives the full map.
 
 from __future__ import annotations
 
-from typing import Optional, Union
+from typing import Any, Optional, Union
 
 import numpy as np
 
-from ..geometry.simplify import farthest_point_sampling
+from ..geometry.operators import compute_operators
+from ..geometry.simplify import farthest_point_sampling, subsample_shape
+from ..shape import Shape
+from ..validation import check_p2p
 from .convert import fmap_to_p2p, p2p_to_fmap
 
-__all__ = ["zoomout"]
+__all__ = ["zoomout", "zoomout_refine"]
 
 
 def _subsample(n: int, n_sub: int, method: str, points, rng) -> np.ndarray:
@@ -129,3 +132,55 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
             history.append(C)
     p2p_21 = fmap_to_p2p(C, evecs1, evecs2, n_jobs=n_jobs)
     return (C, p2p_21, history) if return_history else (C, p2p_21)
+
+
+def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int = 20,
+                   k_final: int = 100, step: int = 1, n_subsample: Optional[int] = None,
+                   random_state: Any = 0, k: Optional[int] = None) -> np.ndarray:
+    """Refine a map from ``shape_s`` to ``shape_t`` with ZoomOut.
+
+    Parameters
+    ----------
+    shape_s, shape_t : Shape
+    p2p_st : array-like of int, shape (n_s,)
+        The map to refine (values in ``[0, n_t)``).
+    k_init : int, default=20
+        Size of the functional map the map is first converted to.
+    k_final : int, default=100
+        Final spectral size.
+    step : int, default=1
+        Basis functions added per iteration.
+    n_subsample : int, optional
+        Iterate on this many farthest-point samples of each shape (cached per shape
+        content when ``random_state`` is an int, so a collection's pairs share them).
+    random_state : int or None, default=0
+        Seed of the subsampling.
+    k : int, optional
+        Eigenpairs to compute (default ``k_final``; a larger ``k`` reuses operators that
+        another estimator cached with that ``k``).
+
+    Returns
+    -------
+    p2p_st : ndarray of shape (n_s,), int64
+    """
+    p2p = check_p2p(p2p_st, shape_s.n_vertices, shape_t.n_vertices,
+                    name=f"map {shape_s.name!r} -> {shape_t.name!r}")
+    if not 1 <= k_init <= k_final:
+        raise ValueError(f"need 1 <= k_init <= k_final, got k_init={k_init}, k_final={k_final}")
+    kk = int(k_final if k is None else k)
+    if kk < k_final:
+        raise ValueError(f"k={kk} eigenpairs cannot support k_final={k_final}")
+    ops_s = compute_operators(shape_s, k=min(kk, shape_s.n_vertices - 1), gradients=False)
+    ops_t = compute_operators(shape_t, k=min(kk, shape_t.n_vertices - 1), gradients=False)
+    if min(ops_s.k, ops_t.k) < k_final:
+        raise ValueError(f"k_final={k_final} is more than the shapes' eigenpairs "
+                         f"({shape_s.name!r}: {ops_s.k}, {shape_t.name!r}: {ops_t.k})")
+    if n_subsample is not None and isinstance(random_state, (int, np.integer)):
+        n_subsample = (subsample_shape(shape_t, n_subsample, random_state),
+                       subsample_shape(shape_s, n_subsample, random_state))
+    # p2p_st plays p2p_21 with 1 = t, 2 = s
+    _, out = zoomout(p2p, ops_t.evecs, ops_s.evecs, k_init=int(k_init), k_final=int(k_final),
+                     step=int(step), mass2=ops_s.mass, n_subsample=n_subsample,
+                     points1=shape_t.vertices, points2=shape_s.vertices,
+                     random_state=random_state)
+    return out

@@ -9,7 +9,11 @@ from .diffusion_net import (DiffusionNet, DiffusionNetBlock, LearnedTimeDiffusio
                             SpatialGradientFeatures)
 from .losses import (cycle_loss, lie_loss, pairwise_distances, point_info_nce_loss,
                      soft_map_rows, supervised_fmap_loss)
+from .objectives import (INPUT_FEATURES, NCP_LOSSES, input_channels, ncp_loss, network_input,
+                         unsupervised_fmap_loss)
 from .tensors import ShapeBatch, ShapeTensors, SparseOperator, as_seed, sparse_mm, torch_generator
+from .training import (TrainingDivergedWarning, TrainingResult, fit_network, resolve_device,
+                       torch_threads)
 
 __all__ = [
     "DiffusionNet", "DiffusionNetBlock", "LearnedTimeDiffusion", "MiniMLP",
@@ -18,4 +22,8 @@ __all__ = [
     "augment", "random_rotation",
     "point_info_nce_loss", "lie_loss", "cycle_loss", "soft_map_rows", "pairwise_distances",
     "supervised_fmap_loss",
+    "INPUT_FEATURES", "NCP_LOSSES", "input_channels", "network_input", "ncp_loss",
+    "unsupervised_fmap_loss",
+    "TrainingDivergedWarning", "TrainingResult", "fit_network", "resolve_device",
+    "torch_threads",
 ]
