@@ -4,18 +4,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-# Tests never write into the user's cache: one temporary cache per session.
+# The session's temporary cache (never the user's, never ../shared) is set up by the
+# conftest.py at the repository root, which also covers the doctests in ncpkit/.
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
-@pytest.fixture(scope="session", autouse=True)
-def _tmp_cache(tmp_path_factory):
-    import ncpkit
-
-    ncpkit.set_cache_dir(tmp_path_factory.mktemp("ncpkit-cache"))
-    yield
 
 
 @pytest.fixture(scope="session")

@@ -26,6 +26,8 @@ def _shape(sub=2, scale=1.0, name="s"):
 @pytest.fixture
 def counted(monkeypatch, tmp_path):
     """Count eigen solves, in a fresh disk cache and an empty memory cache."""
+    # give the session's cache folder back afterwards (set_cache_dir is process-wide)
+    monkeypatch.setattr(ncpkit._config, "_cache_dir", ncpkit._config._cache_dir)
     ncpkit.set_cache_dir(tmp_path / "cache")
     clear_operator_cache()
     calls = []
@@ -123,7 +125,8 @@ def test_precompute_operators_order_and_parallel(counted):
     clear_operator_cache()
     par = precompute_operators(shapes, k=8, n_jobs=2, gradients=False)
     for a, b in zip(seq, par):
-        np.testing.assert_allclose(a.evals, b.evals)
+        # the zero eigenvalue is ~1e-15 and differs between processes: absolute tolerance
+        np.testing.assert_allclose(a.evals, b.evals, rtol=1e-7, atol=1e-9)
         assert b.grad_x is None
     # the workers' results land in the parent's memory cache
     n = len(counted)
