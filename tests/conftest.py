@@ -32,3 +32,12 @@ def sphere():
 
     v, f = icosphere(3)
     return Shape(v, f, name="sphere")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test that reads ../shared/data is ``slow`` (the quick loop is ``-m "not slow"``),
+    also when a new one forgets the marker."""
+    slow = pytest.mark.slow
+    for item in items:
+        if "shared_data" in getattr(item, "fixturenames", ()):
+            item.add_marker(slow)

@@ -215,6 +215,7 @@ def test_axis_aligner_needs_two_shapes(creatures):
         AxisAligner().fit(creatures[:1])
 
 
+@pytest.mark.slow
 def test_axis_aligner_smal_headings(shared_data):
     """SMAL_r animals face their own ways; WKS + fmap maps recover most headings."""
     from ncpkit.datasets import load_smal_r
@@ -245,6 +246,7 @@ def test_axis_aligner_in_a_pipeline(creatures):
 
 
 
+@pytest.mark.slow
 def test_axis_aligner_turns_back_faust_pose_8(shared_data):
     """FAUST_r's pose 8 faces about 90 degrees away, and WKS maps from it often flip left
     and right (a half turn on a human): the orientation term and the vote over several

@@ -154,6 +154,7 @@ def test_malformed_files_name_the_path(tmp_path):
 
 
 # ---------------------------------------------------------------------- shared data
+@pytest.mark.slow
 def test_faust_r(shared_data):
     b = load_faust_r(shared_data, split="test", symmetry=True)
     assert len(b.shapes) == 20 and len(b.pairs) == 190
@@ -169,6 +170,7 @@ def test_faust_r(shared_data):
     np.testing.assert_array_equal(one.shapes[0].correspondence, raw - 1)
 
 
+@pytest.mark.slow
 def test_smal_scape_shrec_catlion(shared_data):
     tr, te = load_smal_r(shared_data, "train"), load_smal_r(shared_data, "test")
     assert (len(tr.shapes), len(te.shapes)) == (32, 17)
