@@ -151,7 +151,7 @@ def test_axis_aligner_fit_transform_and_new_shapes(creatures):
     assert np.array_equal(out[0].faces, turned[4].faces)
     # fitted shapes keep their synchronised angle; the inputs are left untouched
     before = turned[1].vertices.copy()
-    np.testing.assert_allclose(al.angles([turned[1]]), al.angles_[[1]])
+    np.testing.assert_allclose(al.angles([turned[1]]), al.angles_[[1]], atol=1e-9)
     assert np.array_equal(turned[1].vertices, before)
 
 
@@ -175,9 +175,9 @@ def test_axis_aligner_joint_transform(creatures):
     np.testing.assert_allclose(_wrap_deg(joint - each), 0.0, atol=5.0)
     assert len(al.transform(turned[3:])) == 3
     # one shape alone has nothing to synchronise with: the per-shape rule
-    np.testing.assert_allclose(al.angles(turned[3:4]), each[:1])
+    np.testing.assert_allclose(al.angles(turned[3:4]), each[:1], atol=1e-9)
     # the fitted shapes keep their fitted angles
-    np.testing.assert_allclose(al.angles(turned[:3]), al.angles_)
+    np.testing.assert_allclose(al.angles(turned[:3]), al.angles_, atol=1e-9)  # angles_[0] ~ 0
 
 
 def test_axis_aligner_references_come_from_the_better_half(creatures):
@@ -198,7 +198,8 @@ def test_axis_aligner_is_an_estimator(creatures):
     assert clone(al).get_params() == al.get_params()
     fitted = AxisAligner(matcher=OracleMatcher(), n_partners=2).fit(creatures[:3])
     again = pickle.loads(pickle.dumps(fitted))
-    np.testing.assert_allclose(again.angles(creatures[3:4]), fitted.angles(creatures[3:4]))
+    np.testing.assert_allclose(again.angles(creatures[3:4]), fitted.angles(creatures[3:4]),
+                               atol=1e-9)  # radians, near 0 for an unturned creature
 
 
 @pytest.mark.parametrize("params,match", [({"axis": "up"}, "axis"),

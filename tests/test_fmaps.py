@@ -186,11 +186,11 @@ def test_resolvent_mask_properties():
     np.testing.assert_allclose(np.diag(D), 0, atol=1e-15)
     assert np.all(D >= 0) and np.all(D <= 2)
     # scale-free: multiplying both spectra by 7 changes nothing
-    np.testing.assert_allclose(laplacian_mask(7 * e, 7 * e, "resolvent"), D)
+    np.testing.assert_allclose(laplacian_mask(7 * e, 7 * e, "resolvent"), D, atol=1e-15)
     Dt = laplacian_mask(torch.tensor(e)[None].repeat(3, 1), torch.tensor(e)[None].repeat(3, 1),
                         "resolvent")
     assert Dt.shape == (3, 5, 5)
-    np.testing.assert_allclose(Dt[1].numpy(), D)
+    np.testing.assert_allclose(Dt[1].numpy(), D, atol=1e-15)  # zero diagonal: absolute
     with pytest.raises(ValueError, match="mask kind"):
         laplacian_mask(e, e, "bogus")
 
@@ -401,7 +401,9 @@ def test_coupling_loss_zero_at_the_features_own_fmap(pair):
     batched = coupling_loss(torch.stack([I20, scramble]), torch.stack([F, F]),
                             torch.stack([F, F]), torch.stack([P1, P1]), torch.stack([Pt1, Pt1]),
                             temperature=1e-3, reduction="none")
-    np.testing.assert_allclose(batched.detach().numpy(), [at_id.item(), off.item()], rtol=1e-10)
+    # at_id is ~1e-9: relative alone would ask for ~1e-19 absolute agreement
+    np.testing.assert_allclose(batched.detach().numpy(), [at_id.item(), off.item()], rtol=1e-10,
+                               atol=1e-12)
 
 
 def test_losses_batched_reduction():

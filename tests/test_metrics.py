@@ -51,7 +51,7 @@ def test_geodesic_scale_normalisation(pair):
     rnd = np.random.RandomState(0).randint(0, t.n_vertices, s.n_vertices)
     e1 = M.geodesic_errors(rnd, s, t)
     big_t = t.with_vertices(3.0 * t.vertices)
-    np.testing.assert_allclose(M.geodesic_errors(rnd, s, big_t), e1, rtol=1e-6)
+    np.testing.assert_allclose(M.geodesic_errors(rnd, s, big_t), e1, rtol=1e-6, atol=1e-9)
 
 
 def test_geodesic_cache_reuses_rows(pair):
@@ -67,7 +67,8 @@ def test_geodesic_cache_reuses_rows(pair):
     np.testing.assert_allclose(b, M.geodesic_errors(m2, s, t), rtol=1e-5, atol=1e-6)
     assert a.shape == b.shape
     small = M.GeodesicCache(max_bytes=1)  # too small to keep anything: still correct
-    np.testing.assert_allclose(M.geodesic_errors(m2, s, t, solver=small), b, rtol=1e-6)
+    np.testing.assert_allclose(M.geodesic_errors(m2, s, t, solver=small), b, rtol=1e-6,
+                               atol=1e-9)
     assert small.nbytes == 0
 
 

@@ -202,7 +202,7 @@ def test_forward_many_equals_single_forwards(st):
         assert torch.allclose(out, net(x, t), atol=1e-5)
     batch = ShapeBatch([t for _, t in items])
     again = net.forward_many(items, batch=batch)
-    assert all(torch.allclose(a, b) for a, b in zip(many, again))
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(many, again))  # float32
     with pytest.raises(ValueError, match="batch must hold"):
         net.forward_many(items[:2], batch=batch)
 
