@@ -69,10 +69,9 @@ class NCPRefiner(NetworkMatcher):
     >>> from ncpkit.datasets import make_creatures
     >>> shapes = make_creatures(3, 300, random_state=0)
     >>> noisy = {(0, 1): np.zeros(shapes[0].n_vertices, int)}
-    >>> feats = NCPRefiner(n_iter=2, width=16, n_blocks=1, k=20,  # doctest: +SKIP
-    ...                    # fixed in the estimators rewrite
+    >>> feats = NCPRefiner(n_iter=2, width=16, n_blocks=1, k=20,
     ...                    random_state=0).fit(shapes, noisy).predict(shapes)
-    >>> feats[0].shape  # doctest: +SKIP
+    >>> feats[0].shape
     (300, 128)
     """
 
