@@ -46,8 +46,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 import ncpkit  # noqa: E402
-from ncpkit.fmaps import bijectivity_loss, orthogonality_loss, solve_fmap_torch  # noqa: E402
-from ncpkit.nn import DiffusionNet, ShapeTensors, lie_loss, point_info_nce_loss  # noqa: E402
+from ncpkit.nn import (DiffusionNet, ShapeTensors, bijectivity_loss, lie_loss,  # noqa: E402
+                       orthogonality_loss, point_info_nce_loss, solve_fmap_torch)
 from ncpkit.nn.tensors import SparseOperator  # noqa: E402
 
 

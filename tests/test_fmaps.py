@@ -5,12 +5,13 @@ import pytest
 import torch
 
 from ncpkit import Shape
-from ncpkit.fmaps import (bijectivity_loss, coupling_loss, descriptor_operators, features_to_p2p, fmap_energy,
-                          fmap_to_p2p, laplacian_commutativity_loss, laplacian_mask,
-                          nearest_neighbors, orientation_operators, orthogonality_loss,
-                          p2p_to_fmap, solve_fmap, solve_fmap_torch, spectral_chamfer_loss,
-                          spectral_descriptors, zoomout)
-from ncpkit.fmaps.solvers import _energy_grad
+from ncpkit.fmaps import (descriptor_operators, features_to_p2p, fmap_energy, fmap_to_p2p,
+                          laplacian_mask, nearest_neighbors, orientation_operators,
+                          p2p_to_fmap, solve_fmap, spectral_descriptors, zoomout)
+from ncpkit.fmaps.energy import _energy_grad
+from ncpkit.nn import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
+                       laplacian_mask_torch, orthogonality_loss, solve_fmap_torch,
+                       spectral_chamfer_loss)
 from ncpkit.geometry import eigendecomposition, laplacian_and_mass
 
 K = 40
@@ -187,8 +188,8 @@ def test_resolvent_mask_properties():
     assert np.all(D >= 0) and np.all(D <= 2)
     # scale-free: multiplying both spectra by 7 changes nothing
     np.testing.assert_allclose(laplacian_mask(7 * e, 7 * e, "resolvent"), D)
-    Dt = laplacian_mask(torch.tensor(e)[None].repeat(3, 1), torch.tensor(e)[None].repeat(3, 1),
-                        "resolvent")
+    Dt = laplacian_mask_torch(torch.tensor(e)[None].repeat(3, 1),
+                              torch.tensor(e)[None].repeat(3, 1), "resolvent")
     assert Dt.shape == (3, 5, 5)
     np.testing.assert_allclose(Dt[1].numpy(), D)
     with pytest.raises(ValueError, match="mask kind"):
@@ -261,7 +262,7 @@ def test_torch_solver_k200_batched_completes():
     C = solve_fmap_torch(A, B, e, e, lam=1e-3, mask="resolvent")
     assert C.shape == (2, k, k) and torch.isfinite(C).all()
     # optimality: the gradient of the energy vanishes
-    D = laplacian_mask(e.double(), e.double(), "resolvent")
+    D = laplacian_mask_torch(e.double(), e.double(), "resolvent")
     grad = (C @ A - B) @ A.transpose(1, 2) + 1e-3 * D * C
     assert grad.abs().max() < 1e-8 * (B @ A.transpose(1, 2)).abs().max()
 

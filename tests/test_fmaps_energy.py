@@ -5,7 +5,7 @@ import pytest
 
 from ncpkit.fmaps import (constant_coefficient, descriptor_operators, effective_n_descriptors,
                           energy_normalizers, fmap_energy, laplacian_mask, solve_fmap, zoomout)
-from ncpkit.fmaps.solvers import _energy_grad, _quadratic_form
+from ncpkit.fmaps.energy import _energy_grad, _quadratic_form
 
 
 def _problem(k1=6, k2=5, p=4, seed=0):

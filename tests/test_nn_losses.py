@@ -132,7 +132,7 @@ def test_supervised_fmap_loss():
 
 
 def test_fmap_solver_used_for_training_recovers_a_map():
-    from ncpkit.fmaps import solve_fmap_torch
+    from ncpkit.nn import solve_fmap_torch
 
     k1, k2, d = 6, 5, 20
     A = torch.randn(k1, d, dtype=torch.float64)

@@ -224,7 +224,8 @@ class NetworkMatcher(BaseMatcher):
     def _map_from_features(self, shape_s: Shape, shape_t: Shape, feat_s: np.ndarray,
                            feat_t: np.ndarray, method: str) -> np.ndarray:
         """``p2p_st`` from features: nearest neighbours or the fmap pipeline."""
-        from ..fmaps import features_to_p2p, fmap_to_p2p, solve_fmap_torch
+        from ..fmaps import features_to_p2p, fmap_to_p2p
+        from ..nn import solve_fmap_torch
 
         if method == "nn":
             p2p_st = features_to_p2p(feat_t, feat_s)

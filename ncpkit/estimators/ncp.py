@@ -186,7 +186,8 @@ class NCPRefiner(NetworkMatcher):
 
         k = self.n_fmap
         if self.loss == "fmap":
-            from ..fmaps import p2p_to_fmap, solve_fmap_torch
+            from ..fmaps import p2p_to_fmap
+            from ..nn import solve_fmap_torch
 
             C_gt = []
             for s, t, p2p in supervision:

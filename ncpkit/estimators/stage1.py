@@ -172,9 +172,9 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         """
         import torch
 
-        from ..fmaps import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
-                             orthogonality_loss)
-        from ..fmaps import solve_fmap_torch
+        from ..nn import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
+                          orthogonality_loss)
+        from ..nn import solve_fmap_torch
         from ..nn import torch_generator
 
         self._validate_params()

@@ -1,22 +1,22 @@
-"""Functional maps: solvers, conversions, ZoomOut and structural losses.
+"""Functional maps (numpy): energy terms, solvers, conversions and ZoomOut.
 
 ``C_12`` has shape ``(k2, k1)`` and ``p2p_21`` has length ``n2`` (see ``DEVELOPERS.md``).
-numpy functions live in :mod:`.solvers`, :mod:`.convert` and :mod:`.zoomout`; the torch
-losses in :mod:`.losses` (torch is imported lazily, inside the functions).
+The energy terms and the operators they use live in :mod:`.energy`, the solves in
+:mod:`.solvers`, map conversions in :mod:`.convert` and ZoomOut in :mod:`.zoomout`. The
+torch layer (differentiable solve, soft maps, losses on ``C``) is :mod:`ncpkit.nn`.
 """
 
-from .convert import features_to_p2p, fmap_to_p2p, nearest_neighbors, p2p_to_fmap, soft_p2p_torch
-from .losses import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
-                     orthogonality_loss, spectral_chamfer_loss)
-from .solvers import (constant_coefficient, descriptor_operators, effective_n_descriptors,
-                      energy_normalizers, fmap_energy, laplacian_mask, orientation_operators,
-                      solve_fmap, solve_fmap_torch, spectral_descriptors)
+from .convert import features_to_p2p, fmap_to_p2p, nearest_neighbors, p2p_to_fmap
+from .energy import (DescriptorPreservation, LaplacianCommutativity, OperatorCommutativity,
+                     descriptor_operators, effective_n_descriptors, energy_normalizers,
+                     fmap_energy, laplacian_mask, orientation_operators, quadratic_form,
+                     spectral_descriptors)
+from .solvers import constant_coefficient, solve_fmap
 from .zoomout import zoomout
 
 __all__ = [
     "laplacian_mask",
     "solve_fmap",
-    "solve_fmap_torch",
     "fmap_energy",
     "energy_normalizers",
     "effective_n_descriptors",
@@ -24,15 +24,13 @@ __all__ = [
     "spectral_descriptors",
     "descriptor_operators",
     "orientation_operators",
+    "DescriptorPreservation",
+    "LaplacianCommutativity",
+    "OperatorCommutativity",
+    "quadratic_form",
     "fmap_to_p2p",
     "p2p_to_fmap",
     "features_to_p2p",
     "nearest_neighbors",
-    "soft_p2p_torch",
     "zoomout",
-    "bijectivity_loss",
-    "orthogonality_loss",
-    "laplacian_commutativity_loss",
-    "spectral_chamfer_loss",
-    "coupling_loss",
 ]

@@ -22,7 +22,6 @@ __all__ = [
     "fmap_to_p2p",
     "p2p_to_fmap",
     "features_to_p2p",
-    "soft_p2p_torch",
 ]
 
 _KDTREE_MAX_DIM = 8
@@ -198,27 +197,3 @@ def _to_numpy(x) -> np.ndarray:
     if hasattr(x, "detach"):
         x = x.detach().cpu().numpy()
     return np.asarray(x, dtype=float)
-
-
-def soft_p2p_torch(feat1, feat2, temperature: float = 1.0, *, normalize: bool = False):
-    """Soft correspondence ``S_21`` (n2, n1): row-wise softmax of ``-||feat2_i - feat1_j||/T``.
-
-    Differentiable (torch). This *is* a dense ``n2 x n1`` matrix: use it on shapes or
-    subsamples of a few thousand points (e.g. the LIE loss of the NCP supplement), never on
-    full 20k-vertex shapes. ``S_21 @ X1`` transfers a function from shape 1 to shape 2.
-
-    Parameters
-    ----------
-    feat1 : torch.Tensor of shape (..., n1, d)
-    feat2 : torch.Tensor of shape (..., n2, d)
-    temperature : float, default=1.0
-    normalize : bool, default=False
-        L2-normalise the features first.
-    """
-    import torch
-
-    if normalize:
-        feat1 = torch.nn.functional.normalize(feat1, dim=-1)
-        feat2 = torch.nn.functional.normalize(feat2, dim=-1)
-    d = torch.cdist(feat2, feat1)
-    return torch.softmax(-d / temperature, dim=-1)

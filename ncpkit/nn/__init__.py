@@ -1,5 +1,7 @@
-"""Neural networks for ncpkit (torch): DiffusionNet, the NCP losses, augmentation.
+"""Neural networks for ncpkit (torch): DiffusionNet, the differentiable functional-map
+layer, the NCP losses, losses on functional maps, augmentation.
 
+All of ncpkit's torch code lives here (and in the estimators that train networks).
 Importing this package imports torch; nothing global (threads, seeds, default dtype or
 device) is changed at import.
 """
@@ -7,6 +9,9 @@ device) is changed at import.
 from .augment import augment, random_rotation
 from .diffusion_net import (DiffusionNet, DiffusionNetBlock, LearnedTimeDiffusion, MiniMLP,
                             SpatialGradientFeatures)
+from .fmap_layer import laplacian_mask_torch, soft_p2p_torch, solve_fmap_torch
+from .fmap_losses import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
+                          orthogonality_loss, spectral_chamfer_loss)
 from .losses import (cycle_loss, lie_loss, pairwise_distances, point_info_nce_loss,
                      soft_map_rows, supervised_fmap_loss)
 from .tensors import ShapeBatch, ShapeTensors, SparseOperator, as_seed, sparse_mm, torch_generator
@@ -16,6 +21,9 @@ __all__ = [
     "SpatialGradientFeatures",
     "ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "as_seed", "torch_generator",
     "augment", "random_rotation",
+    "solve_fmap_torch", "laplacian_mask_torch", "soft_p2p_torch",
+    "bijectivity_loss", "orthogonality_loss", "laplacian_commutativity_loss",
+    "spectral_chamfer_loss", "coupling_loss",
     "point_info_nce_loss", "lie_loss", "cycle_loss", "soft_map_rows", "pairwise_distances",
     "supervised_fmap_loss",
 ]

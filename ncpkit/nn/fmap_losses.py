@@ -1,5 +1,7 @@
 """Structural losses on functional maps (torch), used to train feature extractors.
 
+(Moved from ``ncpkit.fmaps.losses``: torch code lives in :mod:`ncpkit.nn`.)
+
 Every loss accepts a single map ``(k2, k1)`` or a batch ``(batch, k2, k1)``; a batch is
 reduced with ``reduction`` ("mean" over pairs by default, "sum", or "none" for one value
 per pair). Each per-pair value is a squared Frobenius norm, as in the NCP supplement.
@@ -8,6 +10,8 @@ per pair). Each per-pair value is a squared Frobenius norm, as in the NCP supple
 from __future__ import annotations
 
 from typing import Optional
+
+import torch
 
 __all__ = [
     "bijectivity_loss",
@@ -29,8 +33,6 @@ def _reduce(per_pair, reduction: str):
 
 
 def _eye_like(C, k):
-    import torch
-
     return torch.eye(k, dtype=C.dtype, device=C.device)
 
 
@@ -76,8 +78,6 @@ def laplacian_commutativity_loss(C, evals1, evals2, reduction: str = "mean",
     normalize : bool, default=False
         Divide the eigenvalues by the largest of both spectra first (scale-free).
     """
-    import torch
-
     k2, k1 = C.shape[-2:]
     e1 = torch.as_tensor(evals1, dtype=C.dtype, device=C.device)[..., :k1]
     e2 = torch.as_tensor(evals2, dtype=C.dtype, device=C.device)[..., :k2]
@@ -91,8 +91,6 @@ def laplacian_commutativity_loss(C, evals1, evals2, reduction: str = "mean",
 
 def _nn_index(X, Y, block: int = 4096):
     """Index of the nearest row of ``Y`` for each row of ``X`` (no grad, blocked)."""
-    import torch
-
     with torch.no_grad():
         out = torch.empty(X.shape[0], dtype=torch.long, device=X.device)
         for s in range(0, X.shape[0], block):
@@ -139,8 +137,6 @@ def spectral_chamfer_loss(C12, C21, evecs1, evecs_trans1, X1, *,
     reduction : {"mean", "sum", "none"}, default="mean"
         Over the batch.
     """
-    import torch
-
     k2, k1 = C12.shape[-2:]
     if C21.shape[-2:] != (k1, k2):
         raise ValueError(f"C21 must have shape (k1, k2) = ({k1}, {k2}), got "
@@ -193,8 +189,6 @@ def coupling_loss(C12, feat1, feat2, evecs1, evecs_trans2, *, temperature: float
     temperature : float, default=0.07
     reduction : {"mean", "sum", "none"}, default="mean"
     """
-    import torch
-
     k2, k1 = C12.shape[-2:]
     f1 = torch.nn.functional.normalize(feat1, dim=-1)
     f2 = torch.nn.functional.normalize(feat2, dim=-1)
