@@ -41,6 +41,7 @@ import ncpkit  # noqa: E402
 from ncpkit import Shape  # noqa: E402
 from ncpkit.geometry import (  # noqa: E402
     GeodesicSolver,
+    clear_laplacian_cache,
     clear_operator_cache,
     compute_operators,
     eigendecomposition,
@@ -51,7 +52,6 @@ from ncpkit.geometry import (  # noqa: E402
     tangent_frames,
     wks,
 )
-from ncpkit.geometry.laplacian import _clear_laplacian_cache  # noqa: E402
 
 from _common import DEFAULT_DATA, print_table, write_results  # noqa: E402
 
@@ -154,7 +154,7 @@ def bench_shape(label: str, shape: Shape, k: int, rows: list, cache_root: Path) 
             r["cpu_seconds"] = round(float(cpu), 6)
         rows.append(r)
 
-    _clear_laplacian_cache()
+    clear_laplacian_cache()
     (L, mass), t_lap = _t(laplacian_and_mass, shape)
     row("laplacian_and_mass", "seconds", t_lap, t_lap, _LAST_CPU[0])
     (evals, evecs), t_eig = _t(eigendecomposition, L, mass, k)
@@ -170,7 +170,7 @@ def bench_shape(label: str, shape: Shape, k: int, rows: list, cache_root: Path) 
     # compute_operators: cold, memory hit, disk hit (fresh cache folder)
     ncpkit.set_cache_dir(cache_root / f"n{n}")
     clear_operator_cache()
-    _clear_laplacian_cache()
+    clear_laplacian_cache()
     ops, t_cold = _t(compute_operators, shape, k)
     row("compute_operators cold", "seconds", t_cold, t_cold, _LAST_CPU[0])
     ops2, t_mem = _t(compute_operators, shape, k)
@@ -184,7 +184,7 @@ def bench_shape(label: str, shape: Shape, k: int, rows: list, cache_root: Path) 
 
     # memory: tracemalloc (numpy + Python) in this process, RSS growth in a fresh one
     clear_operator_cache()
-    _clear_laplacian_cache()
+    clear_laplacian_cache()
     tracemalloc.start()
     t0 = time.perf_counter()
     compute_operators(shape, k, cache=False)

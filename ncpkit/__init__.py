@@ -7,6 +7,7 @@ and collections are plain lists of them. See ``DEVELOPERS.md`` for the map conve
 
 __version__ = "0.1.0"
 
+from ._cache import clear_caches
 from ._config import get_cache_dir, set_cache_dir
 from .shape import Shape, ShapeError, ShapeWarning, Similarity, load_shape
 
@@ -18,5 +19,6 @@ __all__ = [
     "load_shape",
     "get_cache_dir",
     "set_cache_dir",
+    "clear_caches",
     "__version__",
 ]

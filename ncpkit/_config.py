@@ -1,4 +1,5 @@
-"""Package-wide settings: where the on-disk cache lives."""
+"""Package-wide settings: where the on-disk cache lives (the caches themselves are owned
+by :mod:`ncpkit._cache`)."""
 
 from __future__ import annotations
 
@@ -33,10 +34,3 @@ def set_cache_dir(path: "Optional[str | os.PathLike[str]]") -> None:
     global _cache_dir
     _cache_dir = None if path is None else Path(path).expanduser()
 
-
-def get_memory():
-    """A :class:`joblib.Memory` on the cache folder (a no-op Memory when caching is off)."""
-    from joblib import Memory
-
-    d = get_cache_dir()
-    return Memory(None if d is None else str(d), verbose=0)

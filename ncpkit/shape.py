@@ -3,7 +3,9 @@
 A shape is an immutable pair ``(vertices, faces)``; ``faces is None`` means a point
 cloud. Shapes never modify the caller's arrays: they keep read-only copies. Everything
 expensive that is derived from a shape (Laplacian, spectrum, gradients, geodesics) lives
-in :mod:`ncpkit.geometry` and is cached by the shape's :meth:`Shape.content_hash`.
+in :mod:`ncpkit.geometry` and is cached by the shape's :meth:`Shape.content_hash`; this
+module imports no part of :mod:`ncpkit.geometry` (the point-cloud mass it needs comes
+from :mod:`ncpkit._laplacian`, below both).
 
 Collections of shapes are plain Python sequences (``list[Shape]``) so that
 scikit-learn can index and split them (cross-validation, ``GridSearchCV``).
@@ -21,6 +23,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from ._errors import ShapeError, ShapeWarning
+from ._laplacian import cached_laplacian_and_mass
+
 __all__ = [
     "Shape",
     "ShapeError",
@@ -29,14 +34,6 @@ __all__ = [
     "load_shape",
     "shape_problems",
 ]
-
-
-class ShapeError(ValueError):
-    """Raised when a shape's arrays or file are not usable; the message names the shape."""
-
-
-class ShapeWarning(UserWarning):
-    """Warned for shapes that are usable but need care (e.g. several components)."""
 
 
 @dataclass(frozen=True)
@@ -213,9 +210,7 @@ class Shape:
         """Total surface area of a mesh; for a point cloud, the total point-cloud mass."""
         if self.is_mesh:
             return float(self.face_areas.sum())
-        from .geometry.laplacian import laplacian_and_mass  # lazy: geometry depends on shape
-
-        return float(laplacian_and_mass(self)[1].sum())
+        return float(cached_laplacian_and_mass(self)[1].sum())
 
     @property
     def edges(self) -> np.ndarray:
@@ -290,13 +285,11 @@ class Shape:
             raise ValueError(f"scale must be 'area', 'mass' or None, got {scale!r}")
         if scale == "area" and not self.is_mesh:
             raise ShapeError(f"shape {self.name!r} is a point cloud: use scale='mass'")
-        from .geometry.laplacian import laplacian_and_mass
-
         if self.is_mesh and scale != "mass":
             weights = np.zeros(self.n_vertices)
             np.add.at(weights, self.faces.ravel(), np.repeat(self.face_areas / 3.0, 3))
         else:
-            weights = laplacian_and_mass(self)[1]
+            weights = cached_laplacian_and_mass(self)[1].copy()
         total = float(weights.sum())
         c = (weights @ self.vertices) / total if center else np.zeros(3)
         s = 1.0 / np.sqrt(total) if scale is not None else 1.0

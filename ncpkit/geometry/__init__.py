@@ -13,9 +13,11 @@ from .alignment import (
     vote_angle,
 )
 from .descriptors import hks, hks_times, wks, wks_energies
-from .geodesics import GEODESIC_METHODS, GeodesicSolver, geodesic_distances
+from .geodesics import (GEODESIC_METHODS, GeodesicCache, GeodesicSolver, geodesic_distances,
+                        paired_distances)
 from .gradients import gradient_operators, tangent_frames, vertex_normals
-from .laplacian import eigendecomposition, laplacian_and_mass, spectral_projection
+from .laplacian import (clear_laplacian_cache, eigendecomposition, laplacian_and_mass,
+                        spectral_projection)
 from .simplify import farthest_point_sampling, simplify, subsample_shape
 from .operators import (
     ShapeOperators,
@@ -33,6 +35,7 @@ __all__ = [
     "axis_angles_from_maps",
     "align_about_axis",
     "laplacian_and_mass",
+    "clear_laplacian_cache",
     "eigendecomposition",
     "spectral_projection",
     "vertex_normals",
@@ -43,6 +46,8 @@ __all__ = [
     "hks_times",
     "wks_energies",
     "GeodesicSolver",
+    "GeodesicCache",
+    "paired_distances",
     "geodesic_distances",
     "GEODESIC_METHODS",
     "ShapeOperators",

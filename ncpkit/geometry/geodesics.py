@@ -20,19 +20,23 @@ Three methods, one interface (:class:`GeodesicSolver`):
 
 Memory is bounded: :meth:`GeodesicSolver.pairwise` only keeps ``chunk_size`` distance
 rows at a time, and :meth:`GeodesicSolver.matrix` refuses shapes above
-``max_matrix_vertices`` vertices.
+``max_matrix_vertices`` vertices. :class:`GeodesicCache` keeps rows across calls (many
+pairs with one target) within ``max_bytes`` and solves them ``block_bytes`` at a time.
 """
 
 from __future__ import annotations
 
-from typing import Iterator, Optional, Tuple
+from typing import Any, Callable, Iterator, Optional, Tuple
 
 import numpy as np
 import scipy.sparse as sp
 
+from .._lru import LRUCache
 from ..shape import Shape, ShapeError
+from ..validation import check_indices
 
-__all__ = ["GeodesicSolver", "geodesic_distances", "GEODESIC_METHODS"]
+__all__ = ["GeodesicSolver", "GeodesicCache", "geodesic_distances", "paired_distances",
+           "GEODESIC_METHODS"]
 
 GEODESIC_METHODS = ("heat", "dijkstra", "exact")
 
@@ -158,8 +162,6 @@ class GeodesicSolver:
         return out
 
     def _check_indices(self, idx, what: str) -> np.ndarray:
-        from ..validation import check_indices
-
         return check_indices(idx, self.n_vertices, name=what, shape_name=self.shape.name)
 
     def _iter_rows(self, sources: np.ndarray) -> Iterator[Tuple[int, np.ndarray]]:
@@ -251,3 +253,162 @@ def geodesic_distances(shape: Shape, sources, method: str = "heat", **kwargs) ->
     Shorthand for ``GeodesicSolver(shape, method, **kwargs).rows(sources)``.
     """
     return GeodesicSolver(shape, method, **kwargs).rows(sources)
+
+
+def paired_distances(sources: np.ndarray, targets: np.ndarray,
+                     rows_of: Callable[[np.ndarray], np.ndarray], step: int) -> np.ndarray:
+    """``d(sources[k], targets[k])`` from distance rows of the distinct sources, ``step``
+    rows at a time.
+
+    Parameters
+    ----------
+    sources, targets : ndarray of int, shape (m,)
+        Checked vertex indices.
+    rows_of : callable
+        ``rows_of(u)`` gives the distances ``(len(u), n)`` from the vertices ``u``.
+    step : int
+        Most rows requested (and held) at once.
+
+    Returns
+    -------
+    ndarray of shape (m,), float64
+    """
+    step = max(1, int(step))
+    u, inv = np.unique(sources, return_inverse=True)
+    order = np.argsort(inv, kind="stable")
+    bounds = np.searchsorted(inv[order], np.arange(len(u) + 1))
+    out = np.empty(len(sources))
+    for start in range(0, len(u), step):
+        block = rows_of(u[start:start + step])
+        sel = order[bounds[start]:bounds[min(start + step, len(u))]]
+        out[sel] = block[inv[sel] - start, targets[sel]]
+    return out
+
+
+class GeodesicCache:
+    """Geodesic distance rows kept across many pairs, keyed by shape content.
+
+    Evaluating a collection calls for the distances from the same ground-truth vertices
+    of a target shape again and again (one target, many sources). The cache keeps one
+    :class:`GeodesicSolver` per shape and the distance rows already computed
+    (``float32``), and drops the least recently used shapes beyond ``max_bytes``.
+
+    Memory is bounded whatever the number of ground-truth points: :meth:`pairwise` solves
+    and holds at most ``block_bytes`` of new rows at a time (at least one row, plus the
+    float64 block while it is solved), and a shape's rows are stored only while its total
+    stays within ``max_bytes`` (the rest are solved again when asked for).
+
+    Parameters
+    ----------
+    method : {"heat", "dijkstra", "exact"}, default="heat"
+        Passed to :class:`GeodesicSolver`.
+    max_bytes : int, default=512 MiB
+        Bound on the memory of the stored rows.
+    max_solvers : int, default=32
+        Number of per-shape solvers (with their factorisations) kept.
+    block_bytes : int, default=64 MiB
+        Bound on the rows solved and held at once by :meth:`pairwise` (also bounded by
+        ``max_bytes``).
+
+    Examples
+    --------
+    >>> from ncpkit.datasets import make_creatures
+    >>> s, t = make_creatures(2, 300, random_state=0)
+    >>> cache = GeodesicCache()
+    >>> d = cache.pairwise(t, t.correspondence[:5], t.correspondence[:5])
+    >>> float(abs(d).max())
+    0.0
+    """
+
+    def __init__(self, method: str = "heat", *, max_bytes: int = 512 * 2**20,
+                 max_solvers: int = 32, block_bytes: int = 64 * 2**20) -> None:
+        if method not in GEODESIC_METHODS:
+            raise ValueError(f"method must be one of {GEODESIC_METHODS}, got {method!r}")
+        self.method = method
+        self.block_bytes = int(block_bytes)
+        self._solvers = LRUCache(max_items=int(max_solvers))
+        # content hash -> tuple of blocks (sorted sources, float32 rows)
+        self._rows = LRUCache(max_bytes=int(max_bytes), sizeof=_blocks_nbytes)
+        self.n_solves = 0  # distance rows computed so far (for tests and benchmarks)
+
+    # the budgets live in the two LRUs; these keep them settable after construction
+    @property
+    def max_bytes(self) -> int:
+        return self._rows.max_bytes
+
+    @max_bytes.setter
+    def max_bytes(self, value: int) -> None:
+        self._rows.max_bytes = int(value)
+
+    @property
+    def max_solvers(self) -> int:
+        return self._solvers.max_items
+
+    @max_solvers.setter
+    def max_solvers(self, value: int) -> None:
+        self._solvers.max_items = int(value)
+
+    def __repr__(self) -> str:
+        return (f"GeodesicCache(method={self.method!r}, shapes={len(self._rows)}, "
+                f"{self.nbytes / 2**20:.1f} MiB)")
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the stored distance rows."""
+        return self._rows.nbytes
+
+    def clear(self) -> None:
+        """Forget every solver and distance row."""
+        self._solvers.clear()
+        self._rows.clear()
+
+    def solver(self, shape: Shape) -> GeodesicSolver:
+        """The (cached) :class:`GeodesicSolver` of ``shape``."""
+        return self._solvers.get_or_compute(shape.content_hash(),
+                                            lambda: GeodesicSolver(shape, method=self.method))
+
+    def block_rows(self, n_vertices: int) -> int:
+        """Rows of ``n_vertices`` float32 distances solved at once by :meth:`pairwise`."""
+        budget = min(self.block_bytes, self.max_bytes)
+        return max(1, int(budget // (4 * max(int(n_vertices), 1))))
+
+    def rows(self, shape: Shape, sources: Any) -> np.ndarray:
+        """Distances ``(len(sources), n)`` (float32) from ``sources``, computing only the
+        rows not already stored (all at once: pass a block, or use :meth:`pairwise`)."""
+        src = check_indices(sources, shape.n_vertices, name="sources", shape_name=shape.name)
+        n = shape.n_vertices
+        out = np.empty((len(src), n), dtype=np.float32)
+        if src.size == 0:
+            return out
+        key = shape.content_hash()
+        blocks = self._rows.get(key, ())
+        found = np.zeros(len(src), dtype=bool)
+        for b_src, b_d in blocks:
+            pos = np.minimum(np.searchsorted(b_src, src), len(b_src) - 1)
+            hit = ~found & (b_src[pos] == src)
+            out[hit] = b_d[pos[hit]]
+            found |= hit
+        if not found.all():
+            need = np.unique(src[~found])
+            new_d = self.solver(shape).rows(need).astype(np.float32)
+            self.n_solves += len(need)
+            out[~found] = new_d[np.searchsorted(need, src[~found])]
+            if _blocks_nbytes(blocks) + new_d.nbytes <= self.max_bytes:
+                self._rows.put(key, tuple(blocks) + ((need, new_d),))
+        return out
+
+    def pairwise(self, shape: Shape, sources: Any, targets: Any) -> np.ndarray:
+        """Distances ``d(sources[k], targets[k])`` on ``shape``; rows are solved (and
+        stored) from ``sources``, so pass the side that repeats across calls there.
+        At most :meth:`block_rows` new rows are held at a time."""
+        src = check_indices(sources, shape.n_vertices, name="sources", shape_name=shape.name)
+        tgt = check_indices(targets, shape.n_vertices, name="targets", shape_name=shape.name)
+        if src.shape != tgt.shape:
+            raise ValueError(f"sources and targets must have the same length, got "
+                             f"{len(src)} and {len(tgt)}")
+        return paired_distances(src, tgt, lambda u: self.rows(shape, u),
+                                self.block_rows(shape.n_vertices))
+
+
+def _blocks_nbytes(blocks: tuple) -> int:
+    return int(sum(d.nbytes for _, d in blocks))

@@ -17,15 +17,13 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .._lru import LRUCache
+from .._laplacian import cached_laplacian_and_mass, clear_laplacian_cache
 from ..shape import Shape, ShapeError
 
-__all__ = ["laplacian_and_mass", "eigendecomposition", "spectral_projection"]
+__all__ = ["laplacian_and_mass", "eigendecomposition", "spectral_projection",
+           "clear_laplacian_cache"]
 
 # ---------------------------------------------------------------------- Laplacian
-_LAPLACIAN_CACHE = LRUCache(max_items=16)  # key -> (L, mass)
-
-
 def laplacian_and_mass(
     shape: Shape, *, mollify_factor: float = 1e-5, n_neighbors: int = 30
 ) -> Tuple[sp.csr_matrix, np.ndarray]:
@@ -51,54 +49,13 @@ def laplacian_and_mass(
     Notes
     -----
     Results are memoised in-process by ``(shape.content_hash(), parameters)`` in a
-    small LRU; each call returns fresh copies, so callers may modify them.
+    small LRU (:func:`clear_laplacian_cache` empties it); each call returns fresh copies, so
+    callers may modify them.
     """
     if not isinstance(shape, Shape):
         raise TypeError(f"laplacian_and_mass expects a Shape, got {type(shape).__name__}")
-    if mollify_factor < 0:
-        raise ValueError(f"mollify_factor must be >= 0, got {mollify_factor}")
-    if shape.is_mesh:
-        key = (shape.content_hash(), "mesh", float(mollify_factor))
-    else:
-        n_neighbors = int(n_neighbors)
-        if n_neighbors < 3:
-            raise ValueError(f"n_neighbors must be >= 3, got {n_neighbors}")
-        if shape.n_vertices <= n_neighbors:
-            raise ShapeError(
-                f"shape {shape.name!r}: point cloud has {shape.n_vertices} points, the "
-                f"point-cloud Laplacian needs more than n_neighbors={n_neighbors}")
-        key = (shape.content_hash(), "cloud", float(mollify_factor), n_neighbors)
-    hit = _LAPLACIAN_CACHE.get_or_compute(
-        key, lambda: _compute_laplacian(shape, mollify_factor, n_neighbors))
-    L, mass = hit
+    L, mass = cached_laplacian_and_mass(shape, mollify_factor, n_neighbors)
     return L.copy(), mass.copy()
-
-
-def _compute_laplacian(shape: Shape, mollify_factor: float, n_neighbors: int):
-    import robust_laplacian
-
-    v = np.ascontiguousarray(shape.vertices, dtype=np.float64)
-    try:
-        if shape.is_mesh:
-            L, M = robust_laplacian.mesh_laplacian(
-                v, np.ascontiguousarray(shape.faces, dtype=np.int64),
-                mollify_factor=mollify_factor)
-        else:
-            L, M = robust_laplacian.point_cloud_laplacian(
-                v, mollify_factor=mollify_factor, n_neighbors=n_neighbors)
-    except Exception as exc:  # the C++ extension raises RuntimeError on bad input
-        raise ShapeError(f"shape {shape.name!r}: robust_laplacian failed on its "
-                         f"vertices/faces: {type(exc).__name__}: {exc}") from None
-    L = sp.csr_matrix(L, dtype=np.float64)
-    L.sum_duplicates()
-    L.sort_indices()
-    mass = np.asarray(M.diagonal(), dtype=np.float64).copy()
-    return L, mass
-
-
-def _clear_laplacian_cache() -> None:
-    """Empty the in-process Laplacian memo (used by tests)."""
-    _LAPLACIAN_CACHE.clear()
 
 
 # ---------------------------------------------------------------------- spectrum

@@ -3,7 +3,7 @@
 :func:`compute_operators` is the one entry point the rest of ncpkit uses. Results are
 cached twice:
 
-* on disk with :func:`ncpkit._config.get_memory` (a :class:`joblib.Memory` on
+* on disk with :func:`ncpkit._cache.get_memory` (a :class:`joblib.Memory` on
   :func:`ncpkit.get_cache_dir`), keyed by the shape's :meth:`~ncpkit.Shape.content_hash`
   and the parameters, so the name of a shape never matters, only its geometry;
 * in-process, in a small LRU (at most 32 entries and about 1 GiB of arrays), so that a
@@ -22,7 +22,8 @@ from typing import Any, Iterable, List, Optional
 import numpy as np
 import scipy.sparse as sp
 
-from .._lru import LRUCache
+from .. import _config
+from .._cache import clear_cache, get_memory, lru
 from ..shape import Shape, ShapeError
 from .descriptors import hks, wks
 from .gradients import gradient_operators, tangent_frames
@@ -138,12 +139,13 @@ def _nbytes(ops: ShapeOperators) -> int:
     return total
 
 
-_MEMORY_CACHE = LRUCache(max_items=32, max_bytes=2**30, sizeof=_nbytes)
+_CACHE_NAME = "operators"
+_MEMORY_CACHE = lru(_CACHE_NAME, max_items=32, max_bytes=2**30, sizeof=_nbytes)
 
 
 def clear_operator_cache() -> None:
     """Forget the in-process operator cache (the disk cache is left alone)."""
-    _MEMORY_CACHE.clear()
+    clear_cache(_CACHE_NAME)
 
 
 def compute_operators(
@@ -213,8 +215,6 @@ def compute_operators(
     args = (h, _CACHE_VERSION, shape.vertices, shape.faces, shape.name, k, gradients,
             mollify_factor, n_neighbors)
     if cache:
-        from .._config import get_memory
-
         func = get_memory().cache(_operators_arrays, ignore=["vertices", "faces", "name"])
         arrays = func(*args)
     else:
@@ -227,8 +227,6 @@ def compute_operators(
 
 def _precompute_worker(shape: Shape, k: int, cache_dir: Any, kw: dict) -> ShapeOperators:
     # joblib workers are fresh processes: hand them the parent's cache folder.
-    from .. import _config
-
     _config.set_cache_dir(cache_dir)
     return compute_operators(shape, k, **kw)
 
@@ -274,9 +272,7 @@ def precompute_operators(
         else:
             from joblib import Parallel, delayed
 
-            from .._config import get_cache_dir
-
-            cache_dir = get_cache_dir()
+            cache_dir = _config.get_cache_dir()
             jobs = (delayed(_precompute_worker)(s, k, cache_dir, kw) for s in shapes)
             try:  # results as they come (joblib >= 1.3), so that the bar moves
                 todo = Parallel(n_jobs=n_jobs, return_as="generator")(jobs)

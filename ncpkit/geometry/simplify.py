@@ -12,7 +12,7 @@ from typing import Optional, Tuple, Union
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .._lru import LRUCache
+from .._cache import lru
 from ..shape import Shape, ShapeError, ShapeWarning
 
 __all__ = ["simplify", "farthest_point_sampling", "subsample_shape"]
@@ -41,7 +41,7 @@ def farthest_point_sampling(points: np.ndarray, n_samples: int, *,
     return chosen
 
 
-_SUBSAMPLES = LRUCache(max_items=256)
+_SUBSAMPLES = lru("subsamples", max_items=256)
 
 
 def subsample_shape(shape: Shape, n_samples: int, random_state: Union[None, int] = 0

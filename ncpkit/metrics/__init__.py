@@ -1,0 +1,41 @@
+"""Evaluation of point-to-point maps: geodesic errors, Princeton curves, map quality and
+scikit-learn scorers.
+
+Topic modules: :mod:`.errors` (against the ground truth), :mod:`.quality` (without it),
+:mod:`.scorers` (for cross-validation and grid search). Every public name is re-exported
+here, as is :class:`~ncpkit.geometry.GeodesicCache` (it lives in
+:mod:`ncpkit.geometry.geodesics`).
+
+Convention (``DEVELOPERS.md``): a map from shape ``s`` to shape ``t`` is ``p2p_st``, an
+int array of length ``n_s`` with values in ``[0, n_t)``. Errors are x100 on unit-area
+shapes except the per-point :func:`geodesic_errors` (unit-area units).
+"""
+
+from ..geometry.geodesics import GeodesicCache
+from .errors import (evaluate_maps, geodesic_errors, geodesic_errors_from_gt,
+                     ground_truth_pairs, keypoint_errors, label_transfer_iou,
+                     mean_geodesic_error, pair_errors, pck, princeton_auc, princeton_curve)
+from .quality import bijectivity, coverage, cycle_error, map_smoothness
+from .scorers import cycle_consistency_scorer, geodesic_error_scorer, match_maps
+
+__all__ = [
+    "GeodesicCache",
+    "ground_truth_pairs",
+    "geodesic_errors",
+    "mean_geodesic_error",
+    "geodesic_errors_from_gt",
+    "princeton_curve",
+    "princeton_auc",
+    "map_smoothness",
+    "coverage",
+    "bijectivity",
+    "cycle_error",
+    "keypoint_errors",
+    "pck",
+    "label_transfer_iou",
+    "geodesic_error_scorer",
+    "evaluate_maps",
+    "pair_errors",
+    "cycle_consistency_scorer",
+    "match_maps",
+]
