@@ -223,3 +223,61 @@ def test_evaluate_maps_matches_scorer():
     assert per[(0, 1)] == 0.0 and per[(2, 1)] == pytest.approx(2 * expect)
     with pytest.raises(ValueError, match="no pairs"):
         M.pair_errors(maps, shapes, pairs=[])
+
+
+# ---------------------------------------------------------------------- bounded cache
+def test_geodesic_cache_memory_is_bounded(monkeypatch):
+    """The rows held at once stay within the budget whatever the number of ground-truth
+    points, and the errors equal the unbounded ones."""
+    from ncpkit.geometry import GeodesicSolver
+
+    s, t = make_creatures(2, 400, random_state=3)
+    p2p = np.random.RandomState(0).randint(0, t.n_vertices, s.n_vertices)
+    ref = M.geodesic_errors(p2p, s, t, solver=M.GeodesicCache())
+    n_gt = len(np.unique(t.correspondence))
+    budget = 10 * 4 * t.n_vertices  # ten float32 rows
+    assert n_gt > 30  # the budget holds far fewer rows than the ground truth has
+    cache = M.GeodesicCache(max_bytes=budget)
+    seen = []
+    real_rows = GeodesicSolver.rows
+
+    def rows(self, sources):
+        seen.append((len(np.atleast_1d(sources)), cache.nbytes))
+        return real_rows(self, sources)
+
+    monkeypatch.setattr(GeodesicSolver, "rows", rows)
+    got = M.geodesic_errors(p2p, s, t, solver=cache)
+    np.testing.assert_array_equal(got, ref)
+    assert seen and cache.n_solves == n_gt
+    for n_rows, held in seen:  # rows solved at once, and rows stored beside them
+        assert n_rows * 4 * t.n_vertices <= budget
+        assert held <= budget
+    assert 0 < cache.nbytes <= budget
+    # the stored rows are reused, the others solved again: same errors
+    np.testing.assert_array_equal(M.geodesic_errors(p2p, s, t, solver=cache), ref)
+    assert cache.nbytes <= budget
+
+
+# ---------------------------------------------------------------------- pipelines
+def test_scorers_accept_pipelines():
+    from sklearn.model_selection import GridSearchCV
+    from sklearn.pipeline import Pipeline, make_pipeline
+
+    from ncpkit.estimators import DescriptorMatcher, ZoomOutRefiner
+
+    shapes = make_creatures(3, 300, random_state=0)
+    one = Pipeline([("m", DescriptorMatcher("wks", k=30, n_fmap=20))]).fit(shapes)
+    two = make_pipeline(DescriptorMatcher("wks", k=30, n_fmap=20),
+                        ZoomOutRefiner(k_init=20, k_final=30, k=30)).fit(shapes)
+    for pipe in (one, two):
+        assert np.isfinite(M.geodesic_error_scorer(pipe, shapes))
+        assert np.isfinite(M.cycle_consistency_scorer(pipe, shapes))
+    grid = GridSearchCV(Pipeline([("m", DescriptorMatcher("wks", k=30))]),
+                        {"m__n_fmap": [10, 20]}, scoring=M.geodesic_error_scorer,
+                        cv=[(np.array([0]), np.array([1, 2]))], error_score="raise")
+    grid.fit(shapes)
+    assert np.all(np.isfinite(grid.cv_results_["mean_test_score"]))
+    with pytest.raises(TypeError, match="Pipeline"):
+        M.geodesic_error_scorer(make_pipeline(ZoomOutRefiner(), "passthrough"), shapes)
+    with pytest.raises(TypeError, match="int"):
+        M.cycle_consistency_scorer(3, shapes)
