@@ -12,7 +12,9 @@ from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
+from .metrics import princeton_auc, princeton_curve
 from .shape import Shape
+from .validation import check_p2p
 
 __all__ = ["plot_shape", "plot_map", "plot_princeton", "save_figure", "xyz_colors"]
 
@@ -172,8 +174,6 @@ def plot_map(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, colors_t: Optional[
     _mpl()
     import matplotlib.pyplot as plt
 
-    from .validation import check_p2p
-
     p2p = check_p2p(p2p_st, shape_s.n_vertices, shape_t.n_vertices,
                     name=f"map from shape {shape_s.name!r} to shape {shape_t.name!r}")
     ct = xyz_colors(shape_t) if colors_t is None else np.asarray(colors_t, dtype=float)
@@ -211,8 +211,6 @@ def plot_princeton(curves: Mapping[str, Any], ax=None, *, thresholds: Optional[A
     """
     _mpl()
     import matplotlib.pyplot as plt
-
-    from .metrics import princeton_auc, princeton_curve
 
     if not isinstance(curves, Mapping) or not curves:
         raise ValueError("curves must be a non-empty dict {label: errors or (thr, frac)}")

@@ -21,6 +21,9 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
+from ..geometry import compute_operators
+from ..shape import Shape
+
 __all__ = ["ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "as_seed",
            "torch_generator"]
 
@@ -248,8 +251,6 @@ class ShapeTensors:
         -------
         ShapeTensors
         """
-        from ..shape import Shape
-
         if isinstance(vertices, Shape):
             name = name or vertices.name
             vertices = vertices.vertices
@@ -308,8 +309,6 @@ class ShapeTensors:
                    gradients: bool = True) -> "ShapeTensors":
         """Compute (cached) operators with :func:`ncpkit.geometry.compute_operators` and
         convert them; see :meth:`from_operators`."""
-        from ..geometry import compute_operators
-
         ops = compute_operators(shape, k=k, gradients=gradients)
         return cls.from_operators(ops, shape, device=device, dtype=dtype)
 
