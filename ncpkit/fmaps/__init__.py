@@ -14,23 +14,6 @@ from .energy import (DescriptorPreservation, LaplacianCommutativity, OperatorCom
 from .solvers import constant_coefficient, solve_fmap
 from .zoomout import zoomout
 
-__all__ = [
-    "laplacian_mask",
-    "solve_fmap",
-    "fmap_energy",
-    "energy_normalizers",
-    "effective_n_descriptors",
-    "constant_coefficient",
-    "spectral_descriptors",
-    "descriptor_operators",
-    "orientation_operators",
-    "DescriptorPreservation",
-    "LaplacianCommutativity",
-    "OperatorCommutativity",
-    "quadratic_form",
-    "fmap_to_p2p",
-    "p2p_to_fmap",
-    "features_to_p2p",
-    "nearest_neighbors",
-    "zoomout",
-]
+from . import convert, energy, solvers
+
+__all__ = [*energy.__all__, *solvers.__all__, *convert.__all__, "zoomout"]

@@ -18,24 +18,6 @@ from .errors import (evaluate_maps, geodesic_errors, geodesic_errors_from_gt,
 from .quality import bijectivity, coverage, cycle_error, map_smoothness
 from .scorers import cycle_consistency_scorer, geodesic_error_scorer, match_maps
 
-__all__ = [
-    "GeodesicCache",
-    "ground_truth_pairs",
-    "geodesic_errors",
-    "mean_geodesic_error",
-    "geodesic_errors_from_gt",
-    "princeton_curve",
-    "princeton_auc",
-    "map_smoothness",
-    "coverage",
-    "bijectivity",
-    "cycle_error",
-    "keypoint_errors",
-    "pck",
-    "label_transfer_iou",
-    "geodesic_error_scorer",
-    "evaluate_maps",
-    "pair_errors",
-    "cycle_consistency_scorer",
-    "match_maps",
-]
+from . import errors, quality, scorers
+
+__all__ = ["GeodesicCache", *errors.__all__, *quality.__all__, *scorers.__all__]
