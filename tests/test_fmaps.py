@@ -418,3 +418,13 @@ def test_losses_batched_reduction():
         bijectivity_loss(C, C)
     with pytest.raises(ValueError, match="reduction"):
         orthogonality_loss(C, reduction="max")
+
+
+def test_numpy_mask_refuses_tensors_and_matches_torch_mask():
+    e = np.array([0.0, 1.0, 4.0, 9.0])
+    with pytest.raises(TypeError, match="laplacian_mask_torch"):
+        laplacian_mask(torch.tensor(e), torch.tensor(e))
+    for kind in ("squared_difference", "resolvent"):
+        np.testing.assert_allclose(laplacian_mask_torch(torch.tensor(e), torch.tensor(2 * e),
+                                                        kind).numpy(),
+                                   laplacian_mask(e, 2 * e, kind), rtol=1e-12)

@@ -2,6 +2,8 @@
 
 import pickle
 
+import numpy as np
+
 import pytest
 
 
@@ -42,3 +44,25 @@ def test_owners_keep_their_budgets_settable():
     maps.max_cached = 0
     maps[(0, 1)]
     assert len(maps._cache) == 0
+
+
+def test_one_owner_clears_every_cache():
+    import ncpkit
+    from ncpkit import _cache
+    from ncpkit.datasets import make_creatures
+    from ncpkit.geometry import (clear_laplacian_cache, compute_operators, laplacian_and_mass,
+                                 subsample_shape)
+    from ncpkit.metrics import evaluate_maps
+
+    s, t = make_creatures(2, 200, random_state=0)
+    laplacian_and_mass(s)
+    compute_operators(s, k=10, gradients=False)
+    subsample_shape(s, 20)
+    evaluate_maps({(0, 1): np.zeros(s.n_vertices, dtype=int)}, [s, t])
+    names = ("laplacian", "operators", "subsamples", "geodesics:heat")
+    caches = [_cache.held(n, lambda: None) for n in names]
+    assert all(len(c._rows if n.startswith("geodesics") else c) for n, c in zip(names, caches))
+    clear_laplacian_cache()
+    assert len(caches[0]) == 0 and len(caches[1]) > 0
+    ncpkit.clear_caches()
+    assert len(caches[1]) == len(caches[2]) == 0 and caches[3].nbytes == 0

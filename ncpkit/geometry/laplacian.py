@@ -18,7 +18,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from .._laplacian import cached_laplacian_and_mass, clear_laplacian_cache
-from ..shape import Shape, ShapeError
+from ..shape import Shape
 
 __all__ = ["laplacian_and_mass", "eigendecomposition", "spectral_projection",
            "clear_laplacian_cache"]

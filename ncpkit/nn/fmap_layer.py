@@ -10,7 +10,7 @@ written once, in :func:`ncpkit.fmaps.energy.mask_entries`, and shared with the n
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 import torch
@@ -20,7 +20,8 @@ from ..fmaps.energy import MaskLike, check_mask_kind, mask_entries
 __all__ = ["solve_fmap_torch", "laplacian_mask_torch", "soft_p2p_torch"]
 
 
-def laplacian_mask_torch(evals1, evals2, kind: str = "squared_difference", gamma: float = 0.5):
+def laplacian_mask_torch(evals1: torch.Tensor, evals2: torch.Tensor,
+                         kind: str = "squared_difference", gamma: float = 0.5) -> torch.Tensor:
     """Laplacian-commutativity mask ``(k2, k1)`` of torch eigenvalues.
 
     The torch twin of :func:`ncpkit.fmaps.laplacian_mask` (same formula and kinds).
@@ -49,9 +50,10 @@ def laplacian_mask_torch(evals1, evals2, kind: str = "squared_difference", gamma
     return mask_entries(e1, e2, kind, gamma, scale)
 
 
-def solve_fmap_torch(A, B, evals1=None, evals2=None, lam: float = 1e-3,
+def solve_fmap_torch(A: torch.Tensor, B: torch.Tensor, evals1: Optional[torch.Tensor] = None,
+                     evals2: Optional[torch.Tensor] = None, lam: float = 1e-3,
                      mask: MaskLike = "resolvent", *, gamma: float = 0.5,
-                     ridge: Optional[float] = None):
+                     ridge: Optional[float] = None) -> torch.Tensor:
     """Differentiable, batched closed-form functional map ``C_12``.
 
     Minimises ``||C A - B||^2 + lam * sum_ij mask_ij C_ij^2`` row by row: row ``i`` of
@@ -136,7 +138,8 @@ def solve_fmap_torch(A, B, evals1=None, evals2=None, lam: float = 1e-3,
     C = torch.cholesky_solve(rhs, L)[..., 0]  # (b, k2, k1)
     return C[0] if unbatched else C
 
-def _torch_mask(mask, evals1, evals2, gamma, ref, k1, k2):
+def _torch_mask(mask: Any, evals1: Any, evals2: Any, gamma: float, ref: torch.Tensor, k1: int,
+                k2: int) -> torch.Tensor:
     """The ``(batch or 1, k2, k1)`` mask of a solve, as a tensor like ``ref``."""
     if torch.is_tensor(mask) or isinstance(mask, np.ndarray):
         D = torch.as_tensor(mask, dtype=ref.dtype, device=ref.device)
@@ -155,7 +158,8 @@ def _torch_mask(mask, evals1, evals2, gamma, ref, k1, k2):
     return D if D.dim() == 3 else D[None]
 
 
-def soft_p2p_torch(feat1, feat2, temperature: float = 1.0, *, normalize: bool = False):
+def soft_p2p_torch(feat1: torch.Tensor, feat2: torch.Tensor, temperature: float = 1.0, *,
+                   normalize: bool = False) -> torch.Tensor:
     """Soft correspondence ``S_21`` (n2, n1): row-wise softmax of ``-||feat2_i - feat1_j||/T``.
 
     Differentiable (torch). This *is* a dense ``n2 x n1`` matrix: use it on shapes or
