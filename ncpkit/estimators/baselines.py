@@ -15,7 +15,7 @@ import numpy as np
 from sklearn.base import _fit_context
 from sklearn.utils._param_validation import Interval, StrOptions
 
-from .._lru import LRUCache
+from .. import _cache
 from ..fmaps import (constant_coefficient, descriptor_operators, features_to_p2p, fmap_to_p2p,
                      orientation_operators, solve_fmap, spectral_descriptors, zoomout)
 from ..geometry import compute_operators, hks, subsample_shape, wks
@@ -31,7 +31,7 @@ _optional_weight = [Interval(Real, 0, None, closed="left"), None]
 #: Per-shape operators of the fmap energy (descriptor and orientation operators) and
 #: unseeded farthest-point samples, keyed by shape content and parameters. Module-level,
 #: not in the estimator, so that they are never pickled with it.
-_PER_SHAPE = LRUCache(max_items=256)
+_PER_SHAPE = _cache.lru("descriptor_operators", max_items=256)
 
 
 class DescriptorMatcher(BaseMatcher):

@@ -12,10 +12,11 @@ from typing import Any, Optional
 
 import torch
 
-from ..fmaps import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
-                     orthogonality_loss, solve_fmap_torch)
 from ..geometry import hks, wks
 from .augment import augment
+from .fmap_layer import solve_fmap_torch
+from .fmap_losses import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
+                          orthogonality_loss)
 from .losses import lie_loss, point_info_nce_loss, supervised_fmap_loss
 from .tensors import ShapeTensors
 
