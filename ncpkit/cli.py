@@ -17,8 +17,12 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .io import ModelFileError
-from .shape import Shape, ShapeError
+from .datasets import make_creatures
+from .estimators import DescriptorMatcher, make_ncp_pipeline
+from .geometry import precompute_operators
+from .io import ModelFileError, load_model, save_map, save_model
+from .metrics import evaluate_maps
+from .shape import Shape, ShapeError, load_shape, shape_problems
 
 #: Point sets read as text, one point ``x y z`` a line (``.xyz`` goes through trimesh).
 POINT_TEXT_EXTENSIONS = (".txt", ".pts")
@@ -47,11 +51,6 @@ def _print(*args) -> None:
 # ---------------------------------------------------------------------- demo
 def cmd_demo(args: argparse.Namespace) -> int:
     """NCP-UN on the generated default data: stage 1 vs stage 2 error on held-out shapes."""
-    from .datasets import make_creatures
-    from .estimators import DescriptorMatcher, make_ncp_pipeline
-    from .geometry import precompute_operators
-    from .metrics import evaluate_maps
-
     n_train, n_test = args.n_train, args.n_test
     t0 = time.perf_counter()
     shapes = make_creatures(n_train + n_test, args.n_vertices, random_state=args.seed)
@@ -94,8 +93,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------- info
 def cmd_info(args: argparse.Namespace) -> int:
     """Vertices, faces, area, components and problems of shape files."""
-    from .shape import load_shape, shape_problems
-
     status = 0
     for path in args.files:
         try:
@@ -160,11 +157,6 @@ def _short_reason(exc: Optional[BaseException], fallback: str) -> str:
 def _shape_problem(path: str, exc: ShapeError) -> str:
     """What is wrong with a shape file, without the path (the caller names it once)."""
     msg = str(exc)
-    unread = f"could not read {path}: "
-    if msg.startswith(unread):
-        # load_shape wraps the reader's exception (``from None`` keeps it as context)
-        reason = _short_reason(exc.__context__, msg[len(unread):])
-        return f"not a readable mesh or point cloud ({reason})"
     if msg.startswith(f"{path}: "):
         msg = msg[len(path) + 2:]
     return msg
@@ -186,7 +178,6 @@ def _read_points(path: str) -> Shape:
 def _load_normalized_one(path: str) -> Shape:
     """Read one shape file and normalise it as the API does: unit area for a mesh,
     unit mass (``scale="mass"``) for a point cloud."""
-    from .shape import load_shape
 
     if not os.path.isfile(path):
         raise CommandError("no such file", path)
@@ -211,9 +202,6 @@ def _refuse_existing_out(out: Path, force: bool) -> None:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     """Train NCP-UN (stage 1 then stage 2) on a folder of meshes and save stage 2."""
-    from .estimators import make_ncp_pipeline
-    from .io import save_model
-
     out = Path(args.out)
     _refuse_existing_out(out, args.force)
     files = _shape_files(args.inputs)
@@ -238,8 +226,6 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 def cmd_match(args: argparse.Namespace) -> int:
     """Map shape A to shape B with a saved model; writes a map file (see ncpkit.io)."""
-    from .io import load_model, save_map
-
     out = Path(args.out)
     _refuse_existing_out(out, args.force)
     a, b = _load_normalized([args.a, args.b])

@@ -34,6 +34,8 @@ from typing import Any, Optional
 
 import numpy as np
 
+from .estimators import NCPRefiner, UnsupervisedFMapMatcher
+
 __all__ = ["save_model", "load_model", "save_map", "load_map", "ModelFileError"]
 
 MODEL_FORMAT = "ncpkit-model"
@@ -47,8 +49,6 @@ class ModelFileError(ValueError):
 
 
 def _registry() -> dict[str, type]:
-    from .estimators import NCPRefiner, UnsupervisedFMapMatcher
-
     return {c.__name__: c for c in (NCPRefiner, UnsupervisedFMapMatcher)}
 
 

@@ -444,8 +444,13 @@ def load_shape(path: "str | os.PathLike[str]", *, name: Optional[str] = None,
         raise FileNotFoundError(f"shape file not found: {path}")
     try:
         obj = trimesh.load(path, process=False, force=None)
+    except (ImportError, UnicodeDecodeError) as exc:
+        # binary garbage: trimesh tries text decoders (and optional modules) and fails there
+        raise ShapeError(f"{path}: not a readable mesh or point cloud (neither text nor a "
+                         "known binary mesh format)") from None
     except Exception as exc:  # trimesh raises many types on malformed files
-        raise ShapeError(f"could not read {path}: {type(exc).__name__}: {exc}") from None
+        raise ShapeError(f"{path}: not a readable mesh or point cloud "
+                         f"({type(exc).__name__}: {exc})") from None
     if isinstance(obj, trimesh.Scene):
         geoms = list(obj.geometry.values())
         if len(geoms) != 1:

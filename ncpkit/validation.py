@@ -165,11 +165,10 @@ def _check_same_collection(maps: Any, shapes: list[Shape]) -> None:
     shape, so a second check costs nothing): a pickled and reloaded collection still
     matches, a normalised or different one does not.
     """
-    from .maps import PairMaps  # maps imports this module
-
-    if not isinstance(maps, PairMaps):
+    theirs = getattr(maps, "shapes", None)  # PairMaps has it (maps.py imports this module)
+    if theirs is None:
         return
-    theirs = maps.shapes
+    theirs = list(theirs)
     if len(theirs) != len(shapes):
         raise ValueError(f"maps: computed on a collection of {len(theirs)} shapes, but "
                          f"{len(shapes)} shapes were given (pass the shapes the maps were "

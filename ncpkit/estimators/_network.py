@@ -350,7 +350,7 @@ class NetworkMatcher(BaseMatcher):
         attributes = {"n_iter_": int(self.n_iter_),
                       "loss_curve_": [float(x) for x in self.loss_curve_],
                       "fit_time_": float(self.fit_time_),
-                      "diverged_": bool(getattr(self, "diverged_", False))}
+                      "diverged_": bool(self.diverged_)}
         attributes.update(self._extra_fitted_state())
         weights = {k: v.detach().cpu() for k, v in self.network_.state_dict().items()}
         return {"weights": weights, "attributes": attributes}

@@ -24,9 +24,9 @@ from sklearn.utils._param_validation import HasMethods, Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from ..geometry.alignment import (
-    _axis_index,
-    _rotate,
-    _wrap,
+    axis_index,
+    rotate_about_axis,
+    wrap_angle,
     axis_angles_from_maps,
     estimate_axis_rotation,
     vote_angle,
@@ -187,7 +187,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
             outlier_angle=np.radians(float(self.outlier_angle)))
         self.matcher_ = matcher
         self._angles_by_content_ = {s.content_hash(): a for s, a in zip(shapes, self.angles_)}
-        self.references_ = [_rotate(shapes[i], self.angles_[i], self.axis)
+        self.references_ = [rotate_about_axis(shapes[i], self.angles_[i], self.axis)
                              for i in self._references(self.residuals_, rng)]
         self.n_shapes_fit_ = len(shapes)
         return self
@@ -226,14 +226,14 @@ class AxisAligner(TransformerMixin, BaseEstimator):
             # phi_i + g carries shape i into the fitted frame: one g for the whole set
             offsets = np.concatenate([self._reference_proposals(s) - phi[i]
                                       for i, s in enumerate(shapes)])
-            return _wrap(phi + vote_angle(offsets, tol))
+            return wrap_angle(phi + vote_angle(offsets, tol))
         return np.array([k if k is not None else vote_angle(self._reference_proposals(s), tol)
                          for s, k in zip(shapes, known)])
 
     def transform(self, shapes: Sequence[Shape]) -> list[Shape]:
         """Rotated copies of the shapes (faces, names and ground truth kept)."""
         angles = self.angles(shapes)
-        return [_rotate(s, a, self.axis) for s, a in zip(check_shapes(shapes), angles)]
+        return [rotate_about_axis(s, a, self.axis) for s, a in zip(check_shapes(shapes), angles)]
 
     def fit_transform(self, shapes: Sequence[Shape], y: Any = None) -> list[Shape]:
         """Fit on ``shapes`` and return them aligned."""

@@ -34,13 +34,15 @@ import numpy as np
 
 from ..shape import Shape
 
-__all__ = ["axis_rotation", "estimate_axis_rotation", "synchronize_axis_rotations",
-           "proper_pairs", "vote_angle", "axis_angles_from_maps", "align_about_axis"]
+__all__ = ["axis_index", "axis_rotation", "estimate_axis_rotation", "synchronize_axis_rotations",
+           "proper_pairs", "vote_angle", "axis_angles_from_maps", "align_about_axis",
+           "rotate_about_axis", "wrap_angle"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
-def _axis_index(axis: Union[str, int]) -> int:
+def axis_index(axis: Union[str, int]) -> int:
+    """The coordinate index (0, 1, 2) of an axis given as ``"x"``/``"y"``/``"z"`` or an int."""
     if isinstance(axis, str) and axis.lower() in _AXES:
         return _AXES[axis.lower()]
     if isinstance(axis, (int, np.integer)) and 0 <= int(axis) < 3:
@@ -63,7 +65,7 @@ def axis_rotation(angle: float, axis: Union[str, int] = "y") -> np.ndarray:
     >>> np.round(axis_rotation(np.pi / 2, "z") @ [1.0, 0.0, 0.0], 6)
     array([0., 1., 0.])
     """
-    a = _axis_index(axis)
+    a = axis_index(axis)
     u, v = _plane(a)
     c, s = np.cos(angle), np.sin(angle)
     R = np.eye(3)
@@ -107,7 +109,7 @@ def estimate_axis_rotation(source: np.ndarray, target: np.ndarray,
     w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=float)
     if w.shape != (len(source),) or np.any(w < 0) or not w.sum() > 0:
         raise ValueError(f"weights must be {len(source)} non-negative values, not all 0")
-    u, v = _plane(_axis_index(axis))
+    u, v = _plane(axis_index(axis))
     w = w / w.sum()
     S = source - w @ source
     T = target - w @ target
@@ -122,7 +124,12 @@ def estimate_axis_rotation(source: np.ndarray, target: np.ndarray,
     return theta, bool(np.hypot(c_ref, s_ref) > np.hypot(sin, cos))
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles (radians) wrapped to ``[-pi, pi)``.
+
+    >>> float(wrap_angle(3 * np.pi / 2)) == -np.pi / 2
+    True
+    """
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -148,10 +155,10 @@ def vote_angle(proposals: np.ndarray, outlier_angle: float = np.pi / 6) -> float
     prop = np.asarray(proposals, dtype=float).ravel()
     if prop.size == 0:
         raise ValueError("vote_angle needs at least one proposal")
-    agree = np.abs(_wrap(prop[:, None] - prop[None, :])) <= outlier_angle
+    agree = np.abs(wrap_angle(prop[:, None] - prop[None, :])) <= outlier_angle
     centre = prop[np.argmax(agree.sum(1))]
-    near = np.abs(_wrap(prop - centre)) <= outlier_angle
-    return float(_wrap(centre + np.mean(_wrap(prop[near] - centre))))
+    near = np.abs(wrap_angle(prop - centre)) <= outlier_angle
+    return float(wrap_angle(centre + np.mean(wrap_angle(prop[near] - centre))))
 
 
 def synchronize_axis_rotations(n: int, relative: Mapping[tuple[int, int], float], *,
@@ -201,7 +208,7 @@ def synchronize_axis_rotations(n: int, relative: Mapping[tuple[int, int], float]
     np.add.at(H, (t, s), np.exp(-1j * theta))
     d = 1.0 / np.sqrt(np.abs(H).sum(1))  # so that shapes with more pairs do not dominate
     z = d * np.linalg.eigh(d[:, None] * H * d[None, :])[1][:, -1]
-    phi = _wrap(np.angle(z) - np.angle(z[reference]))
+    phi = wrap_angle(np.angle(z) - np.angle(z[reference]))
     for _ in range(n_refine):
         new = phi.copy()
         for i in range(n):
@@ -215,7 +222,7 @@ def synchronize_axis_rotations(n: int, relative: Mapping[tuple[int, int], float]
         phi = new
         if done:
             break
-    res = np.abs(_wrap(theta - (phi[s] - phi[t])))
+    res = np.abs(wrap_angle(theta - (phi[s] - phi[t])))
     per_shape = np.array([np.median(res[(s == i) | (t == i)]) for i in range(n)])
     return phi, per_shape
 
@@ -239,7 +246,9 @@ def _connected(n: int, pairs: np.ndarray) -> bool:
     return connected_components(A, directed=False)[0] == 1
 
 
-def _rotate(shape: Shape, angle: float, axis: Union[str, int]) -> Shape:
+def rotate_about_axis(shape: Shape, angle: float, axis: Union[str, int]) -> Shape:
+    """A copy of ``shape`` turned by ``angle`` (radians) about ``axis`` through its vertex
+    centroid (faces, name, ground truth and normalisation kept)."""
     c = shape.vertices.mean(0)
     out = shape.with_vertices((shape.vertices - c) @ axis_rotation(angle, axis).T + c)
     out.normalization = shape.normalization
@@ -283,7 +292,7 @@ def align_about_axis(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.
     """
     phi, _, _ = axis_angles_from_maps(shapes, maps, axis, reference=reference,
                                       outlier_angle=outlier_angle)
-    return [_rotate(sh, a, axis) for sh, a in zip(shapes, phi)], phi
+    return [rotate_about_axis(sh, a, axis) for sh, a in zip(shapes, phi)], phi
 
 
 def axis_angles_from_maps(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.ndarray],
