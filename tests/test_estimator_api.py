@@ -7,6 +7,7 @@ every estimator whatever its input.
 """
 
 import pickle
+import warnings
 
 import pytest
 from sklearn.base import clone
@@ -180,3 +181,24 @@ def test_shapes_in_other_units_give_the_same_maps(small):
     a = clone(s1).fit(small).match(small, [(0, 1)])[(0, 1)]
     b = clone(s1).fit(mm).match(mm, [(0, 1)])[(0, 1)]
     np.testing.assert_array_equal(a, b)
+
+
+def test_stage2_worse_than_its_supervision_warns(small):
+    from ncpkit.estimators import CycleConsistencyWarning
+
+    rng = np.random.default_rng(0)
+    n = small[0].n_vertices
+    perm = {(s, t): rng.permutation(n) for s in range(3) for t in range(s + 1, 3)}
+    # perfectly cycle-consistent supervision: p2p_ts is the inverse of p2p_st
+    consistent = {**perm, **{(t, s): np.argsort(p) for (s, t), p in perm.items()}}
+    with pytest.warns(CycleConsistencyWarning, match="less cycle-consistent"):
+        m = estimators.NCPRefiner(n_iter=2, **TINY).fit(small[:3], consistent)
+    assert m.cycle_error_ > m.supervision_cycle_error_ == 0
+    # independent random maps both ways: any network's maps are more consistent than those
+    noisy = {(s, t): rng.integers(0, n, n) for s in range(3) for t in range(3) if s != t}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CycleConsistencyWarning)
+        m = estimators.NCPRefiner(n_iter=2, **TINY).fit(small[:3], noisy)
+    assert m.cycle_error_ < m.supervision_cycle_error_
+    quiet = estimators.NCPRefiner(n_iter=2, check_pairs=0, **TINY).fit(small[:3], consistent)
+    assert quiet.cycle_error_ is None

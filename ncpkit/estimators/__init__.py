@@ -19,10 +19,11 @@ from ._base import BaseMapRefiner, BaseMatcher, unit_area
 from ._network import NetworkMatcher
 from .align import AxisAligner
 from .baselines import DescriptorMatcher
-from .ncp import NCPRefiner, make_ncp_pipeline
+from .ncp import CycleConsistencyWarning, NCPRefiner, make_ncp_pipeline
 from .refine import ZoomOutRefiner
 from .stage1 import UnsupervisedFMapMatcher
 
-__all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "DescriptorMatcher", "NCPRefiner",
+__all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "CycleConsistencyWarning",
+           "DescriptorMatcher", "NCPRefiner",
            "NetworkMatcher", "UnsupervisedFMapMatcher", "ZoomOutRefiner", "make_ncp_pipeline",
            "unit_area"]

@@ -9,6 +9,7 @@ supervision, on the training shapes and on new ones.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any, ClassVar, Optional, Sequence
@@ -21,13 +22,18 @@ from sklearn.utils._param_validation import Interval, StrOptions
 
 from ..fmaps import p2p_to_fmap
 from ..maps import MatchedShapes
+from ..metrics import cycle_error
 from ..shape import Shape
 from ..validation import check_maps, check_shapes
 from ._base import unit_area
 from ._network import NetworkMatcher
 from .stage1 import UnsupervisedFMapMatcher
 
-__all__ = ["NCPRefiner", "make_ncp_pipeline"]
+__all__ = ["CycleConsistencyWarning", "NCPRefiner", "make_ncp_pipeline"]
+
+
+class CycleConsistencyWarning(UserWarning):
+    """A fitted NCPRefiner's maps are less cycle-consistent than its supervision."""
 
 
 @dataclass(eq=False, repr=False, kw_only=True)
@@ -49,6 +55,11 @@ class NCPRefiner(NetworkMatcher):
         PointInfoNCE temperature.
     max_train_pairs : int, optional
         Train on at most this many (randomly chosen) of the given pairs.
+    check_pairs : int, default=10
+        After training, compare the cycle error (no labels needed) of the fitted maps with
+        the supervision's on up to this many training pairs given in both directions
+        (evenly spread); a fitted model less cycle-consistent than its input warns
+        (:class:`CycleConsistencyWarning`). ``0`` skips the check.
 
     Other Parameters
     ----------------
@@ -63,6 +74,9 @@ class NCPRefiner(NetworkMatcher):
     diverged_ : bool
         Whether training stopped at a non-finite loss (see ``TrainingDivergedWarning``).
     n_train_pairs_ : int
+    supervision_cycle_error_, cycle_error_ : float or None
+        Mean cycle error (x100) of the supervision maps and of the fitted maps on the
+        checked pairs (``None`` when no pair was given in both directions).
 
     Examples
     --------
@@ -79,6 +93,7 @@ class NCPRefiner(NetworkMatcher):
     n_samples: int = 1000
     tau: float = 0.07
     max_train_pairs: Optional[int] = None
+    check_pairs: int = 10
 
     _parameter_constraints: ClassVar[dict] = {
         **NetworkMatcher._parameter_constraints,
@@ -86,13 +101,16 @@ class NCPRefiner(NetworkMatcher):
         "n_samples": [Interval(Integral, 1, None, closed="left")],
         "tau": [Interval(Real, 0, None, closed="neither")],
         "max_train_pairs": [Interval(Integral, 1, None, closed="left"), None],
+        "check_pairs": [Interval(Integral, 0, None, closed="left")],
     }
 
     def _uses_fmap(self) -> bool:
         return self.loss == "fmap" or self.map_method == "fmap"
 
     def _extra_fitted_state(self) -> dict:
-        return {"n_train_pairs_": int(self.n_train_pairs_)}
+        return {"n_train_pairs_": int(self.n_train_pairs_),
+                "supervision_cycle_error_": self.supervision_cycle_error_,
+                "cycle_error_": self.cycle_error_}
 
     # ---------------------------------------------------------------- fit
     @_fit_context(prefer_skip_nested_validation=True)
@@ -151,7 +169,30 @@ class NCPRefiner(NetworkMatcher):
                             lam=self.lam, mask=self.mask)
 
         self._train(step, "stage 2")
+        self._check_cycle_consistency(shapes, maps)
         return self
+
+    def _check_cycle_consistency(self, shapes: list[Shape], maps: dict) -> None:
+        """Warn when the fitted maps are less cycle-consistent than their supervision."""
+        both = [(s, t) for (s, t) in maps if s < t and (t, s) in maps]
+        self.supervision_cycle_error_ = self.cycle_error_ = None
+        if not both or not self.check_pairs:
+            return
+        keep = np.unique(np.linspace(0, len(both) - 1, self.check_pairs).round().astype(int))
+        pairs = [both[i] for i in keep]
+        ordered = pairs + [(t, s) for s, t in pairs]
+        own = self.match(shapes, ordered)
+        self.supervision_cycle_error_ = float(np.mean(
+            [cycle_error(maps[(s, t)], maps[(t, s)], shapes[s]) for s, t in pairs]))
+        self.cycle_error_ = float(np.mean(
+            [cycle_error(own[(s, t)], own[(t, s)], shapes[s]) for s, t in pairs]))
+        if self.cycle_error_ > self.supervision_cycle_error_:
+            warnings.warn(
+                f"NCPRefiner: the fitted maps are less cycle-consistent than the maps it was "
+                f"trained on (cycle error x100 {self.cycle_error_:.2f} against "
+                f"{self.supervision_cycle_error_:.2f} on {len(pairs)} training pairs): stage 2 "
+                "may be worse than its input (train longer, or check the supervision)",
+                CycleConsistencyWarning, stacklevel=3)
 
     @staticmethod
     def _supervision(train, maps) -> list[tuple[int, int, Any]]:
