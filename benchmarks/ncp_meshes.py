@@ -42,8 +42,26 @@ PAPER = {
     ("SMAL_r", "stage 2 + fmap"): 5.8,
     ("FAUST_r", "stage 1"): 3.8, ("FAUST_r", "stage 2 (NN)"): 3.0,
     ("FAUST_r", "stage 1 + ZoomOut"): 1.9, ("FAUST_r", "stage 2 + ZoomOut"): 1.9,
-    ("SCAPE_a (trained on FAUST_r)", "stage 1"): 4.8,
-    ("SCAPE_a (trained on FAUST_r)", "stage 2 (NN)"): 4.2,
+    # supplement Table ncp_faust, F on S, S on S, S on F: on SCAPE_r (BCICP remeshing,
+    # 5k vertices). SCAPE_a is another, anisotropic remeshing whose shapes face different
+    # ways: a harder setting, so its rows carry no paper figure (see paper_note).
+    ("SCAPE_r (trained on FAUST_r)", "stage 1"): 4.8,
+    ("SCAPE_r (trained on FAUST_r)", "stage 2 (NN)"): 4.2,
+    ("SCAPE_r (trained on FAUST_r)", "stage 1 + ZoomOut"): 2.7,
+    ("SCAPE_r (trained on FAUST_r)", "stage 2 + ZoomOut"): 2.6,
+    ("SCAPE_r", "stage 1"): 4.4, ("SCAPE_r", "stage 2 (NN)"): 3.5,
+    ("SCAPE_r", "stage 1 + ZoomOut"): 2.6, ("SCAPE_r", "stage 2 + ZoomOut"): 2.4,
+    ("FAUST_r (trained on SCAPE_r)", "stage 1"): 3.6,
+    ("FAUST_r (trained on SCAPE_r)", "stage 2 (NN)"): 2.9,
+    ("FAUST_r (trained on SCAPE_r)", "stage 1 + ZoomOut"): 1.9,
+    ("FAUST_r (trained on SCAPE_r)", "stage 2 + ZoomOut"): 1.9,
+}
+#: What the paper's figure next to a row is, where it is not the same setting.
+PAPER_NOTES = {
+    "SCAPE_a (trained on FAUST_r)": "no paper figure: the paper's F on S (4.8 / 4.2) is on "
+                                    "SCAPE_r, not on the anisotropic SCAPE_a remeshing",
+    "SMAL_r": "paper: 25/25 split with species held out of training; here the staged DUO-FM "
+              "split (32/17, the same animals on both sides): easier",
 }
 
 
@@ -86,7 +104,9 @@ class Runner:
                "median": round(float(np.median(e)), 3),
                "share_above_20": round(float(np.mean(e > 20)), 3),
                "cpu_minutes_so_far": round(cpu_minutes(), 1), "geodesics": "heat",
-               "paper": PAPER.get((dataset, method)), **extra,
+               "paper": PAPER.get((dataset, method)),
+               **({"paper_note": PAPER_NOTES[dataset]} if dataset in PAPER_NOTES else {}),
+               **extra,
                "worst_shapes": worst, "pair_errors": [round(float(v), 2) for v in e]}
         self.rows.append(row)
         print(f"  {dataset:<30} {method:<34} {err:7.2f}  ({seconds:.0f} s)", flush=True)

@@ -25,6 +25,13 @@ names the command that produced it, so a run can be repeated and compared. Error
 mean geodesic errors x100 on unit-area shapes unless the metric says otherwise; the
 `paper` column gives the NCP paper's figure where there is one. Runs marked *quick* are
 smoke runs on a few shapes: they check that a benchmark works, not how well.
+
+Labels. **SCAPE_a** is an anisotropic remeshing of SCAPE whose shapes face different ways;
+the paper's SCAPE figures are on **SCAPE_r** (another remeshing), so on SCAPE_a rows the
+paper column reads "(x on SCAPE_r)": a reference, not the same setting. **SCAPE_r**'s
+ground truth was derived by fitting the original SCAPE meshes (its PROVENANCE.md), not
+taken from an official file. **SMAL_r** rows use the staged DUO-FM split (32/17, the same
+animals in train and test), easier than the paper's 25/25 split with species held out.
 """
 
 PREFERRED = ["dataset", "method", "metric", "value", "std", "paper", "seconds", "n_pairs"]
@@ -38,6 +45,14 @@ def _fmt(v) -> str:
     return str(v).replace("|", "/")
 
 
+def _cell(row: dict, col: str):
+    """A row's value in a column; a paper figure for SCAPE_a is SCAPE_r's (labelled)."""
+    value = row.get(col)
+    if col == "paper" and value is not None and str(row.get("dataset", "")).startswith("SCAPE_a"):
+        return f"({value} on SCAPE_r)"
+    return value
+
+
 def table(rows: list[dict]) -> list[str]:
     keys = [k for k in PREFERRED if any(k in r for r in rows)]
     extra = sorted({k for r in rows for k in r
@@ -47,7 +62,7 @@ def table(rows: list[dict]) -> list[str]:
     cols = keys + extra
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        out.append("| " + " | ".join(_fmt(r.get(c)) for c in cols) + " |")
+        out.append("| " + " | ".join(_fmt(_cell(r, c)) for c in cols) + " |")
     return out
 
 
