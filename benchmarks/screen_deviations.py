@@ -46,6 +46,10 @@ CONFIGS = {
     "resolvent_100_noclip": ({"mask": "resolvent", "lam": 100.0}, {"clip_grad": None}, {},
                              None),
     "resolvent_1": ({"mask": "resolvent", "lam": 1.0}, {}, {}, None),
+    # NCP-UN_fmap as the main text reads it: stage 2 trained with the fmap loss too
+    "paper_reg_fmap_loss": ({"mask": "squared_difference", "lam": 1e-3}, {}, {"loss": "fmap"},
+                            None),
+    "resolvent_100_fmap_loss": ({"mask": "resolvent", "lam": 100.0}, {}, {"loss": "fmap"}, None),
     # the paper's augmentation: random rotation about the up axis (full turn), both stages
     "rotate_up": ({"rotate": "up"}, {}, {}, None),
     "paper_reg_rotate_up": ({"mask": "squared_difference", "lam": 1e-3, "rotate": "up"}, {}, {},
