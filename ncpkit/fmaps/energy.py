@@ -55,15 +55,21 @@ def laplacian_mask(evals1: Any, evals2: Any, kind: str = "squared_difference",
         Eigenvalues of shape 2.
     kind : {"squared_difference", "resolvent"}, default="squared_difference"
         ``"squared_difference"``: ``mask_ij = (mu2_i - mu1_j)^2`` (GeomFMaps; the penalty
-        ``sum mask_ij C_ij^2`` equals ``||C Delta_1 - Delta_2 C||_F^2``). Its scale is the
-        square of the eigenvalues', so ``lam`` depends on the shapes' size and on ``k``.
+        ``sum mask_ij C_ij^2`` equals ``||C Delta_1 - Delta_2 C||_F^2``): the NCP paper's
+        equation ``fmap_energy``, with ``lam = 1e-3`` on unit-area shapes as in
+        DiffusionNet's reference code (which also normalises to unit area). Its scale is
+        the square of the eigenvalues', so ``lam`` depends on the shapes' size (area^-2)
+        and on ``k``: at unit area and ``k = 30`` (FAUST_r) the entries average about
+        2.7e4 (max 1.3e5), so ``lam = 1e-3`` weighs about 27.
 
         ``"resolvent"``: the mask of Ren et al. 2019 used by DPFM and ULRSSM. Eigenvalues are
         divided by the largest of both spectra and raised to ``gamma``; with
         ``g = mu^gamma`` the entries are
         ``(g2_i/(g2_i^2+1) - g1_j/(g1_j^2+1))^2 + (1/(g2_i^2+1) - 1/(g1_j^2+1))^2``,
-        bounded by 2 and scale-free, so ``lam`` means "weight relative to the descriptor
-        term" (``1e-3`` in the NCP paper for SMAL). The two ``lam`` are not comparable.
+        bounded by 2 and scale-free (on FAUST_r at ``k = 30`` they average 0.1, max 0.5),
+        so ``lam`` means "weight relative to the descriptor term": ULRSSM and DUO-FM use
+        ``lam = 100``; at ``lam = 1e-3`` the regulariser is effectively off. The two
+        ``lam`` are not comparable.
     gamma : float, default=0.5
         Resolvent exponent (``"resolvent"`` only).
 
