@@ -8,9 +8,14 @@ Experiments (``--experiment``):
   solves (mask, ``lam``, fmap size), to see what the FMAP figure depends on.
 * ``smal``: NCP-UN on SMAL_r (train ``shapes_train``, test ``shapes_test``, all test pairs):
   stage 1, stage 2 (NN), stage 2 + fmap. Paper: 7.8, 6.0, 5.8.
-* ``faust``: NCP-UN trained on FAUST_r 0-79, tested on 80-99 and on SCAPE_a: stage 1,
-  stage 2, each + ZoomOut. Paper (supplement Table ncp_faust): F on F 3.8 / 3.0, + ZoomOut
-  1.9 / 1.9; F on S 4.8 / 4.2.
+* ``faust``: NCP-UN trained on FAUST_r 0-79, tested on 80-99, on SCAPE_r (test 052-071)
+  and on SCAPE_a: stage 1, stage 2, each + ZoomOut. Paper (supplement Table ncp_faust): F on
+  F 3.8 / 3.0, + ZoomOut 1.9 / 1.9; F on S (SCAPE_r) 4.8 / 4.2, + ZoomOut 2.7 / 2.6.
+  SCAPE_a (anisotropic remeshing, shapes facing different ways) has no paper figure.
+* ``scape``: NCP-UN trained on SCAPE_r 000-050, tested on SCAPE_r 052-071 (S on S: 4.4 /
+  3.5, + ZoomOut 2.6 / 2.4) and on FAUST_r 80-99 (S on F: 3.6 / 2.9, + ZoomOut 1.9 / 1.9).
+  SCAPE_r's ground truth is derived by a fit (its PROVENANCE.md) and its shapes are not
+  consistently oriented: use ``--rotate`` / ``--input wks`` or ``--align``.
 
 Errors are mean geodesic errors x100 on unit-area shapes (heat-method geodesics), over
 unordered test pairs ``s < t`` (map from s to t). Each row records wall seconds and the
@@ -83,12 +88,13 @@ class Runner:
         self.cache = GeodesicCache(max_bytes=4 * 2**30)
 
     def evaluate(self, dataset: str, method: str, matcher, shapes, seconds_fit: float,
-                 **extra) -> float:
+                 pairs=None, **extra) -> float:
         from ncpkit.metrics import pair_errors
 
-        pairs = test_pairs(len(shapes))
-        if self.args.max_pairs:
-            pairs = pairs[:: max(1, len(pairs) // self.args.max_pairs)][: self.args.max_pairs]
+        if pairs is None:
+            pairs = test_pairs(len(shapes))
+            if self.args.max_pairs:
+                pairs = pairs[:: max(1, len(pairs) // self.args.max_pairs)][: self.args.max_pairs]
         t0 = time.perf_counter()
         errs = pair_errors(matcher.match(shapes, pairs), shapes, pairs=pairs, cache=self.cache)
         seconds = seconds_fit + time.perf_counter() - t0
@@ -111,6 +117,16 @@ class Runner:
         self.rows.append(row)
         print(f"  {dataset:<30} {method:<34} {err:7.2f}  ({seconds:.0f} s)", flush=True)
         return err
+
+
+class _Fixed:
+    """Given maps as a matcher (``match`` returns them): to score a supervision."""
+
+    def __init__(self, maps) -> None:
+        self.maps = maps
+
+    def match(self, shapes, pairs):
+        return self.maps
 
 
 def neural_bias(run: Runner, data: Path) -> None:
@@ -172,7 +188,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     pipe = make_ncp_pipeline(
         k=128, train_vertices=a.train_vertices, random_state=a.seed, verbose=a.verbose,
         augment=a.augment, rotate=a.rotate, up_axis=a.up_axis, input_features=a.input,
-        n_fmap=a.n_fmap, lam=a.lam,
+        n_input_descr=a.n_input_descr, dropout=a.dropout, n_fmap=a.n_fmap, lam=a.lam,
+        mask=a.mask,
         stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
                     clip_grad=a.clip_grad1 or None),
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
@@ -206,6 +223,14 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     t_stage2 = time.perf_counter() - t0
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
           f"{t_stage2:.0f} s", flush=True)
+    if a.supervision_pairs:  # stage 2 against the very maps it learned from
+        used = stage2.train_pairs_
+        used = [used[i] for i in np.unique(np.linspace(0, len(used) - 1, a.supervision_pairs)
+                                           .round().astype(int))]
+        train_label = f"{a.train_name} (stage-2 training pairs)"
+        run.evaluate(train_label, "supervision (stage 1 maps)", _Fixed(supervision.maps),
+                     train, t_stage1, pairs=used)
+        run.evaluate(train_label, "stage 2 (NN)", stage2, train, t_stage2, pairs=used)
     for name, shapes in tests.items():
         run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
                      n_iter=stage2.n_iter_, supervision=("stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
@@ -242,8 +267,8 @@ def align(run: Runner, train, test_sets):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--experiment", choices=("neural_bias", "neural_bias_solvers", "smal", "faust"),
-                   required=True)
+    p.add_argument("--experiment", required=True,
+                   choices=("neural_bias", "neural_bias_solvers", "smal", "faust", "scape"))
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
     p.add_argument("--quick", action="store_true", help="few shapes and steps (a smoke run)")
     p.add_argument("--n-iter1", type=int, default=2000)
@@ -278,6 +303,16 @@ def main(argv=None) -> int:
                    help="align each test set among itself first, then turn it as a whole "
                         "(AxisAligner(joint_transform=True); for SCAPE_a)")
     p.add_argument("--zoomout", type=int, default=100)
+    p.add_argument("--supervision-pairs", type=int, default=20,
+                   help="score the stage-1 maps stage 2 was trained on, and stage 2, on this "
+                        "many of its training pairs (evenly spread; 0: skip)")
+    p.add_argument("--skip-scape-a", action="store_true",
+                   help="faust: leave SCAPE_a out of the test sets")
+    p.add_argument("--mask", default="resolvent", choices=("resolvent", "squared_difference"),
+                   help="regulariser mask of the fmap solves (both stages)")
+    p.add_argument("--dropout", type=float, default=0.0)
+    p.add_argument("--n-input-descr", type=int, default=16,
+                   help="HKS/WKS input channels (--input hks/wks)")
     p.add_argument("--max-train-pairs", type=int, default=None)
     p.add_argument("--max-pairs", type=int, default=None, help="evaluate a subset of pairs")
     p.add_argument("--test-shapes", type=int, default=None,
@@ -313,14 +348,23 @@ def main(argv=None) -> int:
             train, test = train[:4], test[:3]
         if args.align:
             train, (test,) = align(run, train, [test])
+        args.train_name = "SMAL_r"
         ncp_un(run, train, {"SMAL_r": test}, extra_rows=False)
     else:
-        from ncpkit.datasets import load_faust_r, load_scape_a
+        from ncpkit.datasets import load_faust_r, load_scape_a, load_scape_r
 
-        train = load_faust_r(args.data / "FAUST_r", split="train").shapes
-        tests = {"FAUST_r": load_faust_r(args.data / "FAUST_r", split="test").shapes,
-                 "SCAPE_a (trained on FAUST_r)": load_scape_a(args.data / "SCAPE_a",
-                                                                 frame="faust").shapes}
+        faust_test = load_faust_r(args.data / "FAUST_r", split="test").shapes
+        scape_test = load_scape_r(args.data / "SCAPE_r", split="test").shapes
+        if args.experiment == "faust":
+            train = load_faust_r(args.data / "FAUST_r", split="train").shapes
+            tests = {"FAUST_r": faust_test, "SCAPE_r (trained on FAUST_r)": scape_test,
+                     "SCAPE_a (trained on FAUST_r)": load_scape_a(args.data / "SCAPE_a",
+                                                                     frame="faust").shapes}
+            if args.skip_scape_a:
+                del tests["SCAPE_a (trained on FAUST_r)"]
+        else:
+            train = load_scape_r(args.data / "SCAPE_r", split="train").shapes
+            tests = {"SCAPE_r": scape_test, "FAUST_r (trained on SCAPE_r)": faust_test}
         if args.quick:
             train = train[:4]
             tests = {k: v[:3] for k, v in tests.items()}
@@ -330,6 +374,7 @@ def main(argv=None) -> int:
         if args.align:
             train, aligned = align(run, train, list(tests.values()))
             tests = dict(zip(tests, aligned))
+        args.train_name = "FAUST_r" if args.experiment == "faust" else "SCAPE_r"
         ncp_un(run, train, tests, extra_rows=True)
     total = time.perf_counter() - t0
     print(f"total {total / 60:.1f} min wall, {cpu_minutes():.1f} CPU min")

@@ -74,6 +74,9 @@ class NCPRefiner(NetworkMatcher):
     diverged_ : bool
         Whether training stopped at a non-finite loss (see ``TrainingDivergedWarning``).
     n_train_pairs_ : int
+    train_pairs_ : list of (int, int)
+        The pairs of ``maps`` it was trained on (after ``max_train_pairs``): compare stage 2
+        with the very maps it learned from on these.
     supervision_cycle_error_, cycle_error_ : float or None
         Mean cycle error (x100) of the supervision maps and of the fitted maps on the
         checked pairs (``None`` when no pair was given in both directions).
@@ -109,6 +112,7 @@ class NCPRefiner(NetworkMatcher):
 
     def _extra_fitted_state(self) -> dict:
         return {"n_train_pairs_": int(self.n_train_pairs_),
+                "train_pairs_": [list(p) for p in self.train_pairs_],
                 "supervision_cycle_error_": self.supervision_cycle_error_,
                 "cycle_error_": self.cycle_error_}
 
@@ -155,6 +159,7 @@ class NCPRefiner(NetworkMatcher):
         if not (self.warm_start and hasattr(self, "network_")):
             self.network_ = self._make_network(seed)
         self.n_train_pairs_ = len(supervision)
+        self.train_pairs_ = [(int(s), int(t)) for s, t, _ in supervision]
         fmaps = self._supervision_fmaps(train, supervision) if self.loss == "fmap" else None
 
         def step(_: int):
