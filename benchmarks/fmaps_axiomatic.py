@@ -71,7 +71,7 @@ def run_dataset(label, shapes, pairs, args):
     t_ops = time.perf_counter() - t0
     print(f"{label}: {len(shapes)} shapes, {len(pairs)} pairs; operators (k={args.k}) "
           f"in {t_ops:.0f} s", flush=True)
-    cache = GeodesicCache(max_bytes=4 * 2**30)
+    cache = GeodesicCache(max_bytes=4 * 2**30, disk=True)
     rows = []
     common = dict(k=args.k, n_fmap=args.n_fmap, lam=args.lam, mask=args.mask,
                   solver=args.solver, zoomout_init=args.n_fmap,

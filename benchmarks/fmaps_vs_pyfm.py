@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     feats = {i: wks(ops[i].evals, ops[i].evecs, 100) for i in used}
     ours = DescriptorMatcher("wks", k=K_PROC, n_fmap=K_FMAP, solver="energy").fit(shapes)
     closed = DescriptorMatcher("wks", k=K_PROC, n_fmap=K_FMAP).fit(shapes)
-    cache = GeodesicCache(max_bytes=4 * 2**30)
+    cache = GeodesicCache(max_bytes=4 * 2**30, disk=True)
     T = {key: 0.0 for key in ("solve_ours", "solve_pyfm", "zo_ours", "zo_pyfm",
                               "conv_ours", "conv_pyfm")}
     err = {"ours_fmap": [], "pyfm_fmap": [], "ours_zo": [], "pyfm_zo": [], "closed_fmap": []}

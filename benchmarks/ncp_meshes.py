@@ -62,7 +62,7 @@ class Runner:
 
         self.args = args
         self.rows: list[dict] = []
-        self.cache = GeodesicCache(max_bytes=4 * 2**30)
+        self.cache = GeodesicCache(max_bytes=4 * 2**30, disk=True)
 
     def evaluate(self, dataset: str, method: str, matcher, shapes, seconds_fit: float,
                  **extra) -> float:

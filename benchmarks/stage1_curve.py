@@ -66,7 +66,7 @@ def main(argv=None) -> int:
         train = aligner.fit_transform(train)
         test = aligner.transform(test)
     pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]
-    cache = GeodesicCache(max_bytes=4 * 2**30)
+    cache = GeodesicCache(max_bytes=4 * 2**30, disk=True)
     est = UnsupervisedFMapMatcher(n_iter=0, lr=args.lr, clip_grad=args.clip_grad or None,
                                   w_lap=args.w_lap, train_vertices=args.train_vertices,
                                   warm_start=True, random_state=args.seed)

@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     if args.quick:
         train, test, args.n_iter, settings = train[:3], test[:3], 5, SETTINGS[:2]
     pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]
-    cache = GeodesicCache()
+    cache = GeodesicCache(disk=True)
     rows = []
     for label, kw in settings:
         params = dict(n_iter=args.n_iter, train_vertices=args.train_vertices, random_state=0)

@@ -117,3 +117,162 @@ def test_solver_errors(sphere4):
     with pytest.raises((ShapeError, ImportError)):
         GeodesicSolver(cloud, "exact")
     assert solver.method == "heat"
+
+
+# ---------------------------------------------------------------------- disk layer
+from ncpkit.datasets import make_creatures  # noqa: E402
+from ncpkit.geometry import GeodesicCache  # noqa: E402
+from ncpkit.metrics import geodesic_errors  # noqa: E402
+
+
+@pytest.fixture
+def cache_dir(tmp_path):
+    """A fresh cache folder for one test (the session's one is restored after)."""
+    import ncpkit
+
+    old = ncpkit.get_cache_dir()
+    ncpkit.set_cache_dir(tmp_path / "cache")
+    yield tmp_path / "cache"
+    ncpkit.set_cache_dir(old)
+
+
+@pytest.fixture(scope="module")
+def creatures():
+    return make_creatures(3, 400, random_state=1)
+
+
+def _counting(monkeypatch):
+    """Count the rows GeodesicSolver solves, in any cache."""
+    calls = []
+    orig = GeodesicSolver.rows
+
+    def rows(self, sources):
+        calls.append(len(np.atleast_1d(sources)))
+        return orig(self, sources)
+
+    monkeypatch.setattr(GeodesicSolver, "rows", rows)
+    return calls
+
+
+def _stored_rows(folder):
+    return sum(len(np.load(p)) for p in folder.glob("*.src.npy"))
+
+
+def test_disk_second_evaluation_reads_from_disk(cache_dir, creatures, monkeypatch):
+    s, t, _ = creatures
+    p2p = np.random.default_rng(0).integers(0, t.n_vertices, s.n_vertices)
+    calls = _counting(monkeypatch)
+    first = GeodesicCache(disk=True)
+    e1 = geodesic_errors(p2p, s, t, solver=first)
+    n_gt = len(np.unique(t.correspondence))
+    assert sum(calls) == first.n_solves == n_gt
+    folder = first.disk_path(t)
+    assert folder.is_relative_to(cache_dir / "geodesics")
+    assert _stored_rows(folder) == n_gt
+    calls.clear()
+    second = GeodesicCache(disk=True)  # a new process, in effect
+    e2 = geodesic_errors(p2p, s, t, solver=second)
+    assert calls == [] and second.n_solves == 0 and second.n_disk_reads == n_gt
+    np.testing.assert_array_equal(e1, e2)
+    # and bit-identical to the in-memory cache alone
+    e3 = geodesic_errors(p2p, s, t, solver=GeodesicCache(disk=False))
+    np.testing.assert_array_equal(e1, e3)
+
+
+def test_disk_float32_rows_change_errors_below_1e4(cache_dir, creatures):
+    s, t, _ = creatures
+    p2p = np.random.default_rng(1).integers(0, t.n_vertices, s.n_vertices)
+    e64 = 100 * geodesic_errors(p2p, s, t)  # float64 rows of a fresh solver
+    e32 = 100 * geodesic_errors(p2p, s, t, solver=GeodesicCache(disk=True))
+    np.testing.assert_allclose(e32, e64, rtol=0, atol=1e-4)
+
+
+def test_disk_rows_added_incrementally(cache_dir, creatures, monkeypatch):
+    _, _, t = creatures
+    calls = _counting(monkeypatch)
+    GeodesicCache(disk=True).rows(t, [3, 1, 2])
+    c = GeodesicCache(disk=True)
+    d = c.rows(t, [2, 5, 3, 9, 5])
+    assert calls == [3, 2] and c.n_solves == 2 and c.n_disk_reads == 2
+    assert _stored_rows(c.disk_path(t)) == 5
+    calls.clear()
+    again = GeodesicCache(disk=True).rows(t, [2, 5, 3, 9, 5])
+    assert calls == []
+    np.testing.assert_array_equal(again, d)
+    np.testing.assert_array_equal(d, GeodesicCache().rows(t, [2, 5, 3, 9, 5]))
+
+
+def test_disk_off_writes_nothing(tmp_path, creatures):
+    import ncpkit
+
+    s, t, _ = creatures
+    old = ncpkit.get_cache_dir()
+    ncpkit.set_cache_dir(tmp_path / "cache")
+    try:
+        GeodesicCache(disk=False).rows(t, [0, 1])  # disk layer not asked for
+        assert not (tmp_path / "cache").exists()
+        ncpkit.set_cache_dir(None)  # cache off
+        c = GeodesicCache(disk=True)
+        assert c.disk_path(t) is None
+        c.rows(t, [0, 1])
+        assert c.n_solves == 2
+    finally:
+        ncpkit.set_cache_dir(old)
+    assert not (tmp_path / "cache").exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_disk_partial_files_are_ignored(cache_dir, creatures, monkeypatch):
+    _, _, t = creatures
+    c = GeodesicCache(disk=True)
+    ref = c.rows(t, [4, 6])
+    folder = c.disk_path(t)
+    # a writer killed mid-way: a temporary file, and rows without their index
+    (folder / ".tmp-abc.npy").write_bytes(b"\x93NUMPY half")
+    np.save(folder / "deadbeef.rows.npy", np.zeros((2, t.n_vertices), np.float32))
+    # an index whose rows file is truncated
+    np.save(folder / "cafe.src.npy", np.array([7, 8]))
+    (folder / "cafe.rows.npy").write_bytes(b"\x93NUMPY")
+    calls = _counting(monkeypatch)
+    c2 = GeodesicCache(disk=True)
+    d = c2.rows(t, [4, 6, 7])
+    assert calls == [1] and c2.n_disk_reads == 2
+    np.testing.assert_array_equal(d[:2], ref)
+
+
+def test_disk_write_is_atomic(cache_dir, creatures, monkeypatch):
+    """A failure while writing leaves no block behind (and no temporary file)."""
+    import ncpkit.geometry.geodesics as geo
+
+    _, _, t = creatures
+
+    def broken_save(fh, arr):
+        fh.write(b"\x93NUMPY partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(geo.np, "save", broken_save)
+    c = GeodesicCache(disk=True)
+    with pytest.warns(RuntimeWarning, match="cannot write"):
+        d = c.rows(t, [1, 2])
+    monkeypatch.undo()
+    folder = c.disk_path(t)
+    assert list(folder.iterdir()) == []
+    c2 = GeodesicCache(disk=True)
+    np.testing.assert_array_equal(c2.rows(t, [1, 2]), d)
+    assert c2.n_solves == 2
+
+
+def test_clear_caches_disk_removes_rows(cache_dir, creatures):
+    import ncpkit
+
+    _, _, t = creatures
+    c = GeodesicCache(disk=True)
+    c.rows(t, [0])
+    assert (cache_dir / "geodesics").is_dir()
+    ncpkit.clear_caches()
+    assert (cache_dir / "geodesics").is_dir()
+    ncpkit.clear_caches(disk=True)
+    assert not (cache_dir / "geodesics").exists()
+    c.clear()
+    c.rows(t, [0])
+    assert c.n_solves == 2

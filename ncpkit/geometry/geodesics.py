@@ -21,16 +21,25 @@ Three methods, one interface (:class:`GeodesicSolver`):
 Memory is bounded: :meth:`GeodesicSolver.pairwise` only keeps ``chunk_size`` distance
 rows at a time, and :meth:`GeodesicSolver.matrix` refuses shapes above
 ``max_matrix_vertices`` vertices. :class:`GeodesicCache` keeps rows across calls (many
-pairs with one target) within ``max_bytes`` and solves them ``block_bytes`` at a time.
+pairs with one target) within ``max_bytes`` and solves them ``block_bytes`` at a time;
+with ``disk=True`` it also keeps them on disk, shared by processes (see
+:class:`GeodesicCache`).
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
+import warnings
+from importlib import metadata
+from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Tuple
 
 import numpy as np
 import scipy.sparse as sp
 
+from .. import _cache
 from .._lru import LRUCache
 from ..shape import Shape, ShapeError
 from ..validation import check_indices
@@ -39,6 +48,10 @@ __all__ = ["GeodesicSolver", "GeodesicCache", "geodesic_distances", "paired_dist
            "GEODESIC_METHODS"]
 
 GEODESIC_METHODS = ("heat", "dijkstra", "exact")
+_DISK_FOLDER = "geodesics"
+_DISK_FORMAT = 1  # bump when the layout or the stored values change
+_BACKENDS = {"heat": "potpourri3d", "dijkstra": "scipy", "exact": "tvb-gdist"}
+_cache.register_disk_folder(_DISK_FOLDER)
 
 
 class GeodesicSolver:
@@ -105,6 +118,25 @@ class GeodesicSolver:
 
     def __repr__(self) -> str:
         return f"GeodesicSolver({self.shape.name!r}, method={self.method!r})"
+
+    def options_key(self) -> str:
+        """A file-name-safe key of everything but the shape that the rows depend on: the
+        method, its options and the version of its backend package.
+
+        Examples
+        --------
+        >>> import trimesh
+        >>> from ncpkit import Shape
+        >>> m = trimesh.creation.icosphere(1)
+        >>> GeodesicSolver(Shape(m.vertices, m.faces)).options_key()
+        'heat-...'
+        """
+        try:
+            version = metadata.version(_BACKENDS[self.method])
+        except metadata.PackageNotFoundError:
+            version = "unknown"
+        opts = f"{self.method}|t={self.t_coef!r}|k={self.n_neighbors}|{version}|{_DISK_FORMAT}"
+        return f"{self.method}-{hashlib.sha1(opts.encode()).hexdigest()[:16]}"
 
     # ------------------------------------------------------------------ backends
     def _heat_solver(self):
@@ -286,7 +318,8 @@ def paired_distances(sources: np.ndarray, targets: np.ndarray,
 
 
 class GeodesicCache:
-    """Geodesic distance rows kept across many pairs, keyed by shape content.
+    """Geodesic distance rows kept across many pairs (and, optionally, processes), keyed
+    by shape content.
 
     Evaluating a collection calls for the distances from the same ground-truth vertices
     of a target shape again and again (one target, many sources). The cache keeps one
@@ -297,6 +330,18 @@ class GeodesicCache:
     and holds at most ``block_bytes`` of new rows at a time (at least one row, plus the
     float64 block while it is solved), and a shape's rows are stored only while its total
     stays within ``max_bytes`` (the rest are solved again when asked for).
+
+    With ``disk=True`` every solved block of rows is also written to
+    ``<cache folder>/geodesics/<method-options>/<content hash>/`` (the cache folder is
+    :func:`ncpkit.get_cache_dir`; nothing is written when it is ``None``), as a float32
+    ``<block>.rows.npy`` and its sorted source vertices ``<block>.src.npy``; rows missing
+    from memory are read from there (memory-mapped, only the rows asked for) before any
+    is solved, and only the rows found nowhere are solved, as a new block. Each file is
+    written to a temporary file and moved into place with :func:`os.replace`, the index
+    (``.src.npy``) after the rows, so a process never sees half a block; a block whose
+    files are missing or unreadable is a miss. The stored values are exactly those the
+    in-memory cache returns (float32), so results are bit-identical with and without the
+    disk layer. ``ncpkit.clear_caches(disk=True)`` deletes the folder.
 
     Parameters
     ----------
@@ -309,6 +354,19 @@ class GeodesicCache:
     block_bytes : int, default=64 MiB
         Bound on the rows solved and held at once by :meth:`pairwise` (also bounded by
         ``max_bytes``).
+    disk : bool, default=False
+        Keep the rows on disk too. Off by default for users: the ground truth of one
+        5k-vertex target takes about 70 MiB (FAUST_r, SMAL_r and SCAPE_r together several
+        GiB, see ``DEVELOPERS.md``), which should not fill a home folder unasked, and a
+        few evaluations of one's own shapes gain little from it. The benchmarks, which
+        evaluate the same targets run after run, turn it on.
+
+    Attributes
+    ----------
+    n_solves : int
+        Distance rows solved so far.
+    n_disk_reads : int
+        Distance rows read from disk so far.
 
     Examples
     --------
@@ -318,18 +376,29 @@ class GeodesicCache:
     >>> d = cache.pairwise(t, t.correspondence[:5], t.correspondence[:5])
     >>> float(abs(d).max())
     0.0
+
+    On disk, a second cache (another process, say) reads the rows instead of solving:
+
+    >>> d1 = GeodesicCache(disk=True).rows(t, [0, 7])
+    >>> other = GeodesicCache(disk=True)
+    >>> bool((other.rows(t, [7, 0]) == d1[::-1]).all()), other.n_solves, other.n_disk_reads
+    (True, 0, 2)
     """
 
     def __init__(self, method: str = "heat", *, max_bytes: int = 512 * 2**20,
-                 max_solvers: int = 32, block_bytes: int = 64 * 2**20) -> None:
+                 max_solvers: int = 32, block_bytes: int = 64 * 2**20,
+                 disk: bool = False) -> None:
         if method not in GEODESIC_METHODS:
             raise ValueError(f"method must be one of {GEODESIC_METHODS}, got {method!r}")
         self.method = method
         self.block_bytes = int(block_bytes)
+        self.disk = bool(disk)
         self._solvers = LRUCache(max_items=int(max_solvers))
         # content hash -> tuple of blocks (sorted sources, float32 rows)
         self._rows = LRUCache(max_bytes=int(max_bytes), sizeof=_blocks_nbytes)
         self.n_solves = 0  # distance rows computed so far (for tests and benchmarks)
+        self.n_disk_reads = 0  # distance rows read from disk so far
+        self._warned = False
 
     # the budgets live in the two LRUs; these keep them settable after construction
     @property
@@ -350,7 +419,7 @@ class GeodesicCache:
 
     def __repr__(self) -> str:
         return (f"GeodesicCache(method={self.method!r}, shapes={len(self._rows)}, "
-                f"{self.nbytes / 2**20:.1f} MiB)")
+                f"{self.nbytes / 2**20:.1f} MiB{', disk' if self.disk else ''})")
 
     @property
     def nbytes(self) -> int:
@@ -358,7 +427,8 @@ class GeodesicCache:
         return self._rows.nbytes
 
     def clear(self) -> None:
-        """Forget every solver and distance row."""
+        """Forget every solver and distance row held in memory (the disk layer stays:
+        ``ncpkit.clear_caches(disk=True)`` deletes it)."""
         self._solvers.clear()
         self._rows.clear()
 
@@ -367,14 +437,23 @@ class GeodesicCache:
         return self._solvers.get_or_compute(shape.content_hash(),
                                             lambda: GeodesicSolver(shape, method=self.method))
 
+    def disk_path(self, shape: Shape) -> Optional[Path]:
+        """The folder of ``shape``'s rows on disk, or ``None`` when ``disk`` is off or
+        disk caching is off (:func:`ncpkit.set_cache_dir`)."""
+        root = _cache.disk_folder(_DISK_FOLDER) if self.disk else None
+        if root is None:
+            return None
+        return root / self.solver(shape).options_key() / shape.content_hash()
+
     def block_rows(self, n_vertices: int) -> int:
         """Rows of ``n_vertices`` float32 distances solved at once by :meth:`pairwise`."""
         budget = min(self.block_bytes, self.max_bytes)
         return max(1, int(budget // (4 * max(int(n_vertices), 1))))
 
     def rows(self, shape: Shape, sources: Any) -> np.ndarray:
-        """Distances ``(len(sources), n)`` (float32) from ``sources``, computing only the
-        rows not already stored (all at once: pass a block, or use :meth:`pairwise`)."""
+        """Distances ``(len(sources), n)`` (float32) from ``sources``: from memory, then
+        from disk (``disk=True``), solving only the rows found in neither (all at once:
+        pass a block, or use :meth:`pairwise`)."""
         src = check_indices(sources, shape.n_vertices, name="sources", shape_name=shape.name)
         n = shape.n_vertices
         out = np.empty((len(src), n), dtype=np.float32)
@@ -384,18 +463,50 @@ class GeodesicCache:
         blocks = self._rows.get(key, ())
         found = np.zeros(len(src), dtype=bool)
         for b_src, b_d in blocks:
-            pos = np.minimum(np.searchsorted(b_src, src), len(b_src) - 1)
-            hit = ~found & (b_src[pos] == src)
-            out[hit] = b_d[pos[hit]]
-            found |= hit
+            _fill_from_block(out, found, src, b_src, b_d)
+        if found.all():
+            return out
+        folder = self.disk_path(shape)
+        if folder is not None:
+            before = found.copy()
+            for b_src, b_d in _disk_blocks(folder, n):
+                _fill_from_block(out, found, src, b_src, b_d)
+                if found.all():
+                    break
+            got = found & ~before
+            if got.any():
+                u = np.unique(src[got])
+                self.n_disk_reads += len(u)
+                blocks = self._store(key, blocks, u, out[got][_first_of(src[got], u)])
         if not found.all():
             need = np.unique(src[~found])
             new_d = self.solver(shape).rows(need).astype(np.float32)
             self.n_solves += len(need)
             out[~found] = new_d[np.searchsorted(need, src[~found])]
-            if _blocks_nbytes(blocks) + new_d.nbytes <= self.max_bytes:
-                self._rows.put(key, tuple(blocks) + ((need, new_d),))
+            self._store(key, blocks, need, new_d)
+            if folder is not None:
+                self._write_block(folder, need, new_d)
         return out
+
+    def _store(self, key: str, blocks: tuple, b_src: np.ndarray, b_d: np.ndarray) -> tuple:
+        """Add a block to the in-memory rows of ``key`` if it fits; the blocks now held."""
+        if _blocks_nbytes(blocks) + b_d.nbytes <= self.max_bytes:
+            blocks = tuple(blocks) + ((b_src, b_d),)
+            self._rows.put(key, blocks)
+        return blocks
+
+    def _write_block(self, folder: Path, b_src: np.ndarray, b_d: np.ndarray) -> None:
+        name = hashlib.sha1(np.ascontiguousarray(b_src, dtype=np.int64).tobytes()
+                            ).hexdigest()[:20]
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            _atomic_save(folder / f"{name}.rows.npy", b_d)
+            _atomic_save(folder / f"{name}.src.npy", b_src.astype(np.int64))  # index last
+        except OSError as exc:  # a read-only or full cache folder: keep going, in memory
+            if not self._warned:
+                warnings.warn(f"GeodesicCache: cannot write geodesic rows to {folder}: "
+                              f"{exc}", RuntimeWarning, stacklevel=3)
+                self._warned = True
 
     def pairwise(self, shape: Shape, sources: Any, targets: Any) -> np.ndarray:
         """Distances ``d(sources[k], targets[k])`` on ``shape``; rows are solved (and
@@ -408,6 +519,55 @@ class GeodesicCache:
                              f"{len(src)} and {len(tgt)}")
         return paired_distances(src, tgt, lambda u: self.rows(shape, u),
                                 self.block_rows(shape.n_vertices))
+
+
+def _fill_from_block(out: np.ndarray, found: np.ndarray, src: np.ndarray,
+                     b_src: np.ndarray, b_d: np.ndarray) -> None:
+    """Copy into ``out`` the rows of ``src`` not yet ``found`` that the block holds."""
+    pos = np.minimum(np.searchsorted(b_src, src), len(b_src) - 1)
+    hit = ~found & (b_src[pos] == src)
+    if hit.any():
+        out[hit] = b_d[pos[hit]]
+        found |= hit
+
+
+def _first_of(values: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Index in ``values`` of the first occurrence of each of the sorted ``u``."""
+    order = np.argsort(values, kind="stable")
+    return order[np.searchsorted(values[order], u)]
+
+
+def _disk_blocks(folder: Path, n: int) -> Iterator[Tuple[np.ndarray, np.ndarray]]:
+    """The complete blocks in ``folder`` (sorted sources, memory-mapped float32 rows);
+    temporary, missing, unreadable or mis-shaped files are skipped."""
+    try:
+        names = sorted(p.name[:-len(".src.npy")] for p in folder.glob("*.src.npy"))
+    except OSError:
+        return
+    for name in names:
+        try:
+            b_src = np.load(folder / f"{name}.src.npy")
+            b_d = np.load(folder / f"{name}.rows.npy", mmap_mode="r")
+        except (OSError, ValueError, EOFError):
+            continue
+        if (b_src.ndim == 1 and len(b_src) > 0 and b_d.dtype == np.float32
+                and b_d.shape == (len(b_src), n)):
+            yield b_src, b_d
+
+
+def _atomic_save(path: Path, arr: np.ndarray) -> None:
+    """``np.save`` to a temporary file beside ``path``, then :func:`os.replace`."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npy")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.save(fh, arr)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
 
 
 def _blocks_nbytes(blocks: tuple) -> int:
