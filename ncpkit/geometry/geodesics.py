@@ -28,6 +28,7 @@ with ``disk=True`` it also keeps them on disk, shared by processes (see
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import tempfile
@@ -131,10 +132,7 @@ class GeodesicSolver:
         >>> GeodesicSolver(Shape(m.vertices, m.faces)).options_key()
         'heat-...'
         """
-        try:
-            version = metadata.version(_BACKENDS[self.method])
-        except metadata.PackageNotFoundError:
-            version = "unknown"
+        version = _backend_version(self.method)
         opts = f"{self.method}|t={self.t_coef!r}|k={self.n_neighbors}|{version}|{_DISK_FORMAT}"
         return f"{self.method}-{hashlib.sha1(opts.encode()).hexdigest()[:16]}"
 
@@ -519,6 +517,14 @@ class GeodesicCache:
                              f"{len(src)} and {len(tgt)}")
         return paired_distances(src, tgt, lambda u: self.rows(shape, u),
                                 self.block_rows(shape.n_vertices))
+
+
+@functools.lru_cache(maxsize=None)
+def _backend_version(method: str) -> str:
+    try:
+        return metadata.version(_BACKENDS[method])
+    except metadata.PackageNotFoundError:
+        return "unknown"
 
 
 def _fill_from_block(out: np.ndarray, found: np.ndarray, src: np.ndarray,
