@@ -107,7 +107,7 @@ def main(argv=None) -> int:
         train, val, args.n_iter = train[:3], val[:3], 10
     pairs = [(s, t) for s in range(len(val)) for t in range(s + 1, len(val))]
     both = pairs + [(t, s) for s, t in pairs]
-    cache = GeodesicCache(max_bytes=2 * 2**30)
+    cache = GeodesicCache(max_bytes=2 * 2**30, disk=True)
     rows = []
 
     def score(config: str, stage: str, matcher, shapes, seconds: float, **extra) -> None:
