@@ -50,6 +50,9 @@ CONFIGS = {
     "paper_reg_fmap_loss": ({"mask": "squared_difference", "lam": 1e-3}, {}, {"loss": "fmap"},
                             None),
     "resolvent_100_fmap_loss": ({"mask": "resolvent", "lam": 100.0}, {}, {"loss": "fmap"}, None),
+    "resolvent_100_aligned": ({"mask": "resolvent", "lam": 100.0}, {}, {}, "orient"),
+    "paper_reg_noclip_aligned": ({"mask": "squared_difference", "lam": 1e-3},
+                                 {"clip_grad": None}, {}, "orient"),
     # the paper's augmentation: random rotation about the up axis (full turn), both stages
     "rotate_up": ({"rotate": "up"}, {}, {}, None),
     "paper_reg_rotate_up": ({"mask": "squared_difference", "lam": 1e-3, "rotate": "up"}, {}, {},
@@ -119,7 +122,8 @@ def main(argv=None) -> int:
                "seconds": round(seconds, 1), "n_pairs": len(pairs),
                "cycle_error_x100": round(float(np.mean(cyc)), 3), "config": config,
                "stage": stage, "n_iter": getattr(matcher, "n_iter_", None),
-               "train_vertices": args.train_vertices, "n_train": len(train), **extra}
+               "train_vertices": args.train_vertices, "n_train": len(train),
+               "pair_errors": [round(float(errs[p]), 2) for p in pairs], **extra}
         rows.append(row)
         print(f"  {config:<24} {stage:<16} {row['value']:7.2f}  cycle {row['cycle_error_x100']:6.2f}"
               f"  ({seconds:.0f} s)", flush=True)
@@ -149,7 +153,7 @@ def main(argv=None) -> int:
         score(config, "stage 2 (NN)", stage2, va, t2, supervision="stage 1 (raw)", **shared)
         stage2.set_params(map_method="fmap")  # the same weights, maps read by the fmap solve
         score(config, "stage 2 + fmap", stage2, va, t2, **shared)
-    print_table(rows)
+    print_table([{k: v for k, v in r.items() if k != "pair_errors"} for r in rows])
     name = args.name or f"screen_{args.dataset}" + ("_quick" if args.quick else "")
     print(write_results(name, rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0
