@@ -128,15 +128,17 @@ def main(argv=None) -> int:
         print(f"  {config:<24} {stage:<16} {row['value']:7.2f}  cycle {row['cycle_error_x100']:6.2f}"
               f"  ({seconds:.0f} s)", flush=True)
 
+    aligned: dict = {}  # one alignment per matcher, shared by the configurations
     for config in args.configs:
         shared, own1, own2, align = CONFIGS[config]
-        tr, va = train, val
-        t0 = time.perf_counter()
+        tr, va, t_align = train, val, 0.0
         if align:
-            aligner = axis_aligner(align, args.up_axis, args.seed)
-            tr = aligner.fit_transform(train)
-            va = aligner.transform(val)
-        t_align = time.perf_counter() - t0
+            if align not in aligned:
+                t0 = time.perf_counter()
+                aligner = axis_aligner(align, args.up_axis, args.seed)
+                aligned[align] = (aligner.fit_transform(train), aligner.transform(val),
+                                  time.perf_counter() - t0)
+            tr, va, t_align = aligned[align]
         pipe = make_ncp_pipeline(
             n_iter=args.n_iter, train_vertices=args.train_vertices, random_state=args.seed,
             n_threads=args.threads, up_axis=args.up_axis, **shared,
