@@ -20,7 +20,8 @@ from sklearn.utils.estimator_checks import (
 from ncpkit import estimators
 
 ESTIMATORS = [estimators.UnsupervisedFMapMatcher, estimators.NCPRefiner,
-              estimators.DescriptorMatcher, estimators.ZoomOutRefiner, estimators.AxisAligner]
+              estimators.DescriptorMatcher, estimators.ZoomOutRefiner, estimators.AxisAligner,
+              estimators.PairDenoiser]
 MATCHERS = [cls for cls in ESTIMATORS
             if issubclass(cls, (estimators.BaseMatcher, estimators.BaseMapRefiner))]
 

@@ -6,23 +6,25 @@
 ``make_ncp_pipeline``          both stages in a ``Pipeline``, shared parameters once
 ``DescriptorMatcher``          axiomatic baselines: HKS / WKS / xyz + NN or FMAP
 ``ZoomOutRefiner``             ZoomOut refinement of any matcher's maps
+``PairDenoiser``               test-time NCP: each map denoised by its own fresh network
 ``AxisAligner``                turn shapes to one heading about the up axis (no labels)
 =============================  ======================================================
 
 One meaning per verb: matchers ``predict`` per-vertex features, ``match`` maps (lazy
 :class:`~ncpkit.maps.PairMaps`) and ``transform`` shapes into
 :class:`~ncpkit.maps.MatchedShapes` for the next ``Pipeline`` step; map refiners
-(``ZoomOutRefiner``) have no features and ``match`` / ``transform`` only.
+(``ZoomOutRefiner``, ``PairDenoiser``) have no features and ``match`` / ``transform`` only.
 """
 
 from ._base import BaseMapRefiner, BaseMatcher, unit_area
 from ._network import NetworkMatcher
 from .align import AxisAligner
 from .baselines import DescriptorMatcher
+from .denoise import PairDenoiser
 from .ncp import NCPRefiner, make_ncp_pipeline
 from .refine import ZoomOutRefiner
 from .stage1 import UnsupervisedFMapMatcher
 
 __all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "DescriptorMatcher", "NCPRefiner",
-           "NetworkMatcher", "UnsupervisedFMapMatcher", "ZoomOutRefiner", "make_ncp_pipeline",
+           "NetworkMatcher", "PairDenoiser", "UnsupervisedFMapMatcher", "ZoomOutRefiner", "make_ncp_pipeline",
            "unit_area"]

@@ -1,5 +1,5 @@
 """Neural networks for ncpkit (torch): DiffusionNet, the differentiable functional-map
-layer, the NCP losses, losses on functional maps, augmentation.
+layer, the NCP losses, losses on functional maps, augmentation, test-time denoising.
 
 All of ncpkit's torch code lives here (and in the estimators that train networks).
 Importing this package imports torch; nothing global (threads, seeds, default dtype or
@@ -7,6 +7,7 @@ device) is changed at import.
 """
 
 from .augment import augment, random_rotation
+from .denoise import DenoiseResult, denoise_map_network, map_cycle_loss
 from .diffusion_net import (DiffusionNet, DiffusionNetBlock, LearnedTimeDiffusion, MiniMLP,
                             SpatialGradientFeatures)
 from .fmap_layer import laplacian_mask_torch, soft_p2p_torch, solve_fmap_torch
@@ -34,4 +35,5 @@ __all__ = [
     "unsupervised_fmap_loss",
     "TrainingDivergedWarning", "TrainingResult", "fit_network", "resolve_device",
     "torch_threads",
+    "DenoiseResult", "denoise_map_network", "map_cycle_loss",
 ]

@@ -38,11 +38,19 @@ class TrainingResult:
         Wall time of the loop.
     diverged_at : int or None
         The step whose loss or gradient was not finite (training stopped there), or None.
+    monitored : list of float
+        With a ``monitor`` (early stopping): its value at each step, on the weights that
+        gave that step's loss (before its update); empty otherwise.
+    best_step : int or None
+        With a ``monitor``: the step whose weights had the lowest monitored value (they are
+        the network's weights on return), or None when no step beat ``baseline``.
     """
 
     losses: list = field(default_factory=list)
     seconds: float = 0.0
     diverged_at: Optional[int] = None
+    monitored: list = field(default_factory=list)
+    best_step: Optional[int] = None
 
 
 @contextmanager
@@ -80,8 +88,17 @@ def _restore(network: torch.nn.Module, weights: list[torch.Tensor]) -> None:
 def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *,
                 n_iter: int, lr: float, max_time: Optional[float] = None,
                 clip_grad: Optional[float] = None, n_threads: Optional[int] = None,
-                verbose: bool = False, desc: str = "training") -> TrainingResult:
+                verbose: bool = False, desc: str = "training",
+                monitor: Optional[Callable[[int], float]] = None,
+                patience: Optional[int] = None, baseline: float = float("inf")
+                ) -> TrainingResult:
     """Adam over ``network`` for ``n_iter`` steps or ``max_time`` seconds.
+
+    With a ``monitor`` the loop does early stopping: ``monitor(it)`` is evaluated at each
+    step right after ``step(it)`` (on the weights that gave the loss, before the update; a
+    ``step`` may keep what the monitor needs, e.g. the features, to compute it once), the
+    weights with the lowest value are kept, and the loop stops after ``patience`` steps
+    without a value below the best so far (``baseline`` at the start).
 
     Parameters
     ----------
@@ -103,6 +120,14 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
         A progress bar with the running loss.
     desc : str
         Names the loop in the progress bar and in the divergence warning.
+    monitor : callable ``(iteration) -> float``, optional
+        Early-stopping criterion (lower is better), evaluated without gradients.
+    patience : int, optional
+        Steps without improvement of ``monitor`` after which the loop stops (``None``: run
+        all ``n_iter`` steps, still keeping the best weights).
+    baseline : float, default=inf
+        The value to beat: with a finite baseline, a run whose ``monitor`` never goes
+        below it keeps its last finite weights and reports ``best_step=None``.
 
     Returns
     -------
@@ -115,11 +140,16 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
     >>> res = fit_network(net, lambda it: (net(x) ** 2).mean(), n_iter=5, lr=1e-2)
     >>> len(res.losses), res.diverged_at
     (5, None)
+    >>> res = fit_network(net, lambda it: (net(x) ** 2).mean(), n_iter=50, lr=1e-2,
+    ...                   monitor=lambda it: 1.0, patience=3)   # never improves after step 0
+    >>> len(res.losses), res.best_step
+    (4, 0)
     """
     opt = torch.optim.Adam(network.parameters(), lr=lr)
     network.train()
     result = TrainingResult()
     good, good_step = _snapshot(network), 0  # the last weights whose loss was finite
+    best, best_value = None, float(baseline)  # early stopping: the best monitored weights
     t0 = time.perf_counter()
     bar = tqdm(total=n_iter, desc=desc, disable=not verbose, leave=False)
     with torch_threads(n_threads):
@@ -131,6 +161,16 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
                 result.diverged_at = it
                 break
             good, good_step = _snapshot(network), it
+            if monitor is not None:
+                with torch.no_grad():
+                    watched = float(monitor(it))
+                result.monitored.append(watched)
+                if watched < best_value:  # NaN never improves
+                    best, best_value, result.best_step = good, watched, it
+                last = -1 if result.best_step is None else result.best_step
+                if patience is not None and it - last >= patience:
+                    result.losses.append(value)  # evaluated; no update follows
+                    break
             loss.backward()
             if not all(bool(torch.isfinite(p.grad).all()) for p in network.parameters()
                        if p.grad is not None):
@@ -150,12 +190,16 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
                                               for p in network.parameters()):
         result.diverged_at = len(result.losses)  # the very last update overflowed
     if result.diverged_at is not None:
-        _restore(network, good)
+        _restore(network, good if best is None else best)
+        kept = (f"{good_step}, the last with a finite loss" if best is None else
+                f"{result.best_step}, the best of the monitor")
         warnings.warn(
             f"{desc}: training diverged at step {result.diverged_at} of {n_iter} (the loss "
             f"or its gradient is not finite); stopped there and kept the weights of step "
-            f"{good_step}, the last with a finite loss. A smaller lr (now {lr:g}) or clip_grad "
+            f"{kept}. A smaller lr (now {lr:g}) or clip_grad "
             "usually helps.", TrainingDivergedWarning, stacklevel=2)
+    elif best is not None:
+        _restore(network, best)
     network.eval()
     result.seconds = time.perf_counter() - t0
     return result
