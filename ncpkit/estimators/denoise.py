@@ -14,6 +14,8 @@ seeded from ``random_state`` and its pair indices, so a pair's result does not d
 
 from __future__ import annotations
 
+import copy
+import threading
 import warnings
 from dataclasses import dataclass, field, fields, make_dataclass
 from numbers import Integral, Real
@@ -75,7 +77,14 @@ def _shared_doc(names: set[str]) -> str:
 
 def _denoise_task(denoiser: "PairDenoiser", shape_s: Shape, shape_t: Shape, p2p_st: np.ndarray,
                   pair: Pair) -> tuple[np.ndarray, dict, list]:
-    """One pair, in a joblib worker: the map, its trace and the warnings raised."""
+    """One pair, in a joblib worker: the map, its trace and the warnings raised.
+
+    Warnings are recorded (to be raised again by the caller: a worker process's warnings
+    would be lost) only in a main thread: ``catch_warnings`` is not thread-safe, and a
+    thread of the threading backend warns in the caller's process anyway.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return (*denoiser._denoise_one(shape_s, shape_t, p2p_st, pair), [])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         p2p, trace = denoiser._denoise_one(shape_s, shape_t, p2p_st, pair)
@@ -345,8 +354,10 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
             ``{(s, t): p2p_st}`` denoised; their traces are in ``traces_``.
         """
         shape_list, pairs, src = self._resolve(shapes, pairs, maps)
+        worker = copy.copy(self)  # what a worker needs: parameters and seed, not all maps
+        worker.maps_, worker.traces_ = None, {}
         results = Parallel(n_jobs=self.n_jobs)(
-            delayed(_denoise_task)(self, shape_list[s], shape_list[t], src[(s, t)], (s, t))
+            delayed(_denoise_task)(worker, shape_list[s], shape_list[t], src[(s, t)], (s, t))
             for s, t in pairs)
         out = {}
         for pair, (p2p, trace, caught) in zip(pairs, results):
