@@ -11,6 +11,11 @@ copies, one thread); every ``--every`` steps the map induced on the full-resolut
 see: with noise, the error drops well below the input map's error before the network
 starts to fit the noise and the error rises back.
 
+``--denoise`` instead runs :class:`~ncpkit.estimators.PairDenoiser` (stopping on the cycle
+loss, no ground truth) on a dense version of each noisy map (vertices without ground truth
+take the target of their nearest vertex with it) and writes
+``noise_impedance_denoiser.json``: does the cycle loss stop near the early minimum?
+
 Rows: per noise level, ``input error`` (the supervision's own error), ``best error`` (the
 lowest error along the way, and its step) and ``final error``; the curves (loss and error
 against steps) are in each row's ``curve``. Also writes ``doc/noise_impedance.png``.
@@ -25,6 +30,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +38,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DEFAULT_DATA, print_table, start_run, write_results  # noqa: E402
 
+#: Noise levels, drawn in this order from one RandomState(seed): --denoise draws them all so
+#: that its noisy maps are the ones the curves were trained on.
+DEFAULT_NOISE = [0.0, 0.25, 0.5, 0.75]
 FIGURE = Path(__file__).resolve().parent.parent / "doc" / "noise_impedance.png"
 
 
@@ -70,6 +79,49 @@ def train_one(args, ts, tt, full_s, full_t, sup_s, sup_t, evaluate, seed: int) -
     return {"loss": res.losses, "error": errors, "seconds": res.seconds}
 
 
+def denoiser_rows(args, s, t, idx_s, targets_of, error) -> list[dict]:
+    """PairDenoiser on the dense noisy maps: its stopping step and its map's error."""
+    from scipy.spatial import cKDTree
+
+    from ncpkit.estimators import PairDenoiser
+
+    has_gt = np.unique(idx_s)
+    nearest = has_gt[cKDTree(s.vertices[has_gt]).query(s.vertices)[1]]  # vertex -> gt vertex
+    rows = []
+    for fraction in args.noise:
+        p2p = np.zeros(s.n_vertices, dtype=np.int64)
+        p2p[idx_s] = targets_of[fraction]
+        p2p = p2p[nearest]
+        den = PairDenoiser(n_iter=args.n_iter, patience=args.patience, k=args.k,
+                           width=args.width, n_blocks=args.n_blocks,
+                           train_vertices=args.train_vertices, n_samples=args.n_samples,
+                           tau=args.tau, lr=args.lr, random_state=args.seed,
+                           n_threads=args.threads, track_error=True, track_every=args.every)
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out = den.fit([s, t], {(0, 1): p2p}).match([s, t])[(0, 1)]
+        tr = den.traces_[(0, 1)]
+        it, err = np.asarray(tr["error"]).T
+        row = {"dataset": "FAUST_r", "pair": f"{args.source} -> {args.target}",
+               "method": f"PairDenoiser (NCE, cycle-loss stopping), {int(100 * fraction)} % "
+                         "noise", "noise": fraction, "metric": "denoised map geodesic error x100",
+               "value": error(out[idx_s]), "input_error": error(p2p[idx_s]),
+               "stopped_at": tr["n_iter"], "best_iteration": tr["best_iteration"],
+               "kept_input": tr["kept_input"],
+               "best_error_along_the_way": float(err.min()),
+               "best_error_iteration": int(it[int(np.argmin(err))]),
+               "seconds": time.perf_counter() - t0,
+               "curve": {"cycle_loss": tr["cycle_loss"], "loss": tr["loss"],
+                         "error": [[int(a), float(b)] for a, b in tr["error"]]}}
+        rows.append(row)
+        print(f"noise {fraction:.2f}: input {row['input_error']:.2f}, denoised "
+              f"{row['value']:.2f} (kept step {tr['best_iteration']}, stopped at "
+              f"{tr['n_iter']}; best along the way {row['best_error_along_the_way']:.2f} at "
+              f"{row['best_error_iteration']})", flush=True)
+    return rows
+
+
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -104,7 +156,7 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
     p.add_argument("--source", default="tr_reg_080")
     p.add_argument("--target", default="tr_reg_081")
-    p.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.25, 0.5, 0.75])
+    p.add_argument("--noise", type=float, nargs="+", default=DEFAULT_NOISE)
     p.add_argument("--n-iter", type=int, default=1000)
     p.add_argument("--every", type=int, default=20, help="steps between error evaluations")
     p.add_argument("--train-vertices", type=int, default=1000)
@@ -118,6 +170,9 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="100 steps, 2 noise levels")
     p.add_argument("--no-figure", action="store_true")
+    p.add_argument("--denoise", action="store_true",
+                   help="PairDenoiser rows instead (noise_impedance_denoiser.json)")
+    p.add_argument("--patience", type=int, default=100, help="PairDenoiser's (--denoise)")
     args = p.parse_args(argv)
     if args.quick:
         args.n_iter, args.every, args.noise = 100, 10, [0.0, 0.5]
@@ -145,6 +200,14 @@ def main(argv=None) -> int:
         return error(features_to_p2p(F_t, F_s)[idx_s])
 
     rng = np.random.RandomState(args.seed)
+    if args.denoise:
+        targets_of = {f: noisy_supervision(idx_t, t.n_vertices, f, rng)
+                      for f in dict.fromkeys(DEFAULT_NOISE + args.noise)}
+        rows = denoiser_rows(args, s, t, idx_s, targets_of, error)
+        print_table([{k: v for k, v in r.items() if k != "curve"} for r in rows])
+        write_results("noise_impedance_denoiser", rows, argv)
+        print(f"total {time.perf_counter() - t0:.0f} s")
+        return 0
     small, tensors, from_orig = [], [], []
     for shape in (s, t):
         sm, _, f_o = simplify(shape, args.train_vertices, random_state=args.seed,

@@ -14,7 +14,7 @@ give, for the denoiser, the per-pair steps, best steps and how many pairs kept t
 Usage::
 
     python benchmarks/pair_denoise.py --experiment smal [--data ../shared/data] [--quick]
-        [--n-jobs 2]
+        [--align] [--n-jobs 2]
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DEFAULT_DATA, print_table, start_run, write_results  # noqa: E402
-from ncp_meshes import Runner, cpu_minutes  # noqa: E402
+from ncp_meshes import Runner, align, cpu_minutes  # noqa: E402
 
 PAPER = {("SMAL_r", "stage 1"): 7.8, ("SMAL_r", "test-time denoising"): 6.4}
 
@@ -42,6 +42,8 @@ def smal(run: Runner, args) -> None:
     test = load_smal_r(args.data / "SMAL_r", split="test").shapes
     if args.quick:  # 3 test shapes: 3 pairs
         train, test = train[:4], test[:3]
+    if args.align:  # one heading about the up axis (label-free), as ncp_meshes.py --align
+        train, (test,) = align(run, train, [test])
     net = dict(k=128, train_vertices=args.train_vertices, random_state=args.seed,
                n_threads=args.threads, verbose=args.verbose)
     t0 = time.perf_counter()
@@ -62,6 +64,8 @@ def smal(run: Runner, args) -> None:
     run.rows[-1].update(
         steps_per_pair=[t["n_iter"] for t in traces],
         best_iteration_per_pair=[t["best_iteration"] for t in traces],
+        input_cycle_loss_per_pair=[round(t["input_cycle_loss"], 6) for t in traces],
+        best_cycle_loss_per_pair=[round(min(t["cycle_loss"]), 6) for t in traces],
         pairs_kept_input=sum(t["kept_input"] for t in traces),
         denoise_seconds=round(sum(t["seconds"] for t in traces), 1),
         warnings=len(caught))
@@ -76,6 +80,11 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true",
                    help="4 training and 3 test shapes (3 pairs), few steps: a smoke run")
     p.add_argument("--n-iter1", type=int, default=2000, help="stage 1 steps")
+    p.add_argument("--align", action="store_true",
+                   help="turn all shapes to one heading about --up-axis first (AxisAligner)")
+    p.add_argument("--align-matcher", choices=("closed_form", "energy", "orient"),
+                   default="orient")
+    p.add_argument("--up-axis", default="y")
     p.add_argument("--n-iter", type=int, default=1000, help="most denoising steps per pair")
     p.add_argument("--patience", type=int, default=100)
     p.add_argument("--loss", default="nce", choices=("nce", "lie", "fmap"))
@@ -87,6 +96,7 @@ def main(argv=None) -> int:
     p.add_argument("--verbose", action="store_true")
     p.add_argument("--name", default=None, help="results file stem (default pair_denoise_<experiment>)")
     args = p.parse_args(argv)
+    args.align_joint = False  # what ncp_meshes.align reads
     if not start_run(args):
         return 2
     if args.quick:
@@ -102,7 +112,8 @@ def main(argv=None) -> int:
         r.setdefault("total_wall_minutes", round(total / 60, 1))
     print_table([{k: v for k, v in r.items()
                   if k not in ("pair_errors", "worst_shapes", "steps_per_pair",
-                               "best_iteration_per_pair")} for r in run.rows])
+                               "best_iteration_per_pair", "input_cycle_loss_per_pair",
+                               "best_cycle_loss_per_pair")} for r in run.rows])
     print(write_results(name, run.rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0
 

@@ -203,3 +203,15 @@ def test_fit_network_early_stopping_keeps_the_best_weights_and_divergence_still_
                           n_iter=10, lr=0.1, monitor=lambda it: float(-it))
     assert res.diverged_at == 3 and res.best_step == 2
     assert all(torch.isfinite(p).all() for p in net2.parameters())
+
+
+def test_the_input_map_back_sets_the_cycle_loss_to_beat(data):
+    shapes, _, noisy = data
+    kw = dict(n_iter=2, patience=100, **SMALL)
+    both = PairDenoiser(**kw).fit(shapes, noisy)
+    one = PairDenoiser(**kw).fit(shapes, {(0, 1): noisy[(0, 1)]})
+    a, b = both.match(shapes, [(0, 1)])[(0, 1)], one.match(shapes)[(0, 1)]
+    np.testing.assert_array_equal(a, b)  # the map back changes the baseline only
+    with_back = both.traces_[(0, 1)]["input_cycle_loss"]
+    alone = one.traces_[(0, 1)]["input_cycle_loss"]
+    assert with_back > alone > 0  # two noisy maps are less consistent than one inverted

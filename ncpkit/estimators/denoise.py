@@ -76,7 +76,8 @@ def _shared_doc(names: set[str]) -> str:
 
 
 def _denoise_task(denoiser: "PairDenoiser", shape_s: Shape, shape_t: Shape, p2p_st: np.ndarray,
-                  pair: Pair) -> tuple[np.ndarray, dict, list]:
+                  pair: Pair, p2p_ts: Optional[np.ndarray] = None
+                  ) -> tuple[np.ndarray, dict, list]:
     """One pair, in a joblib worker: the map, its trace and the warnings raised.
 
     Warnings are recorded (to be raised again by the caller: a worker process's warnings
@@ -84,10 +85,10 @@ def _denoise_task(denoiser: "PairDenoiser", shape_s: Shape, shape_t: Shape, p2p_
     thread of the threading backend warns in the caller's process anyway.
     """
     if threading.current_thread() is not threading.main_thread():
-        return (*denoiser._denoise_one(shape_s, shape_t, p2p_st, pair), [])
+        return (*denoiser._denoise_one(shape_s, shape_t, p2p_st, pair, p2p_ts), [])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        p2p, trace = denoiser._denoise_one(shape_s, shape_t, p2p_st, pair)
+        p2p, trace = denoiser._denoise_one(shape_s, shape_t, p2p_st, pair, p2p_ts)
     return p2p, trace, [(w.category, str(w.message)) for w in caught]
 
 
@@ -97,7 +98,12 @@ class _DenoiseCompute(RefineCompute):
 
     def __call__(self, s: int, t: int) -> np.ndarray:
         return self.refiner.refine(self.shapes[s], self.shapes[t], self.maps[(s, t)],
-                                   pair=(s, t))
+                                   pair=(s, t), p2p_ts=_map_back(self.maps, (s, t)))
+
+
+def _map_back(maps: Any, pair: Pair) -> Optional[np.ndarray]:
+    """The input map of the reverse pair, where the input has one."""
+    return maps[pair[::-1]] if pair[::-1] in maps else None
 
 
 @dataclass(eq=False, repr=False, kw_only=True)
@@ -153,8 +159,9 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
     ``s``, on the training resolution) uses *hard* nearest-neighbour maps, as the paper's
     "binary matrices": they are the maps returned, the criterion needs no gradient, and it
     never builds an ``n_s x n_t`` matrix. A pair whose cycle loss never gets below its
-    input map's (the input inverted on its image) stops after ``patience`` steps and keeps
-    its input map, with a warning naming it.
+    input maps' (``p2p_st`` then the input map ``p2p_ts`` back when the input has one, as a
+    stage-1 ``MatchedShapes`` does; else ``p2p_st`` inverted on its image) stops after
+    ``patience`` steps and keeps its input map, with a warning naming it.
 
     Training stage 2 on a test collection's own maps, without labels (the "first
     configuration" of Sec. 4.1), is :class:`NCPRefiner` fitted on those maps; this
@@ -225,9 +232,10 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
         return self
 
     # ---------------------------------------------------------------- one pair
-    def _denoise_one(self, shape_s: Shape, shape_t: Shape, p2p_st: Any, pair: Pair
-                     ) -> tuple[np.ndarray, dict]:
-        """Denoise one map (no state changes: it runs in joblib workers)."""
+    def _denoise_one(self, shape_s: Shape, shape_t: Shape, p2p_st: Any, pair: Pair,
+                     p2p_ts: Any = None) -> tuple[np.ndarray, dict]:
+        """Denoise one map (no state changes: it runs in joblib workers); ``p2p_ts``, the
+        input map back if any, only sets the cycle loss to beat."""
         import torch
 
         from ..nn import denoise_map_network, torch_threads
@@ -239,7 +247,9 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
         spec = self._network_spec()
         shapes_u = unit_area([shape_s, shape_t])
         train = spec._prepare_training(shapes_u, rng)
-        (_, _, sup), = NCPRefiner._supervision(train, {(0, 1): p2p_st})
+        back = {} if p2p_ts is None else {(1, 0): check_p2p(
+            p2p_ts, shape_t.n_vertices, shape_s.n_vertices, name=f"input map {pair[::-1]}")}
+        (_, _, sup), *rest = NCPRefiner._supervision(train, {(0, 1): p2p_st, **back})
         C_ts = (spec._supervision_fmaps(train, [(0, 1, sup)])[0] if self.loss == "fmap"
                 else None)
         net = spec._make_network(seed)
@@ -267,7 +277,8 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
                                            solver=solver)
 
         res = denoise_map_network(
-            net, train[0].tensors, train[1].tensors, x_s, x_t, sup, loss=self.loss,
+            net, train[0].tensors, train[1].tensors, x_s, x_t, sup,
+            p2p_ts=rest[0][2] if rest else None, loss=self.loss,
             n_iter=self.n_iter, lr=self.lr, patience=self.patience, n_samples=self.n_samples,
             tau=self.tau, seed=seed, C_ts=C_ts, n_fmap=self.n_fmap, lam=self.lam,
             mask=self.mask, clip_grad=self.clip_grad, n_threads=self.n_threads, track=track,
@@ -299,11 +310,12 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
                           "input map", RuntimeWarning, stacklevel=3)
 
     def refine(self, shape_s: Shape, shape_t: Shape, p2p_st: Any, *,
-               pair: Pair = (0, 1)) -> np.ndarray:
+               pair: Pair = (0, 1), p2p_ts: Any = None) -> np.ndarray:
         """Denoise one map ``p2p_st`` (length ``n_s``); ``pair`` names it (its seed and its
-        key in ``traces_``)."""
+        key in ``traces_``); ``p2p_ts``, the input map back if any, sets the cycle loss to
+        beat."""
         check_is_fitted(self, "seed_")
-        p2p, trace, caught = _denoise_task(self, shape_s, shape_t, p2p_st, pair)
+        p2p, trace, caught = _denoise_task(self, shape_s, shape_t, p2p_st, pair, p2p_ts)
         self._record(pair, trace, caught)
         return p2p
 
@@ -357,7 +369,8 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
         worker = copy.copy(self)  # what a worker needs: parameters and seed, not all maps
         worker.maps_, worker.traces_ = None, {}
         results = Parallel(n_jobs=self.n_jobs)(
-            delayed(_denoise_task)(worker, shape_list[s], shape_list[t], src[(s, t)], (s, t))
+            delayed(_denoise_task)(worker, shape_list[s], shape_list[t], src[(s, t)], (s, t),
+                                   _map_back(src, (s, t)))
             for s, t in pairs)
         out = {}
         for pair, (p2p, trace, caught) in zip(pairs, results):

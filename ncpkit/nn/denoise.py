@@ -8,9 +8,9 @@ read off the features, evaluated at every step on a fixed set of sampled rows of
 The ``Pi`` are *hard* (nearest-neighbour, binary) maps, as the paper says ("computed via
 nearest neighbors between optimized features, and represented as binary matrices"): they
 are the maps the denoiser returns, the criterion needs no gradient, and on ``r`` sampled
-rows it costs ``r (n_s + n_t) d`` (never an ``n_s x n_t`` matrix). The input map's own
-cycle loss (:func:`map_cycle_loss`, with the input inverted on its image) is the baseline
-that a network has to beat.
+rows it costs ``r (n_s + n_t) d`` (never an ``n_s x n_t`` matrix). The input maps' own
+cycle loss (:func:`map_cycle_loss`: with the input map back ``p2p_ts`` when there is one,
+else with the input inverted on its image) is the baseline that a network has to beat.
 """
 
 from __future__ import annotations
@@ -57,12 +57,14 @@ class DenoiseResult:
     diverged_at: Optional[int] = None
 
 
-def map_cycle_loss(p2p_st: torch.Tensor, X_s: torch.Tensor, rows: torch.Tensor) -> float:
-    """Hard cycle loss of a map given alone, ``mean_r ||X_s[r] - X_s[p2p_ts[p2p_st[r]]]||^2``.
+def map_cycle_loss(p2p_st: torch.Tensor, X_s: torch.Tensor, rows: torch.Tensor,
+                   p2p_ts: Optional[torch.Tensor] = None) -> float:
+    """Hard cycle loss of given maps, ``mean_r ||X_s[r] - X_s[p2p_ts[p2p_st[r]]]||^2``.
 
-    ``p2p_ts`` inverts ``p2p_st`` on its image (each hit target vertex goes back to its
-    smallest preimage), so the loss measures how far from injective the map is: 0 for a
-    bijection, large where noisy rows share a target with correct ones.
+    Without the map back ``p2p_ts``, ``p2p_st`` is inverted on its image (each hit target
+    vertex goes back to its smallest preimage), so the loss measures how far from
+    injective the map is: 0 for a bijection, large where noisy rows share a target with
+    correct ones.
 
     Examples
     --------
@@ -71,7 +73,13 @@ def map_cycle_loss(p2p_st: torch.Tensor, X_s: torch.Tensor, rows: torch.Tensor) 
     0.0
     >>> round(map_cycle_loss(torch.tensor([0, 0, 1]), X, torch.arange(3)), 4)
     0.6667
+    >>> back = torch.tensor([2, 2, 2])                  # the map back, when there is one
+    >>> round(map_cycle_loss(torch.tensor([0, 0, 1]), X, torch.arange(3), back), 4)
+    1.3333
     """
+    if p2p_ts is not None:
+        back = p2p_ts[p2p_st[rows]]
+        return float(((X_s[rows] - X_s[back]) ** 2).sum(1).mean())
     n = int(p2p_st.max()) + 1
     pre = torch.full((n,), p2p_st.numel(), dtype=torch.long, device=p2p_st.device)
     pre = pre.scatter_reduce(0, p2p_st, torch.arange(p2p_st.numel(), device=p2p_st.device),
@@ -82,7 +90,7 @@ def map_cycle_loss(p2p_st: torch.Tensor, X_s: torch.Tensor, rows: torch.Tensor) 
 
 def denoise_map_network(network: torch.nn.Module, ts: ShapeTensors, tt: ShapeTensors,
                         x_s: torch.Tensor, x_t: torch.Tensor, p2p_st: torch.Tensor, *,
-                        loss: str = "nce", n_iter: int = 1000, lr: float = 1e-3,
+                        p2p_ts: Optional[torch.Tensor] = None, loss: str = "nce", n_iter: int = 1000, lr: float = 1e-3,
                         patience: Optional[int] = 100, n_samples: int = 1000,
                         tau: float = 0.07, seed: int = 0, C_ts: Optional[torch.Tensor] = None,
                         n_fmap: int = 30, lam: float = 1e-3, mask: str = "resolvent",
@@ -102,6 +110,11 @@ def denoise_map_network(network: torch.nn.Module, ts: ShapeTensors, tt: ShapeTen
         The network input of each shape (no augmentation: the same at every step).
     p2p_st : torch.Tensor of int64, shape (n_s,)
         The noisy map, on the training resolution.
+    p2p_ts : torch.Tensor of int64, shape (n_t,), optional
+        The input map back, if there is one: with it, the input's cycle loss (the baseline
+        to beat) is that of the two input maps, as the network's is that of its two maps;
+        without it, that of ``p2p_st`` and its inverse on its image
+        (:func:`map_cycle_loss`).
     loss : {"nce", "lie", "fmap"}, default="nce"
         See :func:`~ncpkit.nn.ncp_loss` (``"fmap"`` needs ``C_ts``).
     n_iter : int
@@ -136,7 +149,7 @@ def denoise_map_network(network: torch.nn.Module, ts: ShapeTensors, tt: ShapeTen
     """
     gen = torch.Generator().manual_seed(int(seed))
     rows = _sample_rows(ts.xyz.shape[0], n_samples, int(seed) + 1, ts.xyz.device)
-    result = DenoiseResult(baseline=map_cycle_loss(p2p_st, ts.xyz, rows))
+    result = DenoiseResult(baseline=map_cycle_loss(p2p_st, ts.xyz, rows, p2p_ts))
     held: dict[str, torch.Tensor] = {}
 
     def step(it: int) -> torch.Tensor:
