@@ -98,7 +98,6 @@ def test_tracked_error_is_recorded_but_never_decides(data):
     assert "error" not in plain.traces_[(0, 1)]
 
 
-@pytest.mark.slow
 def test_in_a_pipeline_after_stage_1(data):
     shapes = data[0]
     pipe = Pipeline([("stage1", UnsupervisedFMapMatcher(n_iter=2, n_fmap=10, **SMALL)),
