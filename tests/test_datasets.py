@@ -6,7 +6,9 @@ from ncpkit.datasets import (
     as_point_clouds,
     load_cat_lion,
     load_faust_r,
+    load_mixed,
     load_scape_a,
+    load_scape_r,
     load_shrec19,
     load_smal_r,
     load_vts_collection,
@@ -194,3 +196,30 @@ def test_smal_scape_shrec_catlion(shared_data):
     cat, lion = cl.shapes
     assert (cat.n_vertices, lion.n_vertices) == (7207, 5000)
     np.testing.assert_array_equal(cl.gt_maps[(1, 0)][cl.landmarks[:, 1]], cl.landmarks[:, 0])
+
+
+@pytest.mark.slow
+def test_scape_r_and_mixed(shared_data):
+    sr = load_scape_r(shared_data, "test")
+    assert len(sr.shapes) == 20 and sr.shapes[0].name == "mesh052"
+    assert all(len(s.correspondence) == 12500 for s in sr.shapes)
+    b = load_mixed(shared_data, "train", n_per_dataset=4, turn=0.5, random_state=3)
+    assert len(b.shapes) == 12 and b.source == ["FAUST_r"] * 4 + ["SCAPE_r"] * 4 + ["SMAL_r"] * 4
+    # pairs within one dataset only; every shape keeps its own ground truth
+    assert len(b.pairs) == 3 * 6 and all(b.source[i] == b.source[j] for i, j in b.pairs)
+    assert [len(s.correspondence) for s in b.shapes] == [5000] * 4 + [12500] * 4 + [3889] * 4
+    # turned shapes differ from their loaded copies by exactly the recorded angle about y
+    from ncpkit.geometry.alignment import estimate_axis_rotation
+
+    plain = load_mixed(shared_data, "train", n_per_dataset=4, turn=0.0, random_state=3)
+    assert plain.names == b.names and not plain.angles.any() and b.angles.any()
+    for s, t, a in zip(plain.shapes, b.shapes, b.angles):
+        theta = estimate_axis_rotation(s.vertices, t.vertices)
+        assert abs(np.angle(np.exp(1j * (theta - a)))) < 1e-6
+        np.testing.assert_array_equal(s.correspondence, t.correspondence)
+    again = load_mixed(shared_data, "train", n_per_dataset=4, turn=0.5, random_state=3)
+    np.testing.assert_array_equal(again.angles, b.angles)
+    with pytest.raises(ValueError, match="datasets"):
+        load_mixed(shared_data, datasets=("KITTI",))
+    with pytest.raises(ValueError, match="turn"):
+        load_mixed(shared_data, turn=2.0)

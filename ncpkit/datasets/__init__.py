@@ -6,10 +6,13 @@ SHREC'19, the pyFM cat/lion pair) from a folder you provide; nothing is download
 """
 
 from .loaders import (
+    MIXED_DATASETS,
     default_data_dir,
     load_cat_lion,
     load_faust_r,
+    load_mixed,
     load_scape_a,
+    load_scape_r,
     load_shrec19,
     load_smal_r,
     load_vts_collection,
@@ -22,7 +25,10 @@ __all__ = [
     "default_data_dir",
     "load_cat_lion",
     "load_faust_r",
+    "load_mixed",
     "load_scape_a",
+    "load_scape_r",
+    "MIXED_DATASETS",
     "load_shrec19",
     "load_smal_r",
     "load_vts_collection",

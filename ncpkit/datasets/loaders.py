@@ -1,7 +1,7 @@
 """Loaders for the usual shape-correspondence benchmark layouts.
 
 Nothing is downloaded: every loader reads a folder you already have (the layouts of the
-public FAUST_r, SMAL_r, SCAPE_a, SHREC'19 and pyFM releases). Each returns a
+public FAUST_r, SMAL_r, SCAPE_r, SCAPE_a, SHREC'19 and pyFM releases). Each returns a
 :class:`sklearn.utils.Bunch` with
 
 ``shapes``
@@ -26,8 +26,9 @@ from pathlib import Path
 from typing import Optional, Sequence, Union
 
 import numpy as np
-from sklearn.utils import Bunch
+from sklearn.utils import Bunch, check_random_state
 
+from ..geometry.alignment import rotate_about_axis
 from ..shape import Shape, ShapeError, load_shape
 
 __all__ = [
@@ -38,6 +39,9 @@ __all__ = [
     "load_faust_r",
     "load_smal_r",
     "load_scape_a",
+    "load_scape_r",
+    "load_mixed",
+    "MIXED_DATASETS",
     "load_shrec19",
     "load_cat_lion",
 ]
@@ -389,6 +393,148 @@ def load_scape_a(root: Optional[PathLike] = None, *, normalize: bool = True,
     if frame == "faust":
         out.shapes = [s.with_vertices(s.vertices[:, [2, 0, 1]]) for s in out.shapes]
     return out
+
+
+def load_scape_r(root: Optional[PathLike] = None, split: str = "test", *,
+                 normalize: bool = True) -> Bunch:
+    """SCAPE_r: SCAPE remeshed to ~5k vertices (train mesh000-050, test mesh052-071).
+
+    Parameters
+    ----------
+    root : path-like, optional
+        The ``SCAPE_r`` folder (holding ``shapes_train/``, ``shapes_test/``, ``corres/``)
+        or the data folder above it.
+    split : {"test", "train", "all"}, default="test"
+    normalize : bool, default=True
+
+    Returns
+    -------
+    Bunch
+        ``shapes`` (12500-row ``correspondence``), ``pairs``, ``names``, ``split_of``,
+        ``name``, ``description``.
+
+    Notes
+    -----
+    The ``.vts`` ground truth of the staged copy is **derived by a fit** (the original
+    SCAPE meshes aligned to each remesh by a similarity transform, then nearest vertices;
+    see the dataset's ``PROVENANCE.md``), not an official file: errors match the official
+    ones to a fraction of an edge, not bit-exactly. The shapes are **not consistently
+    oriented**: most stand along +y, but each carries its own rotation (signed axis
+    permutations, some tilted up to about 45 degrees, ``mesh007`` upside down). They are
+    returned as they are; ``corres_fit.txt`` (the fitted rotations) is ground-truth
+    alignment and is not read.
+    """
+    _check_split(split, ("test", "train", "all"))
+    base = _dataset_root(root, "SCAPE_r", "corres")
+    parts = ["train", "test"] if split == "all" else [split]
+    files, split_of = [], []
+    for part in parts:
+        d = base / f"shapes_{part}"
+        found = sorted(d.glob("*.off")) if d.is_dir() else []
+        if not found:
+            raise FileNotFoundError(f"SCAPE_r: no .off files in {d}")
+        files += found
+        split_of += [part] * len(found)
+    out = load_vts_collection(
+        files, [base / "corres" / f"{f.stem}.vts" for f in files], normalize=normalize,
+        name=f"SCAPE_r-{split}",
+        description=("SCAPE remeshed to ~5k vertices (Ren et al. 2018; DV-Matcher copy), "
+                     f"split {split!r} (train mesh000-050, test mesh052-071); ground truth: "
+                     "12500 template rows per shape, derived by a fit (not official); "
+                     "shapes not consistently oriented."))
+    out.split_of = split_of
+    return out
+
+
+#: The datasets of :func:`load_mixed`: loader and up axis as loaded (all ``"y"``).
+MIXED_DATASETS = {"FAUST_r": (load_faust_r, "y"), "SCAPE_r": (load_scape_r, "y"),
+                  "SMAL_r": (load_smal_r, "y")}
+
+
+def load_mixed(root: Optional[PathLike] = None, split: str = "train", *,
+               n_per_dataset: Optional[int] = 10,
+               datasets: Sequence[str] = ("FAUST_r", "SCAPE_r", "SMAL_r"),
+               turn: float = 0.5, random_state: Union[int, np.random.RandomState, None] = 0,
+               normalize: bool = True) -> Bunch:
+    """A mixed collection: humans (FAUST_r, SCAPE_r) and animals (SMAL_r) in one list.
+
+    A held-out collection of several classes is what an unsupervised pipeline meets in
+    practice; ground truth exists only within each source dataset, so ``pairs`` are the
+    within-dataset pairs and every shape keeps its own ``correspondence``.
+
+    Parameters
+    ----------
+    root : path-like, optional
+        The data folder holding the dataset folders; default :func:`default_data_dir`.
+    split : {"train", "test"}, default="train"
+        Which split of each dataset the shapes are drawn from (FAUST_r 000-079 / 080-099,
+        SCAPE_r mesh000-050 / mesh052-071, SMAL_r 32 / 17 DUO-FM shapes).
+    n_per_dataset : int or None, default=10
+        Shapes drawn from each dataset's split (without replacement, seeded, kept in file
+        order); ``None`` or more than the split has: all of them.
+    datasets : sequence of str, default=("FAUST_r", "SCAPE_r", "SMAL_r")
+        Keys of :data:`MIXED_DATASETS`.
+    turn : float in [0, 1], default=0.5
+        Share of the shapes turned about the up axis (``+y``) by a random angle, uniform
+        in ``[-pi, pi)``, about their vertex mean; ``angles`` records them (0 for the
+        others).
+    random_state : int, RandomState or None, default=0
+        Seeds the subsets, which shapes are turned and the angles.
+    normalize : bool, default=True
+
+    Returns
+    -------
+    Bunch
+        ``shapes``, ``names``, ``source`` (dataset name per shape), ``pairs`` (all
+        within-dataset pairs ``i < j``: ground truth across datasets does not exist),
+        ``angles`` (radians applied about ``axis``), ``axis`` (``"y"``), ``indices``
+        (``{dataset: positions in its split}``), ``name``, ``description``.
+
+    Notes
+    -----
+    Every dataset is up ``+y`` as loaded, but headings differ: FAUST_r faces +z except pose
+    8 of each subject (about 90 degrees away), each SMAL_r animal has its own heading, and
+    SCAPE_r's shapes are not consistently oriented at all (axis permutations, tilts,
+    ``mesh007`` upside down; its ground truth was derived by a fit). Nothing is corrected
+    with ground truth.
+
+    Examples
+    --------
+    >>> b = load_mixed(n_per_dataset=8, random_state=0)  # doctest: +SKIP
+    >>> len(b.shapes), sorted(set(b.source))  # doctest: +SKIP
+    (24, ['FAUST_r', 'SCAPE_r', 'SMAL_r'])
+    """
+    _check_split(split, ("train", "test"))
+    if not 0.0 <= float(turn) <= 1.0:
+        raise ValueError(f"turn must be a share in [0, 1], got {turn!r}")
+    unknown = [d for d in datasets if d not in MIXED_DATASETS]
+    if unknown or not datasets:
+        raise ValueError(f"datasets must be some of {sorted(MIXED_DATASETS)}, got "
+                         f"{list(datasets)!r}")
+    rng = check_random_state(random_state)
+    base = default_data_dir() if root is None else Path(root).expanduser()
+    shapes, source, indices = [], [], {}
+    for d in datasets:
+        bunch = MIXED_DATASETS[d][0](base, split=split, normalize=normalize)
+        n = len(bunch.shapes)
+        keep = np.arange(n) if n_per_dataset is None or n_per_dataset >= n else \
+            np.sort(rng.choice(n, int(n_per_dataset), replace=False))
+        indices[d] = keep
+        shapes += [bunch.shapes[i] for i in keep]
+        source += [d] * len(keep)
+    turned = rng.rand(len(shapes)) < float(turn)
+    angles = np.where(turned, rng.uniform(-np.pi, np.pi, len(shapes)), 0.0)
+    shapes = [rotate_about_axis(s, a, "y") if a else s for s, a in zip(shapes, angles)]
+    src = np.array(source)
+    pairs = [(i, j) for i in range(len(shapes)) for j in range(i + 1, len(shapes))
+             if src[i] == src[j]]
+    return Bunch(
+        shapes=shapes, names=[s.name for s in shapes], source=source, pairs=pairs,
+        angles=angles, axis="y", indices=indices, name=f"mixed-{split}",
+        description=(f"{' + '.join(datasets)} ({split} splits, {n_per_dataset} shapes each, "
+                     f"seeded), {int(turned.sum())} of {len(shapes)} turned about +y by "
+                     "random angles; within-dataset ground truth only (SCAPE_r's derived "
+                     "by a fit)."))
 
 
 def _read_pair_list(path: Path) -> list[tuple[int, int]]:
