@@ -1,6 +1,7 @@
 """Alignment about the up axis: rotations, 2-D Procrustes, synchronisation, AxisAligner."""
 
 import pickle
+import warnings
 
 import numpy as np
 import pytest
@@ -9,7 +10,10 @@ from sklearn.base import BaseEstimator, clone
 from ncpkit.datasets import make_creatures
 from ncpkit.estimators import AxisAligner
 from ncpkit.geometry.alignment import (
+    agreement,
     align_about_axis,
+    axis_rotation_fit,
+    check_synchronization,
     axis_rotation,
     estimate_axis_rotation,
     proper_pairs,
@@ -205,7 +209,12 @@ def test_axis_aligner_is_an_estimator(creatures):
 @pytest.mark.parametrize("params,match", [({"axis": "up"}, "axis"),
                                           ({"n_partners": 0}, "n_partners"),
                                           ({"n_references": 0}, "n_references"),
-                                          ({"outlier_angle": 0}, "outlier_angle")])
+                                          ({"outlier_angle": 0}, "outlier_angle"),
+                                          ({"min_gain": 2.0}, "min_gain"),
+                                          ({"clusters": 0}, "clusters"),
+                                          ({"clusters": "many"}, "clusters"),
+                                          ({"joint_transform": True, "clusters": 2},
+                                           "joint_transform")])
 def test_axis_aligner_bad_params(creatures, params, match):
     with pytest.raises(ValueError, match=match):
         AxisAligner(**params).fit(creatures[:2])
@@ -263,3 +272,108 @@ def test_axis_aligner_turns_back_faust_pose_8(shared_data):
         err = [estimate_axis_rotation(s.vertices[s.correspondence],
                                       r.vertices[r.correspondence]) for r in al.references_]
         assert abs(np.median(_wrap_deg(err))) < 20, (s.name, _wrap_deg(err))
+
+
+# ---------------------------------------------------------------- the label-free check
+class TwoClassMatcher(OracleMatcher):
+    """Ground truth within a class (shape index < split or >= split), garbage across."""
+
+    def __init__(self, split=4):
+        self.split = split
+
+    def match(self, shapes, pairs):
+        rng = np.random.RandomState(0)
+        out = {}
+        for s, t in pairs:
+            if (s < self.split) == (t < self.split):
+                out[(s, t)] = _gt_map(shapes[s], shapes[t])
+            else:  # smooth-looking but unrelated: a random rotation of t's vertex order
+                out[(s, t)] = rng.randint(0, shapes[t].n_vertices, shapes[s].n_vertices)
+        return out
+
+
+def test_axis_rotation_fit_coherence():
+    rng = np.random.RandomState(0)
+    X = rng.randn(200, 3)
+    theta, flip, rho = axis_rotation_fit(X, 2.0 * X @ axis_rotation(-0.7, "y").T + 1.0)
+    assert abs(theta + 0.7) < 1e-9 and not flip and abs(rho - 1) < 1e-9
+    assert axis_rotation_fit(X, rng.randn(200, 3))[2] < 0.3
+    assert estimate_axis_rotation(X, X @ axis_rotation(0.3, "y").T) == pytest.approx(0.3)
+
+
+def test_check_synchronization_held_out_agreement():
+    rng = np.random.RandomState(2)
+    n = 10
+    phi = rng.uniform(-np.pi, np.pi, n)
+    rel = {(s, t): phi[s] - phi[t] + 0.02 * rng.randn() for s in range(n)
+           for t in range(s + 1, n)}
+    check = check_synchronization(n, rel)
+    assert check.after[0] == 1.0 and check.before[0] < 0.4 and check.n_checked[0] == len(rel)
+    # pairs that carry no heading: held out, the synchronisation predicts them no better
+    # than leaving the shapes alone does
+    noise = {p: rng.uniform(-np.pi, np.pi) for p in rel}
+    check = check_synchronization(n, noise)
+    assert check.after[0] < check.before[0] + 0.1
+    assert agreement(np.zeros(0)) != agreement(np.zeros(0))  # NaN
+
+
+def test_axis_aligner_check_still_aligns_a_consistent_collection(creatures):
+    turned = _turn(creatures, TRUE)
+    al = AxisAligner(matcher=OracleMatcher(), n_partners=None).fit(turned)
+    assert al.aligned_clusters_.all() and al.agreement_after_ > al.agreement_before_ + 0.5
+    np.testing.assert_allclose(_wrap_deg(al.angles_ - al.angles_[0]),
+                               _wrap_deg(-TRUE + TRUE[0]), atol=5.0)
+    # an aligned collection: nothing to gain, left as it is and no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        al = AxisAligner(matcher=OracleMatcher(), n_partners=None).fit(creatures)
+    np.testing.assert_allclose(al.angles_, 0.0, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def two_classes():
+    """4 creatures of one kind turned about y, 4 of another (no ears, other limbs) as loaded."""
+    a = _turn(make_creatures(4, 400, random_state=0), TRUE[:4])
+    b = make_creatures(4, 400, n_limbs=3, random_state=5)
+    return a + b
+
+
+def _within_class_share(shapes, angles, split=4, tol=20.0):
+    """Share of within-class pairs facing within ``tol`` degrees (ground-truth headings)."""
+    out = _turn(shapes, angles)
+    pairs = [(s, t) for s in range(len(out)) for t in range(s + 1, len(out))
+             if (s < split) == (t < split)]
+    return np.mean([abs(_wrap_deg(estimate_axis_rotation(
+        out[s].vertices[out[s].correspondence], out[t].vertices[out[t].correspondence])))
+        < tol for s, t in pairs])
+
+
+def test_axis_aligner_refuses_or_clusters_a_mixed_collection(two_classes):
+    shapes = two_classes
+    as_loaded = _within_class_share(shapes, np.zeros(8))
+    # garbage maps across classes: with a strict check the global synchronisation is
+    # either refused (angles 0, a warning) or does not make within-class headings worse
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        al = AxisAligner(matcher=TwoClassMatcher(), n_partners=None, min_gain=0.3).fit(shapes)
+    if not al.aligned_clusters_.any():
+        np.testing.assert_allclose(al.angles_, 0.0)
+        assert any("left unturned" in str(w.message) for w in caught)
+    assert _within_class_share(shapes, al.angles_) >= as_loaded
+    # without the check, nothing stops it
+    blind = AxisAligner(matcher=TwoClassMatcher(), n_partners=None, min_gain=None).fit(shapes)
+    assert blind.aligned_clusters_.all()
+    # clusters: each class is found (the cross-class maps explain nothing by a rotation)
+    # and synchronised on its own: every within-class pair ends up facing the same way
+    al = AxisAligner(matcher=TwoClassMatcher(), n_partners=None, clusters=2).fit(shapes)
+    assert len(set(al.clusters_[:4])) == 1 and len(set(al.clusters_[4:])) == 1
+    assert al.clusters_[0] != al.clusters_[4]
+    assert _within_class_share(shapes, al.angles_) == 1.0
+    assert al.cluster_agreement_.shape == (2, 3)
+    # the class-B cluster was already aligned: nothing gained, left as loaded
+    assert not al.aligned_clusters_[al.clusters_[4]]
+    np.testing.assert_allclose(al.angles_[4:], 0.0)
+    # a new class-A shape is turned through the references of its own cluster
+    new = _turn(make_creatures(5, 400, random_state=0)[4:], [1.5])
+    turned = al.angles(new)
+    assert abs(_wrap_deg(turned[0] + 1.5 - (al.angles_[0] + TRUE[0]))) < 10

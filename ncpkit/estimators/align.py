@@ -14,22 +14,25 @@ collection through their maps to a few of its aligned shapes.
 
 from __future__ import annotations
 
+import warnings
 from numbers import Integral, Real
 from typing import Any, Optional, Sequence
 
 import numpy as np
+from scipy.sparse.csgraph import laplacian
 from sklearn.base import BaseEstimator, TransformerMixin, _fit_context, clone
+from sklearn.cluster import SpectralClustering
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import HasMethods, Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from ..geometry.alignment import (
-    axis_index,
+    axis_rotation_fit,
+    check_synchronization,
+    proper_pairs,
     rotate_about_axis,
-    wrap_angle,
-    axis_angles_from_maps,
-    estimate_axis_rotation,
     vote_angle,
+    wrap_angle,
 )
 from ..shape import Shape
 from ..validation import check_shapes
@@ -71,8 +74,29 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         over all their maps to the references. For a new collection that is easier to
         match within itself than to the fitted one (another dataset, another remeshing).
         The result then depends on which shapes are passed together.
+    min_gain : float or None, default=0.05
+        The label-free check (:func:`~ncpkit.geometry.alignment.check_synchronization`):
+        shapes are turned only where the synchronised angles predict held-out pairs
+        better than leaving the shapes as loaded does, by at least this share of pairs.
+        The statistic is the share of pairs within ``agreement_angle``: of the held-out
+        residuals ``theta_st - (phi_s - phi_t)`` after, of ``|theta_st|`` before. Where it
+        fails, the shapes keep their heading (angle 0) and a warning says so. ``None``:
+        no check, always turn (the behaviour before 0.2).
+    agreement_angle : float, default=20
+        Degrees: a pair agrees when its (residual) angle is within this.
+    clusters : int, "auto" or None, default=None
+        ``None``: one synchronisation over the whole collection. An int: first split the
+        shapes into this many clusters of shapes whose maps agree (spectral clustering of
+        the pair graph weighted by each map's squared planar Procrustes coherence,
+        :func:`~ncpkit.geometry.alignment.axis_rotation_fit`: a map between shapes of
+        different classes explains little of their geometry by a rotation), then
+        synchronise and check each cluster on its own pairs. ``"auto"``: the number of
+        clusters from the largest eigengap of the normalised graph Laplacian, between 2
+        and 8. For a collection of several classes (humans and quadrupeds), whose
+        cross-class maps carry no heading.
     random_state : int, RandomState or None, default=0
-        Seeds the choice of partners and references.
+        Seeds the choice of partners and references, the folds of the check and the
+        clustering.
 
     Attributes
     ----------
@@ -85,9 +109,24 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         Pairs left out because their matches fit a reflection better than a rotation.
     references_ : list of Shape
         The aligned fitted shapes :meth:`transform` matches new shapes to.
+    clusters_ : ndarray of shape (n_shapes,)
+        The cluster of each fitted shape (all 0 with ``clusters=None``; a connected
+        component of the pairs inside a spectral cluster counts as a cluster).
+    aligned_clusters_ : ndarray of bool, shape (n_clusters,)
+        Whether the check let each cluster be turned.
+    cluster_agreement_ : ndarray of shape (n_clusters, 3)
+        Per cluster: agreement before, agreement after (held out), pairs checked.
+    agreement_before_, agreement_after_ : float
+        Over all checked pairs: share within ``agreement_angle`` as loaded, and of the
+        held-out residuals of the synchronisation.
 
     Notes
     -----
+    Fitted on a mixed collection (humans and quadrupeds), the synchronisation also fits
+    the cross-class maps, which carry no heading, and can leave fewer within-class pairs
+    facing the same way than there were as loaded; the check catches that
+    (``doc/estimators.md``).
+
     A map that swaps front and back gives a pairwise angle about 180 degrees off; the
     synchronisation outvotes it when most maps are right. A left-right flipped map that
     fits a reflection better than a rotation is left out; on humans many flipped maps
@@ -113,13 +152,18 @@ class AxisAligner(TransformerMixin, BaseEstimator):
 
     def __init__(self, matcher: Any = None, axis: str = "y", n_partners: Optional[int] = 8,
                  n_references: int = 12, outlier_angle: float = 30.0,
-                 joint_transform: bool = False, random_state: Any = 0) -> None:
+                 joint_transform: bool = False, min_gain: Optional[float] = 0.05,
+                 agreement_angle: float = 20.0, clusters: Any = None,
+                 random_state: Any = 0) -> None:
         self.matcher = matcher
         self.axis = axis
         self.n_partners = n_partners
         self.n_references = n_references
         self.outlier_angle = outlier_angle
         self.joint_transform = joint_transform
+        self.min_gain = min_gain
+        self.agreement_angle = agreement_angle
+        self.clusters = clusters
         self.random_state = random_state
 
     _parameter_constraints: dict = {
@@ -129,8 +173,16 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         "n_references": [Interval(Integral, 1, None, closed="left")],
         "outlier_angle": [Interval(Real, 0, 180, closed="right")],
         "joint_transform": ["boolean"],
+        "min_gain": [Interval(Real, -1, 1, closed="both"), None],
+        "agreement_angle": [Interval(Real, 0, 180, closed="right")],
+        "clusters": [Interval(Integral, 1, None, closed="left"), StrOptions({"auto"}), None],
         "random_state": ["random_state"],
     }
+
+    def _check_consistency(self) -> None:
+        if self.joint_transform and self.clusters is not None:
+            raise ValueError("joint_transform=True aligns new shapes as one collection; it "
+                             "cannot be combined with clusters (use one or the other)")
 
     # ------------------------------------------------------------------ helpers
     def _matcher(self, shapes: Sequence[Shape]):
@@ -150,18 +202,95 @@ class AxisAligner(TransformerMixin, BaseEstimator):
                 pairs.add((min(s, int(t)), max(s, int(t))))
         return sorted(pairs)
 
-    def _references(self, residuals: np.ndarray, rng) -> np.ndarray:
-        """Indices of the references: a random draw from the better-agreeing half."""
-        n, k = len(residuals), int(self.n_references)
-        order = np.argsort(np.nan_to_num(residuals, nan=np.inf), kind="stable")
-        pool = order[: max(k, (n + 1) // 2)]
+    def _references(self, residuals: np.ndarray, rng, members: np.ndarray) -> np.ndarray:
+        """Indices of the references among ``members``: a random draw from their
+        better-agreeing half."""
+        k = int(self.n_references)
+        order = members[np.argsort(np.nan_to_num(residuals[members], nan=np.inf),
+                                   kind="stable")]
+        pool = order[: max(k, (len(order) + 1) // 2)]
         if k >= len(pool):
-            return pool
+            return np.sort(pool)
         return np.sort(rng.choice(pool, k, replace=False))
 
-    def _angle(self, maps, shapes, s: int, t: int) -> tuple[float, bool]:
-        return estimate_axis_rotation(shapes[s].vertices, shapes[t].vertices[maps[(s, t)]],
-                                      self.axis, return_mirror=True)
+    def _fits(self, shapes: Sequence[Shape], maps, pairs) -> dict:
+        """``{(s, t): (theta_st, mirrored, coherence)}`` read off the maps."""
+        return {(s, t): axis_rotation_fit(shapes[s].vertices,
+                                          shapes[t].vertices[np.asarray(maps[(s, t)])],
+                                          self.axis)
+                for s, t in pairs}
+
+    def _cluster_labels(self, n: int, fits: dict, rng) -> np.ndarray:
+        """Spectral clusters of the pair graph weighted by squared coherence."""
+        if self.clusters is None or n < 3:
+            return np.zeros(n, dtype=np.int64)
+        A = np.zeros((n, n))
+        for (s, t), (_, _, rho) in fits.items():
+            A[s, t] = A[t, s] = rho ** 2
+        A += 1e-6 * (1 - np.eye(n))  # connected, so that the spectrum is defined
+        if self.clusters == "auto":
+            ev = np.linalg.eigvalsh(laplacian(A, normed=True))[: min(8, n - 1) + 1]
+            k = int(np.argmax(np.diff(ev)[1:])) + 2
+        else:
+            k = min(int(self.clusters), n)
+        if k <= 1:
+            return np.zeros(n, dtype=np.int64)
+        return SpectralClustering(k, affinity="precomputed", assign_labels="discretize",
+                                  random_state=rng.randint(2**31 - 1)).fit_predict(A)
+
+    def _synchronise(self, shapes: Sequence[Shape], rng) -> dict:
+        """Maps, pairwise angles, clusters, the check and the resulting angles."""
+        n = len(shapes)
+        pairs = self._pairs(n, rng)
+        fits = self._fits(shapes, self.matcher_.match(shapes, pairs), pairs)
+        labels = self._cluster_labels(n, fits, rng)
+        within = {p: f[0] for p, f in fits.items() if labels[p[0]] == labels[p[1]]}
+        mirrored = {p for p, f in fits.items() if f[1]}
+        relative = {}
+        for c in np.unique(labels):
+            sub = {p: a for p, a in within.items() if labels[p[0]] == c}
+            members = np.flatnonzero(labels == c)
+            if len(members) < 2 or not sub:
+                continue
+            local = {int(i): j for j, i in enumerate(members)}
+            kept = proper_pairs({(local[a], local[b]): th for (a, b), th in sub.items()},
+                                {(local[a], local[b]) for a, b in mirrored if a in local
+                                 and b in local}, len(members))
+            relative.update({(int(members[a]), int(members[b])): th
+                             for (a, b), th in kept.items()})
+        check = check_synchronization(
+            n, relative, tol=np.radians(float(self.agreement_angle)),
+            outlier_angle=np.radians(float(self.outlier_angle)), random_state=rng)
+        ok = check.n_checked > 0
+        if self.min_gain is None:
+            applied = np.bincount(check.labels, minlength=len(ok)) > 1
+        else:
+            applied = ok & (check.after >= check.before + float(self.min_gain))
+        phi = np.where(applied[check.labels], check.phi, 0.0)
+        w = check.n_checked
+        before = float(np.sum(np.nan_to_num(check.before) * w) / max(1, w.sum()))
+        after = float(np.sum(np.nan_to_num(check.after) * w) / max(1, w.sum()))
+        return dict(phi=phi, residual=check.residual, labels=check.labels, applied=applied,
+                    table=np.column_stack([check.before, check.after, w]),
+                    before=before, after=after, n_mirrored=len(mirrored))
+
+    def _warn(self, info: dict, what: str) -> None:
+        t = info["table"]
+        # refused clusters that had room to gain (not already agreeing as loaded)
+        refused = np.flatnonzero(~info["applied"] & (t[:, 2] > 0)
+                                 & (t[:, 0] < 1 - float(self.min_gain or 0)))
+        if self.min_gain is None or not len(refused):
+            return
+        rows = ", ".join(f"{int(np.sum(info['labels'] == c))} shapes: "
+                         f"{info['table'][c, 0]:.0%} -> {info['table'][c, 1]:.0%}"
+                         for c in refused)
+        hint = "" if self.clusters is not None else \
+            "; clusters='auto' aligns within clusters of shapes whose maps agree"
+        warnings.warn(
+            f"AxisAligner: {what}: synchronised headings would not agree with clearly more "
+            f"held-out pairs (within {self.agreement_angle:g} degrees) than as loaded "
+            f"({rows}); those shapes are left unturned (angle 0){hint}", UserWarning,
+            stacklevel=3)
 
     # ------------------------------------------------------------------ API
     @_fit_context(prefer_skip_nested_validation=False)
@@ -178,28 +307,54 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         -------
         self
         """
+        self._check_consistency()
         shapes = check_shapes(shapes, min_shapes=2)
         rng = check_random_state(self.random_state)
-        pairs = self._pairs(len(shapes), rng)
-        matcher = self._matcher(shapes).fit(shapes)
-        self.angles_, self.residuals_, self.n_mirrored_pairs_ = axis_angles_from_maps(
-            shapes, matcher.match(shapes, pairs), self.axis,
-            outlier_angle=np.radians(float(self.outlier_angle)))
-        self.matcher_ = matcher
+        self.matcher_ = self._matcher(shapes).fit(shapes)
+        info = self._synchronise(shapes, rng)
+        self._warn(info, "fit")
+        self.angles_, self.residuals_ = info["phi"], info["residual"]
+        self.n_mirrored_pairs_ = info["n_mirrored"]
+        self.clusters_, self.aligned_clusters_ = info["labels"], info["applied"]
+        self.cluster_agreement_ = info["table"]
+        self.agreement_before_, self.agreement_after_ = info["before"], info["after"]
         self._angles_by_content_ = {s.content_hash(): a for s, a in zip(shapes, self.angles_)}
+        refs = np.concatenate([self._references(self.residuals_, rng,
+                                                np.flatnonzero(self.clusters_ == c))
+                               for c in np.unique(self.clusters_)])
         self.references_ = [rotate_about_axis(shapes[i], self.angles_[i], self.axis)
-                             for i in self._references(self.residuals_, rng)]
+                            for i in refs]
+        self.reference_clusters_ = self.clusters_[refs]
         self.n_shapes_fit_ = len(shapes)
         return self
 
-    def _reference_proposals(self, shape: Shape) -> np.ndarray:
-        """Angles that carry ``shape`` onto each reference (reflection-explained fits
-        left out unless all are)."""
+    def _reference_fits(self, shape: Shape) -> list:
+        """``(theta, mirrored, coherence)`` of the maps from ``shape`` to each reference."""
         group = [shape, *self.references_]
-        maps = self.matcher_.match(group, [(0, j) for j in range(1, len(group))])
-        fits = [self._angle(maps, group, 0, j) for j in range(1, len(group))]
-        return np.array([ang for ang, flip in fits if not flip]
-                        or [ang for ang, _ in fits])
+        pairs = [(0, j) for j in range(1, len(group))]
+        fits = self._fits(group, self.matcher_.match(group, pairs), pairs)
+        return [fits[p] for p in pairs]
+
+    def _reference_proposals(self, shape: Shape) -> np.ndarray:
+        """Angles that carry ``shape`` onto the references of its cluster (the cluster
+        whose references its maps explain best; reflection-explained fits left out unless
+        all are); empty when that cluster was not turned."""
+        fits = self._reference_fits(shape)
+        rc = self.reference_clusters_
+        if len(np.unique(rc)) > 1:
+            rho = np.array([f[2] for f in fits])
+            best = max(np.unique(rc), key=lambda c: np.median(rho[rc == c]))
+            fits = [f for f, c in zip(fits, rc) if c == best]
+        else:
+            best = rc[0]
+        if not self.aligned_clusters_[best]:
+            return np.zeros(0)
+        return np.array([a for a, flip, _ in fits if not flip] or [a for a, _, _ in fits])
+
+    def _vote(self, proposals: np.ndarray) -> float:
+        if not len(proposals):
+            return 0.0
+        return vote_angle(proposals, np.radians(float(self.outlier_angle)))
 
     def angles(self, shapes: Sequence[Shape]) -> np.ndarray:
         """The rotation (radians) :meth:`transform` applies to each shape.
@@ -208,26 +363,29 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         angle, and a new shape is matched to :attr:`references_` and gets the consensus
         (:func:`~ncpkit.geometry.alignment.vote_angle`) of the angles that carry it onto
         them; fits that a reflection explains better are left out unless all are. With
-        ``joint_transform=True`` and some shapes new, the shapes are first synchronised
-        among themselves (``n_partners`` maps each, as in :meth:`fit`), then turned as a
-        whole by the consensus of every shape's proposals from the references.
+        clusters, only the references of the cluster whose maps explain the new shape
+        best (highest median coherence) vote, and a shape of a cluster the check left
+        unturned gets 0. With ``joint_transform=True`` and some shapes new, the shapes
+        are first synchronised among themselves (``n_partners`` maps each, as in
+        :meth:`fit`, with the same check), then turned as a whole by the consensus of
+        every shape's proposals from the references.
         """
         check_is_fitted(self)
         shapes = check_shapes(shapes, min_shapes=1)
-        tol = np.radians(float(self.outlier_angle))
         known = [self._angles_by_content_.get(s.content_hash()) for s in shapes]
         if all(k is not None for k in known):  # e.g. fit_transform: the fitted angles
             return np.array(known, dtype=float)
+        if not self.aligned_clusters_.any():  # nothing was turned: neither are new shapes
+            return np.array([k if k is not None else 0.0 for k in known])
         if self.joint_transform and len(shapes) > 1:
-            rng = check_random_state(self.random_state)
-            pairs = self._pairs(len(shapes), rng)
-            phi, _, _ = axis_angles_from_maps(shapes, self.matcher_.match(shapes, pairs),
-                                              self.axis, outlier_angle=tol)
+            info = self._synchronise(shapes, check_random_state(self.random_state))
+            self._warn(info, "joint transform")
+            phi = info["phi"]
             # phi_i + g carries shape i into the fitted frame: one g for the whole set
             offsets = np.concatenate([self._reference_proposals(s) - phi[i]
                                       for i, s in enumerate(shapes)])
-            return wrap_angle(phi + vote_angle(offsets, tol))
-        return np.array([k if k is not None else vote_angle(self._reference_proposals(s), tol)
+            return wrap_angle(phi + self._vote(offsets))
+        return np.array([k if k is not None else self._vote(self._reference_proposals(s))
                          for s, k in zip(shapes, known)])
 
     def transform(self, shapes: Sequence[Shape]) -> list[Shape]:

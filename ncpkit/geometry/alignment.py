@@ -28,13 +28,17 @@ part of the flips: the vote over many pairs is what makes the angles robust.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Optional, Union
+from typing import NamedTuple, Optional, Union
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from sklearn.utils import check_random_state
 
 from ..shape import Shape
 
-__all__ = ["axis_index", "axis_rotation", "estimate_axis_rotation", "synchronize_axis_rotations",
+__all__ = ["axis_index", "axis_rotation", "estimate_axis_rotation", "axis_rotation_fit", "synchronize_axis_rotations",
+           "synchronize_components", "agreement", "SynchronizationCheck", "check_synchronization",
            "proper_pairs", "vote_angle", "axis_angles_from_maps", "align_about_axis",
            "rotate_about_axis", "wrap_angle"]
 
@@ -101,6 +105,38 @@ def estimate_axis_rotation(source: np.ndarray, target: np.ndarray,
     mirrored : bool
         Only with ``return_mirror``.
     """
+    theta, mirrored, _ = axis_rotation_fit(source, target, axis, weights)
+    return (theta, mirrored) if return_mirror else theta
+
+
+def axis_rotation_fit(source: np.ndarray, target: np.ndarray, axis: Union[str, int] = "y",
+                      weights: Optional[np.ndarray] = None) -> tuple[float, bool, float]:
+    """:func:`estimate_axis_rotation` with how well the rotation explains the matches.
+
+    Returns
+    -------
+    theta : float
+        As :func:`estimate_axis_rotation`.
+    mirrored : bool
+        Whether a reflection in the plane fits better than any rotation.
+    coherence : float
+        In ``[0, 1]``: the planar Procrustes correlation
+        ``|sum_i w_i conj(s_i) t_i| / sqrt(sum_i w_i |s_i|^2 sum_i w_i |t_i|^2)`` of the
+        centred points written as complex numbers in the plane. 1 when ``target`` is
+        ``source`` rotated (and scaled); near 0 for matches unrelated to the geometry (a
+        map between shapes of different classes). A label-free quality of the map as far
+        as its heading goes.
+
+    Examples
+    --------
+    >>> rng = np.random.RandomState(0)
+    >>> X = rng.randn(50, 3)
+    >>> theta, _, rho = axis_rotation_fit(X, X @ axis_rotation(0.5, "y").T)
+    >>> round(theta, 6), round(rho, 6)
+    (0.5, 1.0)
+    >>> round(axis_rotation_fit(X, rng.randn(50, 3))[2], 1) < 0.5
+    True
+    """
     source = np.asarray(source, dtype=float)
     target = np.asarray(target, dtype=float)
     if source.ndim != 2 or source.shape[1] != 3 or source.shape != target.shape:
@@ -115,13 +151,14 @@ def estimate_axis_rotation(source: np.ndarray, target: np.ndarray,
     T = target - w @ target
     sin = np.sum(w * (S[:, u] * T[:, v] - S[:, v] * T[:, u]))
     cos = np.sum(w * (S[:, u] * T[:, u] + S[:, v] * T[:, v]))
-    theta = float(np.arctan2(sin, cos))
-    if not return_mirror:
-        return theta
     # best reflection [[c, s], [s, -c]]: the same fit with one coordinate's sign flipped
     c_ref = np.sum(w * (S[:, u] * T[:, u] - S[:, v] * T[:, v]))
     s_ref = np.sum(w * (S[:, u] * T[:, v] + S[:, v] * T[:, u]))
-    return theta, bool(np.hypot(c_ref, s_ref) > np.hypot(sin, cos))
+    norm = np.sqrt(np.sum(w * (S[:, u] ** 2 + S[:, v] ** 2))
+                   * np.sum(w * (T[:, u] ** 2 + T[:, v] ** 2)))
+    coherence = float(np.hypot(sin, cos) / norm) if norm > 0 else 0.0
+    return (float(np.arctan2(sin, cos)), bool(np.hypot(c_ref, s_ref) > np.hypot(sin, cos)),
+            coherence)
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -227,6 +264,138 @@ def synchronize_axis_rotations(n: int, relative: Mapping[tuple[int, int], float]
     return phi, per_shape
 
 
+def synchronize_components(n: int, relative: Mapping[tuple[int, int], float], *,
+                           outlier_angle: float = np.pi / 6
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`synchronize_axis_rotations` on each connected component of the pairs.
+
+    Parameters
+    ----------
+    n : int
+    relative : Mapping {(s, t): theta_st}
+        Pairwise rotations (radians); need not connect all shapes.
+    outlier_angle : float, default=pi/6
+
+    Returns
+    -------
+    phi : (n,) array
+        Each component in the frame of its first shape; shapes in no pair get 0.
+    residual : (n,) array
+        As :func:`synchronize_axis_rotations`; NaN for shapes in no pair.
+    labels : (n,) int array
+        The component of each shape (numbered in order of first shape).
+
+    Examples
+    --------
+    >>> phi, _, labels = synchronize_components(4, {(0, 1): 0.5, (2, 3): -1.0})
+    >>> np.round(phi, 3), labels
+    (array([ 0. , -0.5,  0. ,  1. ]), array([0, 0, 1, 1]))
+    """
+    labels = _components(n, np.array(list(relative), dtype=int).reshape(-1, 2))
+    phi, residual = np.zeros(n), np.full(n, np.nan)
+    for c in np.unique(labels):
+        members = np.flatnonzero(labels == c)
+        if len(members) < 2:
+            continue
+        local = {int(i): k for k, i in enumerate(members)}
+        sub = {(local[a], local[b]): th for (a, b), th in relative.items() if a in local}
+        phi[members], residual[members] = synchronize_axis_rotations(
+            len(members), sub, outlier_angle=outlier_angle)
+    return phi, residual, labels
+
+
+def agreement(angles: np.ndarray, tol: float = np.radians(20)) -> float:
+    """Share of ``angles`` (radians, wrapped) within ``tol`` of 0; NaN when there are none.
+
+    >>> agreement(np.radians([5.0, -15.0, 90.0, 350.0]))
+    0.75
+    """
+    a = np.abs(wrap_angle(np.asarray(angles, dtype=float).ravel()))
+    return float(np.mean(a <= tol)) if a.size else float("nan")
+
+
+class SynchronizationCheck(NamedTuple):
+    """What :func:`check_synchronization` returns (per component ``c`` of the pairs)."""
+
+    phi: np.ndarray
+    """(n,) synchronised angles, each component in the frame of its first shape."""
+    residual: np.ndarray
+    """(n,) per-shape median residual of the synchronisation (NaN outside any pair)."""
+    labels: np.ndarray
+    """(n,) component of each shape."""
+    before: np.ndarray
+    """(n_components,) agreement of the checked pairs as loaded: share of ``|theta_st|``
+    within ``tol``."""
+    after: np.ndarray
+    """(n_components,) agreement of the same pairs' held-out residuals
+    ``theta_st - (phi_s - phi_t)``, ``phi`` synchronised without them."""
+    n_checked: np.ndarray
+    """(n_components,) how many pairs could be held out (their shapes stay connected)."""
+
+
+def check_synchronization(n: int, relative: Mapping[tuple[int, int], float], *,
+                          tol: float = np.radians(20), n_folds: int = 5,
+                          outlier_angle: float = np.pi / 6,
+                          random_state: Union[int, np.random.RandomState, None] = 0
+                          ) -> SynchronizationCheck:
+    """Synchronise, and measure without labels whether it beats leaving shapes as loaded.
+
+    The pairs are split into ``n_folds`` seeded folds; each fold is held out, the rest
+    synchronised (:func:`synchronize_components`), and every held-out pair whose shapes the
+    rest still connects is predicted by ``phi_s - phi_t``. Leaving the shapes as loaded
+    predicts ``0`` for every pair. Both predictions are scored by :func:`agreement` on the
+    same pairs, per component of the full pair graph. Held-out residuals, not the fitted
+    ones, because the synchronisation also fits maps that carry no heading (between
+    shapes of different classes): fitted residuals would reward that, held-out ones do
+    not.
+
+    Parameters
+    ----------
+    n : int
+    relative : Mapping {(s, t): theta_st}
+    tol : float, default=radians(20)
+    n_folds : int, default=5
+    outlier_angle : float, default=pi/6
+    random_state : int, RandomState or None, default=0
+        Seeds the folds.
+
+    Returns
+    -------
+    SynchronizationCheck
+
+    Examples
+    --------
+    >>> rng = np.random.RandomState(0)
+    >>> phi = rng.uniform(-np.pi, np.pi, 8)
+    >>> rel = {(s, t): phi[s] - phi[t] for s in range(8) for t in range(s + 1, 8)}
+    >>> check = check_synchronization(8, rel)
+    >>> float(check.before[0]) < 0.5, float(check.after[0])
+    (True, 1.0)
+    """
+    pairs = list(relative)
+    theta = np.array([relative[p] for p in pairs], dtype=float)
+    phi, residual, labels = synchronize_components(n, relative, outlier_angle=outlier_angle)
+    fold = check_random_state(random_state).permutation(len(pairs)) % max(1, int(n_folds))
+    held = np.full(len(pairs), np.nan)
+    for f in range(int(n_folds)):
+        out = np.flatnonzero(fold == f)
+        rest = {p: a for p, a, k in zip(pairs, theta, fold) if k != f}
+        if not len(out) or not rest:
+            continue
+        phi_r, _, lab_r = synchronize_components(n, rest, outlier_angle=outlier_angle)
+        for j in out:
+            s, t = pairs[j]
+            if lab_r[s] == lab_r[t]:
+                held[j] = wrap_angle(theta[j] - (phi_r[s] - phi_r[t]))
+    comp = labels[np.array([s for s, _ in pairs], dtype=int)] if pairs else np.zeros(0, int)
+    n_comp = int(labels.max()) + 1 if n else 0
+    ok = ~np.isnan(held)
+    before = np.array([agreement(theta[ok & (comp == c)], tol) for c in range(n_comp)])
+    after = np.array([agreement(held[ok & (comp == c)], tol) for c in range(n_comp)])
+    n_checked = np.array([int(np.sum(ok & (comp == c))) for c in range(n_comp)])
+    return SynchronizationCheck(phi, residual, labels, before, after, n_checked)
+
+
 def proper_pairs(relative: Mapping[tuple[int, int], float], mirrored: set, n: int
                  ) -> dict[tuple[int, int], float]:
     """``relative`` without the pairs whose maps fit a reflection better than a rotation
@@ -238,12 +407,14 @@ def proper_pairs(relative: Mapping[tuple[int, int], float], mirrored: set, n: in
     return dict(relative)
 
 
-def _connected(n: int, pairs: np.ndarray) -> bool:
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
+def _components(n: int, pairs: np.ndarray) -> np.ndarray:
+    """Connected-component label of each of ``n`` shapes under ``pairs`` (k, 2)."""
     A = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    return connected_components(A, directed=False)[0] == 1
+    return connected_components(A, directed=False)[1].astype(np.int64)
+
+
+def _connected(n: int, pairs: np.ndarray) -> bool:
+    return n > 0 and bool(np.all(_components(n, pairs) == 0))
 
 
 def rotate_about_axis(shape: Shape, angle: float, axis: Union[str, int]) -> Shape:
