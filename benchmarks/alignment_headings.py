@@ -10,6 +10,13 @@ Two settings, both label-free (the ground truth only scores the result):
   by the median of its ground-truth heading against the references.
 - ``SCAPE_a`` (``--datasets scape``): 10 shapes turned through their maps to an aligner
   fitted on FAUST_r, scored against their own consensus (no ground truth across datasets).
+- ``mixed`` (``--datasets mixed``): :func:`ncpkit.datasets.load_mixed` (``--mixed-n``
+  training shapes each of FAUST_r, SCAPE_r, SMAL_r, half turned about +y), fitted with
+  each of ``--mixed-variants`` (``check``: the default label-free check; ``clusters``:
+  ``clusters="auto"``; ``blind``: ``min_gain=None``, no check). Scored by the share of
+  within-dataset pairs whose ground-truth headings are within ``--tol`` degrees, as
+  loaded (``as_loaded``) and after the aligner (``value``). The maps are computed once
+  and shared by the variants (same pairs: same seed).
 
 The ground-truth heading of a pair is the 2-D Procrustes rotation between its
 template-corresponding points (``estimate_axis_rotation`` on the ``.vts`` rows).
@@ -31,6 +38,34 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DEFAULT_DATA, axis_aligner, print_table, start_run, write_results  # noqa
+from sklearn.base import BaseEstimator  # noqa: E402
+
+_MAPS: dict = {}  # (matcher repr, content hash s, content hash t) -> p2p_st
+
+
+class MemoMatcher(BaseEstimator):
+    """``matcher``'s maps, memoised by shape content across clones (shared by variants)."""
+
+    def __init__(self, matcher=None):
+        self.matcher = matcher
+
+    def fit(self, shapes, y=None):
+        from sklearn.base import clone
+
+        self.matcher_ = clone(self.matcher).fit(shapes)
+        return self
+
+    def match(self, shapes, pairs):
+        key = repr(self.matcher)
+        todo = [(s, t) for s, t in pairs if (key, shapes[s].content_hash(),
+                                              shapes[t].content_hash()) not in _MAPS]
+        if todo:
+            maps = self.matcher_.match(shapes, todo)
+            for s, t in todo:
+                _MAPS[(key, shapes[s].content_hash(), shapes[t].content_hash())] = \
+                    np.asarray(maps[(s, t)])
+        return {(s, t): _MAPS[(key, shapes[s].content_hash(), shapes[t].content_hash())]
+                for s, t in pairs}
 
 
 def _deg(a):
@@ -113,11 +148,61 @@ def scape(args, solver):
     return row
 
 
+MIXED_VARIANTS = {"check": {}, "clusters": {"clusters": "auto"}, "blind": {"min_gain": None}}
+
+
+def mixed(args, solver):
+    """Fit on the mixed collection; one row per variant (a list)."""
+    from ncpkit.datasets import load_mixed
+
+    n_each = 3 if args.quick else args.mixed_n
+    b = load_mixed(args.data, "train", n_per_dataset=n_each, random_state=args.seed)
+    base = axis_aligner(solver)
+    as_loaded = _within_share(b.shapes, b.pairs, args.tol)
+    rows = []
+    for variant in args.mixed_variants.split(","):
+        t0 = time.perf_counter()
+        al = base.set_params(matcher=MemoMatcher(base.matcher) if not isinstance(
+            base.matcher, MemoMatcher) else base.matcher, n_partners=args.mixed_partners,
+            min_gain=0.05, clusters=None).set_params(**MIXED_VARIANTS[variant])
+        out = al.fit_transform(b.shapes)
+        seconds = time.perf_counter() - t0
+        src = np.array(b.source)
+        rows.append({
+            "dataset": "mixed", "method": f"AxisAligner ({solver}, {variant})",
+            "setting": f"fit on {len(b.shapes)} ({n_each} per dataset, train splits), "
+                       f"n_partners={args.mixed_partners}",
+            "metric": f"share of within-dataset pairs within {args.tol:g} degrees",
+            "value": round(_within_share(out, b.pairs, args.tol), 3),
+            "as_loaded": round(as_loaded, 3), "seconds": round(seconds, 1),
+            "n_shapes": len(b.shapes), "n_pairs_scored": len(b.pairs),
+            "per_dataset": {d: [round(_within_share(b.shapes, [p for p in b.pairs
+                                                               if src[p[0]] == d], args.tol), 3),
+                                round(_within_share(out, [p for p in b.pairs
+                                                          if src[p[0]] == d], args.tol), 3)]
+                            for d in dict.fromkeys(b.source)},
+            "agreement_before": round(al.agreement_before_, 3),
+            "agreement_after": round(al.agreement_after_, 3),
+            "clusters": al.clusters_.tolist(),
+            "aligned_clusters": al.aligned_clusters_.tolist(),
+            "cluster_agreement": np.round(al.cluster_agreement_, 3).tolist(),
+            "sources": b.source, "off": []})
+    return rows
+
+
+def _within_share(shapes, pairs, tol):
+    return float(np.mean([abs(_deg(_gt(shapes[s], shapes[t]))) < tol for s, t in pairs]))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
     p.add_argument("--matchers", default="closed_form,energy,orient")
-    p.add_argument("--datasets", default="smal,faust", help="any of smal,faust,scape")
+    p.add_argument("--datasets", default="smal,faust", help="any of smal,faust,scape,mixed")
+    p.add_argument("--mixed-n", type=int, default=10, help="mixed: shapes per dataset")
+    p.add_argument("--mixed-partners", type=int, default=4, help="mixed: n_partners")
+    p.add_argument("--mixed-variants", default="check,clusters,blind")
+    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--smal-partners", type=int, default=4)
     p.add_argument("--faust-step", type=int, default=2)
     p.add_argument("--tol", type=float, default=20.0)
@@ -133,10 +218,17 @@ def main(argv=None) -> int:
     rows = []
     for dataset in args.datasets.split(","):
         for solver in args.matchers.split(","):
-            rows.append({"smal": smal, "faust": faust, "scape": scape}[dataset](args, solver))
-            print(f"  {rows[-1]['dataset']:<8} {solver:<12} {rows[-1]['value']:.3f}  "
-                  f"off: {rows[-1]['off']}", flush=True)
-    print_table([{k: v for k, v in r.items() if k != "off"} for r in rows])
+            got = {"smal": smal, "faust": faust, "scape": scape,
+                   "mixed": mixed}[dataset](args, solver)
+            for row in got if isinstance(got, list) else [got]:
+                rows.append(row)
+                print(f"  {row['dataset']:<8} {row['method']:<30} {row['value']:.3f}  "
+                      f"{'as loaded ' + str(row['as_loaded']) if 'as_loaded' in row else ''}"
+                      f"  off: {row['off']}", flush=True)
+    print_table([{k: v for k, v in r.items()
+                  if k not in ("off", "clusters", "sources", "aligned_clusters",
+                               "cluster_agreement", "per_dataset", "as_loaded_deg")}
+                 for r in rows])
     name = args.name or "alignment_headings" + ("_quick" if args.quick else "")
     print(write_results(name, rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0

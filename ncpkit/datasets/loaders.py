@@ -334,25 +334,31 @@ def load_smal_r(root: Optional[PathLike] = None, split: str = "test", *,
         ``shapes`` (3889-row ``correspondence``), ``pairs``, ``names``, ``split_of``
         (``"train"``/``"test"`` per shape), ``name``, ``description``.
     """
+    return _load_split_folders(
+        root, "SMAL_r", split, normalize,
+        f"SMAL animals remeshed (DUO-FM release), split {split!r} (32 train / 17 test "
+        "shapes); ground truth: 3889 template rows per shape (.vts).")
+
+
+def _load_split_folders(root: Optional[PathLike], folder: str, split: str, normalize: bool,
+                        description: str) -> Bunch:
+    """The ``shapes_train/``, ``shapes_test/``, ``corres/`` layout (SMAL_r, SCAPE_r)."""
     _check_split(split, ("test", "train", "all"))
-    base = _dataset_root(root, "SMAL_r", "corres")
+    base = _dataset_root(root, folder, "corres")
     parts = ["train", "test"] if split == "all" else [split]
     files, split_of = [], []
     for part in parts:
         d = base / f"shapes_{part}"
         if not d.is_dir():
-            raise FileNotFoundError(f"SMAL_r: folder not found: {d}")
+            raise FileNotFoundError(f"{folder}: folder not found: {d}")
         found = sorted(d.glob("*.off"))
         if not found:
-            raise FileNotFoundError(f"SMAL_r: no .off files in {d}")
+            raise FileNotFoundError(f"{folder}: no .off files in {d}")
         files += found
         split_of += [part] * len(found)
     out = load_vts_collection(
         files, [base / "corres" / f"{f.stem}.vts" for f in files], normalize=normalize,
-        name=f"SMAL_r-{split}",
-        description=("SMAL animals remeshed (DUO-FM release), split "
-                     f"{split!r} (32 train / 17 test shapes); ground truth: 3889 template "
-                     "rows per shape (.vts)."))
+        name=f"{folder}-{split}", description=description)
     out.split_of = split_of
     return out
 
@@ -402,16 +408,14 @@ def load_scape_r(root: Optional[PathLike] = None, split: str = "test", *,
     Parameters
     ----------
     root : path-like, optional
-        The ``SCAPE_r`` folder (holding ``shapes_train/``, ``shapes_test/``, ``corres/``)
-        or the data folder above it.
+        The ``SCAPE_r`` folder or the data folder above it (layout as :func:`load_smal_r`).
     split : {"test", "train", "all"}, default="test"
     normalize : bool, default=True
 
     Returns
     -------
     Bunch
-        ``shapes`` (12500-row ``correspondence``), ``pairs``, ``names``, ``split_of``,
-        ``name``, ``description``.
+        As :func:`load_smal_r`, with 12500-row ``correspondence``.
 
     Notes
     -----
@@ -424,26 +428,11 @@ def load_scape_r(root: Optional[PathLike] = None, split: str = "test", *,
     returned as they are; ``corres_fit.txt`` (the fitted rotations) is ground-truth
     alignment and is not read.
     """
-    _check_split(split, ("test", "train", "all"))
-    base = _dataset_root(root, "SCAPE_r", "corres")
-    parts = ["train", "test"] if split == "all" else [split]
-    files, split_of = [], []
-    for part in parts:
-        d = base / f"shapes_{part}"
-        found = sorted(d.glob("*.off")) if d.is_dir() else []
-        if not found:
-            raise FileNotFoundError(f"SCAPE_r: no .off files in {d}")
-        files += found
-        split_of += [part] * len(found)
-    out = load_vts_collection(
-        files, [base / "corres" / f"{f.stem}.vts" for f in files], normalize=normalize,
-        name=f"SCAPE_r-{split}",
-        description=("SCAPE remeshed to ~5k vertices (Ren et al. 2018; DV-Matcher copy), "
-                     f"split {split!r} (train mesh000-050, test mesh052-071); ground truth: "
-                     "12500 template rows per shape, derived by a fit (not official); "
-                     "shapes not consistently oriented."))
-    out.split_of = split_of
-    return out
+    return _load_split_folders(
+        root, "SCAPE_r", split, normalize,
+        "SCAPE remeshed to ~5k vertices (Ren et al. 2018; DV-Matcher copy), split "
+        f"{split!r} (train mesh000-050, test mesh052-071); ground truth: 12500 template "
+        "rows per shape, derived by a fit (not official); shapes not consistently oriented.")
 
 
 #: The datasets of :func:`load_mixed`: loader and up axis as loaded (all ``"y"``).

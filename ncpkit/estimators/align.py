@@ -81,7 +81,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         The statistic is the share of pairs within ``agreement_angle``: of the held-out
         residuals ``theta_st - (phi_s - phi_t)`` after, of ``|theta_st|`` before. Where it
         fails, the shapes keep their heading (angle 0) and a warning says so. ``None``:
-        no check, always turn (the behaviour before 0.2).
+        no check, always turn (the behaviour before the check existed).
     agreement_angle : float, default=20
         Degrees: a pair agrees when its (residual) angle is within this.
     clusters : int, "auto" or None, default=None
