@@ -11,7 +11,8 @@ Two settings, both label-free (the ground truth only scores the result):
 - ``SCAPE_a`` (``--datasets scape``): 10 shapes turned through their maps to an aligner
   fitted on FAUST_r, scored against their own consensus (no ground truth across datasets).
 - ``mixed`` (``--datasets mixed``): :func:`ncpkit.datasets.load_mixed` (``--mixed-n``
-  training shapes each of FAUST_r, SCAPE_r, SMAL_r, half turned about +y), fitted with
+  training shapes each of FAUST_r, SCAPE_r, SMAL_r, a share ``--mixed-turn`` turned about
+  +y), fitted with
   each of ``--mixed-variants`` (``check``: the default label-free check; ``clusters``:
   ``clusters="auto"``; ``blind``: ``min_gain=None``, no check). Scored by the share of
   within-dataset pairs whose ground-truth headings are within ``--tol`` degrees, as
@@ -156,7 +157,8 @@ def mixed(args, solver):
     from ncpkit.datasets import load_mixed
 
     n_each = 3 if args.quick else args.mixed_n
-    b = load_mixed(args.data, "train", n_per_dataset=n_each, random_state=args.seed)
+    b = load_mixed(args.data, "train", n_per_dataset=n_each, turn=args.mixed_turn,
+                   random_state=args.seed)
     base = axis_aligner(solver)
     as_loaded = _within_share(b.shapes, b.pairs, args.tol)
     rows = []
@@ -170,8 +172,8 @@ def mixed(args, solver):
         src = np.array(b.source)
         rows.append({
             "dataset": "mixed", "method": f"AxisAligner ({solver}, {variant})",
-            "setting": f"fit on {len(b.shapes)} ({n_each} per dataset, train splits), "
-                       f"n_partners={args.mixed_partners}",
+            "setting": f"fit on {len(b.shapes)} ({n_each} per dataset, train splits, "
+                       f"turn={args.mixed_turn:g}), n_partners={args.mixed_partners}",
             "metric": f"share of within-dataset pairs within {args.tol:g} degrees",
             "value": round(_within_share(out, b.pairs, args.tol), 3),
             "as_loaded": round(as_loaded, 3), "seconds": round(seconds, 1),
@@ -202,6 +204,8 @@ def main(argv=None) -> int:
     p.add_argument("--mixed-n", type=int, default=10, help="mixed: shapes per dataset")
     p.add_argument("--mixed-partners", type=int, default=4, help="mixed: n_partners")
     p.add_argument("--mixed-variants", default="check,clusters,blind")
+    p.add_argument("--mixed-turn", type=float, default=0.5,
+                   help="mixed: share of shapes turned about +y (0: all as loaded)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--smal-partners", type=int, default=4)
     p.add_argument("--faust-step", type=int, default=2)
@@ -229,7 +233,8 @@ def main(argv=None) -> int:
                   if k not in ("off", "clusters", "sources", "aligned_clusters",
                                "cluster_agreement", "per_dataset", "as_loaded_deg")}
                  for r in rows])
-    name = args.name or "alignment_headings" + ("_quick" if args.quick else "")
+    name = args.name or ("alignment_headings" + ("_mixed" if args.datasets == "mixed" else "")
+                         + ("_quick" if args.quick else ""))
     print(write_results(name, rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0
 
