@@ -70,6 +70,10 @@ PAPER_NOTES = {
 }
 
 
+#: Thresholds of the Princeton curves stored with each row (unit-area geodesic units).
+PRINCETON_THRESHOLDS = np.linspace(0.0, 0.25, 26)
+
+
 def cpu_minutes() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return (r.ru_utime + r.ru_stime) / 60.0
@@ -89,14 +93,20 @@ class Runner:
 
     def evaluate(self, dataset: str, method: str, matcher, shapes, seconds_fit: float,
                  pairs=None, **extra) -> float:
-        from ncpkit.metrics import pair_errors
+        from ncpkit.metrics import geodesic_errors, princeton_curve
 
         if pairs is None:
             pairs = test_pairs(len(shapes))
             if self.args.max_pairs:
                 pairs = pairs[:: max(1, len(pairs) // self.args.max_pairs)][: self.args.max_pairs]
         t0 = time.perf_counter()
-        errs = pair_errors(matcher.match(shapes, pairs), shapes, pairs=pairs, cache=self.cache)
+        maps = matcher.match(shapes, pairs)
+        # per-point errors, target by target (each target's geodesic rows solved once):
+        # their means are metrics.pair_errors, all of them the Princeton curve
+        points = {(s, t): geodesic_errors(maps[(s, t)], shapes[s], shapes[t], solver=self.cache)
+                  for s, t in sorted(pairs, key=lambda p: (p[1], p[0]))}
+        errs = {p: float(100.0 * points[p].mean()) for p in pairs}
+        thr, frac = princeton_curve(np.concatenate(list(points.values())), PRINCETON_THRESHOLDS)
         seconds = seconds_fit + time.perf_counter() - t0
         e = np.array(list(errs.values()))
         err = float(e.mean())
@@ -113,7 +123,8 @@ class Runner:
                "paper": PAPER.get((dataset, method)),
                **({"paper_note": PAPER_NOTES[dataset]} if dataset in PAPER_NOTES else {}),
                **extra,
-               "worst_shapes": worst, "pair_errors": [round(float(v), 2) for v in e]}
+               "worst_shapes": worst, "pair_errors": [round(float(v), 2) for v in e],
+               "princeton": [round(float(f), 4) for f in frac]}
         self.rows.append(row)
         print(f"  {dataset:<30} {method:<34} {err:7.2f}  ({seconds:.0f} s)", flush=True)
         return err
