@@ -34,8 +34,9 @@ from _common import DEFAULT_DATA, axis_aligner, print_table, start_run, write_re
 #: name -> (parameters of both stages, of stage 1, of stage 2, align first?)
 CONFIGS = {
     # ncpkit's defaults before issue 11: the resolvent mask at lam=1e-3 (effectively no
-    # regulariser: entries ~1e-4 against A A^T diagonals of 1e-4..4)
-    "default": ({}, {}, {}, None),
+    # regulariser: entries ~1e-4 against A A^T diagonals of 1e-4..4); "default" and
+    # "aligned" in the results files of that time
+    "default": ({"mask": "resolvent", "lam": 1e-3}, {}, {}, None),
     # the paper's equation (squared eigenvalue difference, lambda=1e-3, unit area as in
     # DiffusionNet's reference, which also normalises to unit area)
     "paper_reg": ({"mask": "squared_difference", "lam": 1e-3}, {}, {}, None),
@@ -54,17 +55,18 @@ CONFIGS = {
     "paper_reg_noclip_aligned": ({"mask": "squared_difference", "lam": 1e-3},
                                  {"clip_grad": None}, {}, "orient"),
     # the paper's augmentation: random rotation about the up axis (full turn), both stages
-    "rotate_up": ({"rotate": "up"}, {}, {}, None),
+    "rotate_up": ({"mask": "resolvent", "lam": 1e-3, "rotate": "up"}, {}, {}, None),
     "paper_reg_rotate_up": ({"mask": "squared_difference", "lam": 1e-3, "rotate": "up"}, {}, {},
                             None),
     # intrinsic input, as ULRSSM and DUO-FM (WKS, 128 energies)
-    "wks128": ({"input_features": "wks", "n_input_descr": 128}, {}, {}, None),
+    "wks128": ({"mask": "resolvent", "lam": 1e-3, "input_features": "wks",
+                "n_input_descr": 128}, {}, {}, None),
     "paper_reg_wks128": ({"mask": "squared_difference", "lam": 1e-3, "input_features": "wks",
                           "n_input_descr": 128}, {}, {}, None),
     # DiffusionNet's reference dropout
-    "dropout": ({"dropout": 0.5}, {}, {}, None),
+    "dropout": ({"mask": "resolvent", "lam": 1e-3, "dropout": 0.5}, {}, {}, None),
     # ncpkit's aligner instead of rotations (SMAL_r)
-    "aligned": ({}, {}, {}, "orient"),
+    "aligned": ({"mask": "resolvent", "lam": 1e-3}, {}, {}, "orient"),
     "paper_reg_aligned": ({"mask": "squared_difference", "lam": 1e-3}, {}, {}, "orient"),
 }
 
