@@ -330,6 +330,29 @@ def test_axis_aligner_check_still_aligns_a_consistent_collection(creatures):
     np.testing.assert_allclose(al.angles_, 0.0, atol=1e-12)
 
 
+def test_axis_aligner_references_do_not_depend_on_the_check(creatures, monkeypatch):
+    # the check draws its folds from a copy of the generator, so the references (and the
+    # turns of new shapes) are those an aligner without the check draws; drawing from the
+    # generator itself changed them and flipped two SMAL_r test hippos
+    import ncpkit.estimators.align as align_module
+
+    turned = _turn(creatures, TRUE)
+    kw = dict(matcher=OracleMatcher(), n_partners=3, n_references=1)
+    names = [[r.name for r in AxisAligner(random_state=seed, **kw).fit(turned).references_]
+             for seed in range(4)]
+    original = align_module.check_synchronization
+
+    def greedy(*args, random_state=None, **kwargs):  # a check that draws more numbers
+        out = original(*args, random_state=random_state, **kwargs)
+        random_state.rand(1000)
+        return out
+
+    monkeypatch.setattr(align_module, "check_synchronization", greedy)
+    again = [[r.name for r in AxisAligner(random_state=seed, **kw).fit(turned).references_]
+             for seed in range(4)]
+    assert again == names
+
+
 @pytest.fixture(scope="module")
 def two_classes():
     """4 creatures of one kind turned about y, 4 of another (no ears, other limbs) as loaded."""

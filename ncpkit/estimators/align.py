@@ -14,6 +14,7 @@ collection through their maps to a few of its aligned shapes.
 
 from __future__ import annotations
 
+import copy
 import warnings
 from numbers import Integral, Real
 from typing import Any, Optional, Sequence
@@ -258,9 +259,12 @@ class AxisAligner(TransformerMixin, BaseEstimator):
                                  and b in local}, len(members))
             relative.update({(int(members[a]), int(members[b])): th
                              for (a, b), th in kept.items()})
+        # the check's folds draw from a copy of the generator, so that the references drawn
+        # after it are those of an aligner without the check (same seed, same references)
         check = check_synchronization(
             n, relative, tol=np.radians(float(self.agreement_angle)),
-            outlier_angle=np.radians(float(self.outlier_angle)), random_state=rng)
+            outlier_angle=np.radians(float(self.outlier_angle)),
+            random_state=copy.deepcopy(rng))
         ok = check.n_checked > 0
         if self.min_gain is None:
             applied = np.bincount(check.labels, minlength=len(ok)) > 1
