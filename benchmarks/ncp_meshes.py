@@ -319,6 +319,8 @@ def main(argv=None) -> int:
                         "many of its training pairs (evenly spread; 0: skip)")
     p.add_argument("--skip-scape-a", action="store_true",
                    help="faust: leave SCAPE_a out of the test sets")
+    p.add_argument("--skip-scape-r", action="store_true",
+                   help="faust: leave SCAPE_r out of the test sets")
     p.add_argument("--mask", default="resolvent", choices=("resolvent", "squared_difference"),
                    help="regulariser mask of the fmap solves (both stages)")
     p.add_argument("--dropout", type=float, default=0.0)
@@ -373,6 +375,8 @@ def main(argv=None) -> int:
                                                                      frame="faust").shapes}
             if args.skip_scape_a:
                 del tests["SCAPE_a (trained on FAUST_r)"]
+            if args.skip_scape_r:
+                del tests["SCAPE_r (trained on FAUST_r)"]
         else:
             train = load_scape_r(args.data / "SCAPE_r", split="train").shapes
             tests = {"SCAPE_r": scape_test, "FAUST_r (trained on SCAPE_r)": faust_test}
