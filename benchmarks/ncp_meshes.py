@@ -93,19 +93,17 @@ class Runner:
 
     def evaluate(self, dataset: str, method: str, matcher, shapes, seconds_fit: float,
                  pairs=None, **extra) -> float:
-        from ncpkit.metrics import geodesic_errors, princeton_curve
+        from ncpkit.metrics import point_errors, princeton_curve
 
         if pairs is None:
             pairs = test_pairs(len(shapes))
             if self.args.max_pairs:
                 pairs = pairs[:: max(1, len(pairs) // self.args.max_pairs)][: self.args.max_pairs]
         t0 = time.perf_counter()
-        maps = matcher.match(shapes, pairs)
-        # per-point errors, target by target (each target's geodesic rows solved once):
-        # their means are metrics.pair_errors, all of them the Princeton curve
-        points = {(s, t): geodesic_errors(maps[(s, t)], shapes[s], shapes[t], solver=self.cache)
-                  for s, t in sorted(pairs, key=lambda p: (p[1], p[0]))}
-        errs = {p: float(100.0 * points[p].mean()) for p in pairs}
+        # per-point errors: their means are metrics.pair_errors, all of them the curve
+        points = point_errors(matcher.match(shapes, pairs), shapes, pairs=pairs,
+                              cache=self.cache)
+        errs = {p: float(100.0 * e.mean()) for p, e in points.items()}
         thr, frac = princeton_curve(np.concatenate(list(points.values())), PRINCETON_THRESHOLDS)
         seconds = seconds_fit + time.perf_counter() - t0
         e = np.array(list(errs.values()))

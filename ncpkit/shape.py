@@ -213,6 +213,17 @@ class Shape:
         return float(cached_laplacian_and_mass(self)[1].sum())
 
     @property
+    def vertex_areas(self) -> np.ndarray:
+        """The area each vertex stands for: a third of its faces' areas (barycentric
+        lumping) on a mesh, the point-cloud Laplacian's lumped mass on a point cloud. They
+        sum to :attr:`area`; their weighted mean of the vertices is the shape's centroid."""
+        if not self.is_mesh:
+            return cached_laplacian_and_mass(self)[1].copy()
+        weights = np.zeros(self.n_vertices)
+        np.add.at(weights, self.faces.ravel(), np.repeat(self.face_areas / 3.0, 3))
+        return weights
+
+    @property
     def edges(self) -> np.ndarray:
         """Unique undirected edges ``(e, 2)`` with ``e[:, 0] < e[:, 1]`` (meshes only)."""
         self._require_mesh("edges")
@@ -285,11 +296,9 @@ class Shape:
             raise ValueError(f"scale must be 'area', 'mass' or None, got {scale!r}")
         if scale == "area" and not self.is_mesh:
             raise ShapeError(f"shape {self.name!r} is a point cloud: use scale='mass'")
-        if self.is_mesh and scale != "mass":
-            weights = np.zeros(self.n_vertices)
-            np.add.at(weights, self.faces.ravel(), np.repeat(self.face_areas / 3.0, 3))
-        else:
-            weights = cached_laplacian_and_mass(self)[1].copy()
+        # a mesh rescaled by "mass" takes the Laplacian's lumped mass, as a point cloud does
+        weights = (cached_laplacian_and_mass(self)[1].copy() if scale == "mass"
+                   else self.vertex_areas)
         total = float(weights.sum())
         c = (weights @ self.vertices) / total if center else np.zeros(3)
         s = 1.0 / np.sqrt(total) if scale is not None else 1.0
@@ -444,7 +453,7 @@ def load_shape(path: "str | os.PathLike[str]", *, name: Optional[str] = None,
         raise FileNotFoundError(f"shape file not found: {path}")
     try:
         obj = trimesh.load(path, process=False, force=None)
-    except (ImportError, UnicodeDecodeError) as exc:
+    except (ImportError, UnicodeDecodeError):
         # binary garbage: trimesh tries text decoders (and optional modules) and fails there
         raise ShapeError(f"{path}: not a readable mesh or point cloud (neither text nor a "
                          "known binary mesh format)") from None

@@ -59,17 +59,11 @@ def unit_area(shapes: Sequence[Shape]) -> list[Shape]:
     """
     out = []
     for s in shapes:
-        scale = "area" if s.is_mesh else "mass"
-        area = s.area
-        if s.is_mesh:
-            w = np.zeros(s.n_vertices)
-            np.add.at(w, s.faces.ravel(), np.repeat(s.face_areas / 3.0, 3))
-            centroid = (w @ s.vertices) / max(area, np.finfo(float).tiny)
-        else:
-            centroid = s.vertices.mean(axis=0)
-        off_centre = np.linalg.norm(centroid) / np.sqrt(max(area, np.finfo(float).tiny))
+        weights = s.vertex_areas  # the weights Shape.normalized centres with
+        area = max(float(weights.sum()), np.finfo(float).tiny)
+        off_centre = np.linalg.norm(weights @ s.vertices / area) / np.sqrt(area)
         if abs(area - 1.0) > UNIT_AREA_RTOL or off_centre > UNIT_AREA_RTOL:
-            s = s.normalized(center=True, scale=scale)
+            s = s.normalized(center=True, scale="area" if s.is_mesh else "mass")
         out.append(s)
     return out
 
@@ -220,7 +214,8 @@ class BaseMapRefiner(_MatcherMixin, TransformerMixin, BaseEstimator):
         missing = [p for p in pairs if p not in src]
         if missing:
             raise KeyError(f"no input map for pairs {missing[:3]}")
-        for s, t in pairs[:1]:  # a wrong-collection map fails here, not on first read
+        if pairs:  # a wrong-collection map fails here, not on first read
+            s, t = pairs[0]
             check_p2p(src[(s, t)], shape_list[s].n_vertices, shape_list[t].n_vertices,
                       name=f"input map {(s, t)}")
         return PairMaps(shape_list, pairs, compute=RefineCompute(self, shape_list, src),

@@ -14,7 +14,8 @@ shapes except the per-point :func:`geodesic_errors` (unit-area units).
 from ..geometry.geodesics import GeodesicCache
 from .errors import (evaluate_maps, geodesic_errors, geodesic_errors_from_gt,
                      ground_truth_pairs, keypoint_errors, label_transfer_iou,
-                     mean_geodesic_error, pair_errors, pck, princeton_auc, princeton_curve)
+                     mean_geodesic_error, pair_errors, pck, point_errors, princeton_auc,
+                     princeton_curve)
 from .quality import bijectivity, coverage, cycle_error, map_smoothness
 from .scorers import cycle_consistency_scorer, geodesic_error_scorer, match_maps
 

@@ -30,6 +30,7 @@ __all__ = [
     "geodesic_errors",
     "mean_geodesic_error",
     "geodesic_errors_from_gt",
+    "point_errors",
     "princeton_curve",
     "princeton_auc",
     "keypoint_errors",
@@ -263,10 +264,10 @@ def label_transfer_iou(pred_labels: Any, gt_labels: Any,
 
 
 # ---------------------------------------------------------------------- collections
-def pair_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
-                method: str = "heat", cache: Optional[GeodesicCache] = None
-                ) -> dict[tuple[int, int], float]:
-    """Mean geodesic error (x100 on unit-area shapes) of each map against the ground truth.
+def point_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
+                 method: str = "heat", cache: Optional[GeodesicCache] = None
+                 ) -> dict[tuple[int, int], np.ndarray]:
+    """Per-point geodesic errors (unit-area units) of each map against the ground truth.
 
     Parameters
     ----------
@@ -283,8 +284,9 @@ def pair_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable]
 
     Returns
     -------
-    dict {(s, t): float}
-        In the order of ``pairs``; :func:`mean_geodesic_error` of each map.
+    dict {(s, t): ndarray}
+        In the order of ``pairs``; :func:`geodesic_errors` of each map (concatenated, the
+        input of :func:`princeton_curve`).
     """
     shapes = list(shapes)
     pairs = check_pairs(list(maps) if pairs is None else pairs, len(shapes))
@@ -292,9 +294,26 @@ def pair_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable]
         raise ValueError("no pairs to evaluate")
     cache = _default_cache(method) if cache is None else cache
     # group by target so each target's rows are solved while they are hot in the cache
-    errs = {(s, t): mean_geodesic_error(maps[(s, t)], shapes[s], shapes[t], solver=cache)
+    errs = {(s, t): geodesic_errors(maps[(s, t)], shapes[s], shapes[t], solver=cache)
             for s, t in sorted(pairs, key=lambda p: (p[1], p[0]))}
     return {p: errs[p] for p in pairs}
+
+
+def pair_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
+                method: str = "heat", cache: Optional[GeodesicCache] = None
+                ) -> dict[tuple[int, int], float]:
+    """Mean geodesic error (x100 on unit-area shapes) of each map against the ground truth.
+
+    The means of :func:`point_errors` (same parameters), x100.
+
+    Returns
+    -------
+    dict {(s, t): float}
+        In the order of ``pairs``; :func:`mean_geodesic_error` of each map.
+    """
+    return {p: float(100.0 * e.mean())
+            for p, e in point_errors(maps, shapes, pairs=pairs, method=method,
+                                     cache=cache).items()}
 
 
 def evaluate_maps(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,

@@ -16,9 +16,8 @@ else with the input inverted on its image) is the baseline that a network has to
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, Optional
+from typing import Callable, Optional
 
-import numpy as np
 import torch
 
 from .losses import _sample_rows, cycle_loss
