@@ -1,7 +1,9 @@
 """Noise impedance (paper Fig. 2 right): a network trained on a noisy map passes by a
 better one.
 
-One FAUST_r pair (default ``tr_reg_080 -> tr_reg_081``). The supervision is the ground
+One test pair of FAUST_r (default ``tr_reg_080 -> tr_reg_081``) or, with ``--dataset
+SCAPE_r``, of SCAPE_r (whose ground truth is derived by a fit, see its PROVENANCE; the
+supplement repeats the 50 % case on pairs of both). The supervision is the ground
 truth on the vertices that carry it (the ``.vts`` rows: template point ``k`` matches
 ``s.correspondence[k]`` to ``t.correspondence[k]``), with 0 / 25 / 50 / 75 % of the rows
 sent to uniformly random target vertices. A fresh DiffusionNet (xyz input, no
@@ -103,7 +105,7 @@ def denoiser_rows(args, s, t, idx_s, targets_of, error) -> list[dict]:
             out = den.fit([s, t], {(0, 1): p2p}).match([s, t])[(0, 1)]
         tr = den.traces_[(0, 1)]
         it, err = np.asarray(tr["error"]).T
-        row = {"dataset": "FAUST_r", "pair": f"{args.source} -> {args.target}",
+        row = {"dataset": args.dataset, "pair": f"{args.source} -> {args.target}",
                "method": f"PairDenoiser (NCE, cycle-loss stopping), {int(100 * fraction)} % "
                          "noise", "noise": fraction, "metric": "denoised map geodesic error x100",
                "value": error(out[idx_s]), "input_error": error(p2p[idx_s]),
@@ -154,6 +156,8 @@ def plot(rows: list[dict], path: Path) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    p.add_argument("--dataset", default="FAUST_r", choices=("FAUST_r", "SCAPE_r"),
+                   help="test split the pair comes from (SCAPE_r: ground truth by a fit)")
     p.add_argument("--source", default="tr_reg_080")
     p.add_argument("--target", default="tr_reg_081")
     p.add_argument("--noise", type=float, nargs="+", default=DEFAULT_NOISE)
@@ -173,20 +177,23 @@ def main(argv=None) -> int:
     p.add_argument("--denoise", action="store_true",
                    help="PairDenoiser rows instead (noise_impedance_denoiser.json)")
     p.add_argument("--patience", type=int, default=100, help="PairDenoiser's (--denoise)")
+    p.add_argument("--name", default=None,
+                   help="results file stem (default noise_impedance[_quick|_denoiser])")
     args = p.parse_args(argv)
     if args.quick:
         args.n_iter, args.every, args.noise = 100, 10, [0.0, 0.5]
     if not start_run(args):
         return 2
 
-    from ncpkit.datasets import load_faust_r
+    from ncpkit.datasets import load_faust_r, load_scape_r
     from ncpkit.fmaps import features_to_p2p
     from ncpkit.geometry import GeodesicCache, compute_operators, simplify
     from ncpkit.metrics import geodesic_errors_from_gt, ground_truth_pairs
     from ncpkit.nn import ShapeTensors
 
     t0 = time.perf_counter()
-    data = load_faust_r(args.data / "FAUST_r", split="test")
+    loader = {"FAUST_r": load_faust_r, "SCAPE_r": load_scape_r}[args.dataset]
+    data = loader(args.data / args.dataset, split="test")
     by_name = dict(zip(data.names, data.shapes))
     s, t = by_name[args.source], by_name[args.target]
     idx_s, idx_t = ground_truth_pairs(s, t)
@@ -205,7 +212,7 @@ def main(argv=None) -> int:
                       for f in dict.fromkeys(DEFAULT_NOISE + args.noise)}
         rows = denoiser_rows(args, s, t, idx_s, targets_of, error)
         print_table([{k: v for k, v in r.items() if k != "curve"} for r in rows])
-        write_results("noise_impedance_denoiser", rows, argv)
+        write_results(args.name or "noise_impedance_denoiser", rows, argv)
         print(f"total {time.perf_counter() - t0:.0f} s")
         return 0
     small, tensors, from_orig = [], [], []
@@ -231,7 +238,7 @@ def main(argv=None) -> int:
                         from_orig[1][targets], evaluate, args.seed)
         it, err = np.asarray(run["error"]).T
         best = int(np.argmin(err))
-        row = {"dataset": "FAUST_r", "pair": f"{args.source} -> {args.target}",
+        row = {"dataset": args.dataset, "pair": f"{args.source} -> {args.target}",
                "method": f"NCE, {int(100 * fraction)} % noise", "noise": fraction,
                "metric": "input map geodesic error x100", "value": input_error,
                "best_error": float(err[best]), "best_iteration": int(it[best]),
@@ -243,7 +250,8 @@ def main(argv=None) -> int:
         print(f"noise {fraction:.2f}: input {input_error:.2f}, best {err[best]:.2f} at step "
               f"{int(it[best])}, final {err[-1]:.2f} ({run['seconds']:.0f} s)", flush=True)
     print_table([{k: v for k, v in r.items() if k != "curve"} for r in rows])
-    write_results("noise_impedance_quick" if args.quick else "noise_impedance", rows, argv)
+    write_results(args.name or ("noise_impedance_quick" if args.quick else "noise_impedance"),
+                  rows, argv)
     if not args.no_figure and not args.quick:
         plot(rows, FIGURE)
         print(f"wrote {FIGURE}")

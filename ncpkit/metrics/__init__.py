@@ -16,7 +16,8 @@ from .errors import (evaluate_maps, geodesic_errors, geodesic_errors_from_gt,
                      ground_truth_pairs, keypoint_errors, label_transfer_iou,
                      mean_geodesic_error, pair_errors, pck, point_errors, princeton_auc,
                      princeton_curve)
-from .quality import bijectivity, coverage, cycle_error, map_smoothness
+from .quality import (bijectivity, coverage, cycle_error, embedding_dirichlet,
+                      embedding_min_distance, map_smoothness)
 from .scorers import cycle_consistency_scorer, geodesic_error_scorer, match_maps
 
 from . import errors, quality, scorers

@@ -1,5 +1,6 @@
 """Quality of point-to-point maps without ground truth: smoothness, coverage,
-bijectivity and cycle error.
+bijectivity and cycle error; and of per-vertex embeddings (features): their Dirichlet
+energy and how far apart their points are (supplement, "smoothness of the embeddings").
 
 Convention (``DEVELOPERS.md``): ``p2p_st`` has length ``n_s`` with values in ``[0, n_t)``.
 :func:`cycle_error` reports x100 on unit-area units, like the geodesic errors.
@@ -15,7 +16,8 @@ from ..geometry.laplacian import laplacian_and_mass
 from ..shape import Shape
 from ._common import _check_index_array, _check_map, _check_shape, _distances, _sqrt_area
 
-__all__ = ["map_smoothness", "coverage", "bijectivity", "cycle_error"]
+__all__ = ["map_smoothness", "coverage", "bijectivity", "cycle_error",
+           "embedding_dirichlet", "embedding_min_distance"]
 
 
 def map_smoothness(p2p_st: Any, shape_s: Shape, shape_t: Shape) -> float:
@@ -117,3 +119,93 @@ def cycle_error(p2p_st: Any, p2p_ts: Any, shape_s: Shape, *, metric: str = "eucl
     else:
         raise ValueError(f"metric must be 'euclidean' or 'geodesic', got {metric!r}")
     return float(100.0 * d.mean() / _sqrt_area(shape_s))
+
+
+def _check_embedding(G: Any, n: int, name: str) -> np.ndarray:
+    G = np.asarray(G, dtype=np.float64)
+    if G.ndim == 1:
+        G = G[:, None]
+    if G.ndim != 2 or G.shape[0] != n:
+        raise ValueError(f"the embedding must have one row per vertex of {name!r} ({n}), "
+                         f"got shape {G.shape}")
+    if not np.isfinite(G).all():
+        raise ValueError(f"the embedding of {name!r} has non-finite values")
+    return G
+
+
+def embedding_dirichlet(G: Any, shape: Shape) -> float:
+    """Mean per-channel Rayleigh quotient of an embedding (supplement, E_Dirichlet).
+
+    ``E(G) = 1/d sum_i (G_i^T W G_i) / (G_i^T A G_i)`` over the ``d`` channels ``G_i``, with
+    ``W`` the cotangent stiffness and ``A`` the lumped mass of ``shape`` (robust-laplacian's,
+    the project's Laplacian). Smooth channels score low: a channel proportional to the
+    ``j``-th eigenfunction scores ``lambda_j``. The value is scale-free per channel but not
+    translation-free (a constant offset adds mass, not energy), so compare embeddings of
+    shapes normalised the same way (the loaders' shapes are centred and unit-area).
+    Channels that are zero everywhere are skipped.
+
+    Parameters
+    ----------
+    G : array-like, shape (n_vertices, d)
+        Per-vertex embedding: the coordinates, or a network's features.
+    shape : Shape
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> from ncpkit.datasets import make_creature_pair
+    >>> from ncpkit.geometry import compute_operators
+    >>> s, _ = make_creature_pair(random_state=0)
+    >>> ops = compute_operators(s, k=6)
+    >>> bool(abs(embedding_dirichlet(ops.evecs[:, 3], s) - ops.evals[3]) < 1e-6)
+    True
+    """
+    _check_shape(shape, "shape")
+    G = _check_embedding(G, shape.n_vertices, shape.name)
+    W, mass = laplacian_and_mass(shape)
+    den = np.einsum("ij,ij->j", G, mass[:, None] * G)
+    keep = den > 0
+    if not keep.any():
+        raise ValueError(f"the embedding of {shape.name!r} is zero everywhere")
+    num = np.einsum("ij,ij->j", G[:, keep], W @ G[:, keep])
+    return float(np.mean(num / den[keep]))
+
+
+def embedding_min_distance(G: Any) -> float:
+    """Smallest distance between two points of an embedding scaled into the unit sphere.
+
+    The supplement's injectivity measure: centre the embedding at its mean, divide by the
+    largest norm, and take the minimum over points of the distance to their nearest
+    neighbour. ``0`` means two vertices share an embedding (the nearest-neighbour map
+    cannot separate them).
+
+    Parameters
+    ----------
+    G : array-like, shape (n_points, d)
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> embedding_min_distance([[0.0, 0.0], [1.0, 0.0], [0.0, 3.0]])
+    0.5
+    """
+    from scipy.spatial import cKDTree
+
+    G = np.asarray(G, dtype=np.float64)
+    if G.ndim != 2 or len(G) < 2:
+        raise ValueError(f"the embedding must be 2-D with at least 2 points, got shape "
+                         f"{G.shape}")
+    if not np.isfinite(G).all():
+        raise ValueError("the embedding has non-finite values")
+    G = G - G.mean(axis=0)
+    radius = np.linalg.norm(G, axis=1).max()
+    if radius == 0:
+        return 0.0
+    d, _ = cKDTree(G / radius).query(G / radius, k=2)
+    return float(d[:, 1].min())
