@@ -214,3 +214,23 @@ def test_the_input_map_back_sets_the_cycle_loss_to_beat(data):
     with_back = both.traces_[(0, 1)]["input_cycle_loss"]
     alone = one.traces_[(0, 1)]["input_cycle_loss"]
     assert with_back > alone > 0  # two noisy maps are less consistent than one inverted
+
+
+@pytest.mark.slow
+def test_pairs_run_on_a_dask_cluster_with_the_local_results(data):
+    """A user with a cluster: ``joblib.parallel_config(backend="dask")`` over a Client."""
+    distributed = pytest.importorskip("dask.distributed")
+    shapes, _, noisy = data
+    pairs = [(0, 1), (2, 0), (1, 2)]
+    kw = dict(n_iter=6, patience=100, **SMALL)
+    local = PairDenoiser(n_jobs=1, **kw).fit(shapes, noisy).denoise(shapes, pairs=pairs)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        with parallel_config(backend="dask"), distributed.get_task_stream(client) as tasks:
+            den = PairDenoiser(**kw).fit(shapes, noisy)
+            remote = den.match(shapes, pairs)
+    assert len(tasks.data) >= 1  # the pairs did run on the cluster's workers
+    for p in pairs:
+        np.testing.assert_array_equal(local[p], remote[p])
+    assert set(den.traces_) == set(pairs)
