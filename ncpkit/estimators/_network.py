@@ -1,4 +1,4 @@
-"""The shared layer of the matchers that train a DiffusionNet (stage 1 and stage 2).
+"""The shared layer of the matchers that train a feature network (stage 1 and stage 2).
 
 :class:`NetworkMatcher` declares, once, the parameters both stages have (network, training,
 augmentation, how maps are read off the features, runtime) and their constraints; each
@@ -37,13 +37,28 @@ _optional_positive_int = [Interval(Integral, 1, None, closed="left"), None]
 #: numpydoc text of the shared parameters; each subclass's docstring shows it in place of
 #: ``{shared_parameters}``.
 SHARED_PARAMETERS_DOC = """\
+backbone : {"diffusionnet", "pointmlp", "dgcnn", "pointnet2", "residual_mlp"}, \
+default="diffusionnet"
+    The feature network (:func:`ncpkit.nn.build_network`): DiffusionNet, the NCP
+    supplement's network for meshes, or a point-cloud backbone (PointMLP, the
+    supplement's network for point clouds; DGCNN, PointNet++ and the per-point residual
+    MLP of its backbone ablation), which reads only the positions and so runs on meshes
+    (ignoring the faces) and on point clouds alike. DiffusionNet runs on clouds too,
+    through their point-cloud Laplacian.
+backbone_params : dict, optional
+    More keyword arguments of the backbone's class, e.g.
+    :data:`ncpkit.nn.POINTMLP_AUTHORS_CONFIG` for the authors' PointMLP (the default
+    PointMLP is slimmer: see :class:`ncpkit.nn.PointMLP`).
 k : int, default=128
-    Eigenpairs of the operators used by the network's diffusion.
+    Eigenpairs of the operators (DiffusionNet's diffusion, and the functional maps).
 width, n_blocks, out_channels : int, default=(128, 4, 128)
-    DiffusionNet size (NCP supplement defaults).
+    DiffusionNet size (NCP supplement defaults); ``width`` and ``n_blocks`` size the
+    residual MLP too (Litany et al. use 7 blocks), the other point backbones have their
+    own sizes (``backbone_params``). ``out_channels`` is every backbone's output size.
 dropout : float, default=0.0
-    Dropout probability inside DiffusionNet's MLPs (the reference implementation uses
-    0.5; ``0`` turns it off, as the NCP supplement's configuration does not mention it).
+    Dropout probability inside DiffusionNet's MLPs, or in a point backbone's head (the
+    reference implementations use 0.5; ``0`` turns it off, as the NCP supplement's
+    configuration does not mention it).
 input_features : {"xyz", "hks", "wks"}, default="xyz"
     What the network reads at each vertex.
 n_input_descr : int, default=16
@@ -119,7 +134,7 @@ class TrainShape:
 
 @dataclass(eq=False, repr=False, kw_only=True)
 class NetworkMatcher(BaseMatcher):
-    """Base of the DiffusionNet matchers: the shared parameters, network, features, state.
+    """Base of the network matchers: the shared parameters, network, features, state.
 
     Shapes that are not unit-area and centred (scans in millimetres, say) are normalised
     internally (:func:`~ncpkit.estimators.unit_area`); maps are vertex indices, so they
@@ -130,6 +145,8 @@ class NetworkMatcher(BaseMatcher):
     {shared_parameters}
     """
 
+    backbone: str = "diffusionnet"
+    backbone_params: Optional[dict] = None
     k: int = 128
     width: int = 128
     n_blocks: int = 4
@@ -162,6 +179,9 @@ class NetworkMatcher(BaseMatcher):
     n_threads: Optional[int] = None
 
     _parameter_constraints: ClassVar[dict] = {
+        "backbone": [StrOptions({"diffusionnet", "pointmlp", "dgcnn", "pointnet2",
+                                 "residual_mlp"})],
+        "backbone_params": [dict, None],
         "k": _positive_int,
         "width": _positive_int,
         "n_blocks": _positive_int,
@@ -223,13 +243,18 @@ class NetworkMatcher(BaseMatcher):
 
     # ---------------------------------------------------------------- building
     def _make_network(self, seed: Optional[int]):
-        from ..nn import DiffusionNet, input_channels, resolve_device
+        from ..nn import build_network, input_channels, resolve_device
 
-        net = DiffusionNet(in_channels=input_channels(self.input_features, self.n_input_descr),
-                           out_channels=self.out_channels, width=self.width,
-                           n_blocks=self.n_blocks, dropout=self.dropout or False,
-                           random_state=seed)
+        net = build_network(self.backbone,
+                            input_channels(self.input_features, self.n_input_descr),
+                            self.out_channels, width=self.width, n_blocks=self.n_blocks,
+                            dropout=self.dropout, random_state=seed,
+                            params=self.backbone_params)
         return net.to(resolve_device(self.device))
+
+    def _reads_positions(self) -> bool:
+        """Whether the network groups points by their positions (a point backbone)."""
+        return self.backbone != "diffusionnet"
 
     def _tensors(self, shapes: Sequence[Shape]) -> list:
         from ..nn import ShapeTensors, resolve_device
@@ -238,7 +263,8 @@ class NetworkMatcher(BaseMatcher):
             if s.n_vertices <= self.k:
                 raise ValueError(f"shape {s.name!r} has {s.n_vertices} vertices: it needs more "
                                  f"than k={self.k} for its spectrum (lower k)")
-        ops = precompute_operators(list(shapes), k=self.k, gradients=True,
+        ops = precompute_operators(list(shapes), k=self.k,
+                                   gradients=not self._reads_positions(),
                                    n_jobs=self.n_jobs, verbose=bool(self.verbose))
         dev = resolve_device(self.device)
         return [ShapeTensors.from_operators(o, s.vertices, device=dev)
@@ -276,6 +302,17 @@ class NetworkMatcher(BaseMatcher):
                              if aug else None,
                              jitter=self.jitter if aug else None)
 
+    def _features(self, tensors, augment: bool = False, generator=None):
+        """The network's features of one shape (a training step's, with ``augment``).
+
+        A point backbone groups points by their positions: with augmented xyz input it
+        reads the augmented positions too, so that its neighbourhoods and the input agree.
+        """
+        x = self._input(tensors, augment, generator)
+        if augment and self._reads_positions() and self.input_features == "xyz":
+            tensors = tensors.with_xyz(x)
+        return self.network_(x, tensors)
+
     # ---------------------------------------------------------------- training
     def _train(self, step: Callable[[int], Any], desc: str) -> None:
         """Run the shared training loop; sets ``loss_curve_``, ``n_iter_``, ``fit_time_``."""
@@ -307,7 +344,7 @@ class NetworkMatcher(BaseMatcher):
         self.network_.eval()
         with torch.no_grad(), torch_threads(self.n_threads):
             for s, t in zip(shapes, self._tensors(unit_area(shapes))):
-                feat = self.network_(self._input(t), t).cpu().numpy()
+                feat = self._features(t).cpu().numpy()
                 warn_if_degenerate(feat, s, type(self).__name__)
                 out.append(feat)
         return out

@@ -46,7 +46,7 @@ Pair = tuple[int, int]
 #: constraints and documentation are read from ``NetworkMatcher`` (declared there, once);
 #: the others do not apply (no augmentation, warm start, time budget or ZoomOut; maps are
 #: read by nearest neighbours).
-NETWORK_PARAMETERS = ("k", "width", "n_blocks", "out_channels", "input_features",
+NETWORK_PARAMETERS = ("backbone", "backbone_params", "k", "width", "n_blocks", "out_channels", "input_features",
                       "n_input_descr", "n_iter", "lr", "clip_grad", "train_vertices", "n_fmap",
                       "lam", "mask", "device", "random_state", "verbose", "n_jobs",
                       "n_threads")
@@ -224,7 +224,7 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
             takes them; kept as ``maps_`` for :meth:`match` on the same shapes.
         """
         self._check_consistency()
-        shape_list = check_shapes(shapes, min_shapes=2, allow_point_clouds=False)
+        shape_list = check_shapes(shapes, min_shapes=2)
         self.maps_ = None if maps is None else check_maps(maps, shapes)
         self.n_shapes_fit_ = len(shape_list)
         self.seed_ = int(check_random_state(self.random_state).randint(0, 2**31 - 1))
@@ -324,7 +324,7 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
                  ) -> tuple[list[Shape], list[Pair], Any]:
         """The shapes, the pairs asked for (validated) and the maps they come from."""
         check_is_fitted(self, "seed_")
-        shape_list = check_shapes(shapes, min_shapes=2, allow_point_clouds=False)
+        shape_list = check_shapes(shapes, min_shapes=2)
         if maps is not None:
             src = maps
         elif isinstance(shapes, MatchedShapes) or self.maps_ is None:

@@ -142,7 +142,7 @@ class NCPRefiner(NetworkMatcher):
             raise ValueError("NCPRefiner.fit needs maps: pass fit(shapes, maps) or put a "
                              "stage-1 matcher before it in a Pipeline")
         shapes_in = shapes
-        shapes = check_shapes(shapes, min_shapes=2, allow_point_clouds=False)
+        shapes = check_shapes(shapes, min_shapes=2)
         pairs = list(maps.keys()) if hasattr(maps, "keys") else None
         if pairs is not None and self.max_train_pairs is not None and \
                 len(pairs) > self.max_train_pairs:
@@ -166,8 +166,8 @@ class NCPRefiner(NetworkMatcher):
             j = int(rng.randint(len(supervision)))
             s, t, p2p = supervision[j]
             ts, tt = train[s].tensors, train[t].tensors
-            F_s = self.network_(self._input(ts, True, gen), ts)
-            F_t = self.network_(self._input(tt, True, gen), tt)
+            F_s = self._features(ts, True, gen)
+            F_t = self._features(tt, True, gen)
             return ncp_loss(self.loss, F_s, F_t, p2p, ts, tt, n_samples=self.n_samples,
                             tau=self.tau, generator=gen,
                             C_ts=None if fmaps is None else fmaps[j], n_fmap=self.n_fmap,

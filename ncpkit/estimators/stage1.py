@@ -4,7 +4,9 @@ A siamese DiffusionNet gives per-vertex features ``F``; their spectral projectio
 functional map per pair through the regularised least-squares solve (supplement eq.
 ``fmap_energy``), and the network is trained without labels by asking those maps to be
 bijective and orthogonal (Roufosse et al. 2019, Sharma & Ovsjanikov 2020, Sharp et al.
-2022). Maps are read off the fmap (supplement eq. ``p2p_fmap``).
+2022). Maps are read off the fmap (supplement eq. ``p2p_fmap``). On point clouds the
+supplement trains PointMLP with ``lambda = 0``, the bijectivity loss and a spectral chamfer
+loss (``backbone="pointmlp", lam=0, w_orth=0, w_chamfer=...``; see the class docstring).
 """
 
 from __future__ import annotations
@@ -29,7 +31,20 @@ _non_negative = [Interval(Real, 0, None, closed="left")]
 
 @dataclass(eq=False, repr=False, kw_only=True)
 class UnsupervisedFMapMatcher(NetworkMatcher):
-    """Unsupervised deep functional maps (stage 1): DiffusionNet + bijectivity/orthogonality.
+    """Unsupervised deep functional maps (stage 1): a network + bijectivity/orthogonality.
+
+    Point clouds (NCP supplement, "Implementation details", KeypointNet): PointMLP on xyz,
+    the fmap solved with ``lambda = 0``, the bijectivity loss plus the spectral chamfer
+    loss, then stage 2 a fresh PointMLP trained with LIE and maps by nearest neighbours::
+
+        stage1 = UnsupervisedFMapMatcher(backbone="pointmlp", lam=0, w_bij=1, w_orth=0,
+                                         w_lap=0, w_chamfer=1)
+        stage2 = NCPRefiner(backbone="pointmlp", loss="lie")
+
+    (``make_ncp_pipeline(backbone="pointmlp", lam=0, stage1={"w_orth": 0, "w_chamfer":
+    1})`` builds both.) The supplement gives no weight for the chamfer term; ``1`` puts
+    it at the scale of the bijectivity loss on unit-area shapes. The shapes may be point
+    clouds (``faces=None``: their operators come from the point-cloud Laplacian) or meshes.
 
     Parameters
     ----------
@@ -42,6 +57,13 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         :func:`ncpkit.nn.coupling_loss`). ``0`` trains with the paper's losses only.
     tau : float, default=0.07
         Temperature of that soft map.
+    w_chamfer : float, default=0.0
+        Weight of the spectral chamfer loss of the supplement's point-cloud stage 1
+        (:func:`ncpkit.nn.spectral_chamfer_loss`, both directions): the chamfer distance
+        between each shape's coordinates projected on its basis, ``Phi_s Phi_s^+ X_s``,
+        and the same coordinates sent through the other shape's spectrum and back,
+        ``Phi_s C_ts C_st Phi_s^+ X_s`` (a mean over points, where the supplement sums).
+        ``0``: the mesh configuration, unchanged.
     map_method : {"fmap", "nn"}, default="fmap"
         How maps are read off the features: the fmap pipeline (stage 1's own), or nearest
         neighbours in feature space. With ``n_iter=0`` the network is untrained: the
@@ -87,6 +109,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
     w_lap: float = 0.0
     w_couple: float = 0.0
     tau: float = 0.07
+    w_chamfer: float = 0.0
     map_method: str = "fmap"
     clip_grad: Optional[float] = 1.0
 
@@ -97,6 +120,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         "w_lap": _non_negative,
         "w_couple": _non_negative,
         "tau": [Interval(Real, 0, None, closed="neither")],
+        "w_chamfer": _non_negative,
     }
 
     def _uses_fmap(self) -> bool:
@@ -109,14 +133,15 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         Parameters
         ----------
         shapes : sequence of Shape
-            At least two triangle meshes (not unit-area ones are normalised internally).
+            At least two meshes or point clouds (not unit-area ones are normalised
+            internally).
         y : ignored
             Unsupervised: ground truth on the shapes is never read.
         """
         from ..nn import torch_generator, unsupervised_fmap_loss
 
         self._check_consistency()
-        shapes = unit_area(check_shapes(shapes, min_shapes=2, allow_point_clouds=False))
+        shapes = unit_area(check_shapes(shapes, min_shapes=2))
         rng = check_random_state(self.random_state)
         seed = int(rng.randint(0, 2**31 - 1))
         gen = torch_generator(seed)
@@ -128,12 +153,13 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
         def step(_: int):
             s, t = rng.choice(n, size=2, replace=False)
             ts, tt = train[s].tensors, train[t].tensors
-            F_s = self.network_(self._input(ts, True, gen), ts)
-            F_t = self.network_(self._input(tt, True, gen), tt)
+            F_s = self._features(ts, True, gen)
+            F_t = self._features(tt, True, gen)
             return unsupervised_fmap_loss(F_s, F_t, ts, tt, n_fmap=self.n_fmap, lam=self.lam,
                                           mask=self.mask, w_bij=self.w_bij,
                                           w_orth=self.w_orth, w_lap=self.w_lap,
-                                          w_couple=self.w_couple, tau=self.tau)
+                                          w_couple=self.w_couple, tau=self.tau,
+                                          w_chamfer=self.w_chamfer)
 
         self._train(step, "stage 1")
         return self

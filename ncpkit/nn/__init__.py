@@ -1,5 +1,5 @@
-"""Neural networks for ncpkit (torch): DiffusionNet, the differentiable functional-map
-layer, the NCP losses, losses on functional maps, augmentation, test-time denoising.
+"""Neural networks for ncpkit (torch): DiffusionNet, the point-cloud backbones (PointMLP,
+DGCNN, PointNet++, a residual MLP), the differentiable functional-map layer, the NCP losses, losses on functional maps, augmentation, test-time denoising.
 
 All of ncpkit's torch code lives here (and in the estimators that train networks).
 Importing this package imports torch; nothing global (threads, seeds, default dtype or
@@ -7,6 +7,7 @@ device) is changed at import.
 """
 
 from .augment import augment, random_rotation
+from .backbones import BACKBONES, POINT_BACKBONES, build_network
 from .denoise import DenoiseResult, denoise_map_network, map_cycle_loss
 from .diffusion_net import (DiffusionNet, DiffusionNetBlock, LearnedTimeDiffusion, MiniMLP,
                             SpatialGradientFeatures)
@@ -15,6 +16,8 @@ from .fmap_losses import (bijectivity_loss, coupling_loss, laplacian_commutativi
                           orthogonality_loss, spectral_chamfer_loss)
 from .losses import (cycle_loss, lie_loss, pairwise_distances, point_info_nce_loss,
                      soft_map_rows, supervised_fmap_loss)
+from .point_nets import (DGCNN, POINTMLP_AUTHORS_CONFIG, PointMLP, PointNet2, ResidualMLP,
+                         ball_group, farthest_point_sample, interpolate_features, knn)
 from .objectives import (INPUT_FEATURES, NCP_LOSSES, input_channels, ncp_loss, network_input,
                          unsupervised_fmap_loss)
 from .tensors import ShapeBatch, ShapeTensors, SparseOperator, as_seed, sparse_mm, torch_generator
@@ -24,6 +27,9 @@ from .training import (TrainingDivergedWarning, TrainingResult, fit_network, res
 __all__ = [
     "DiffusionNet", "DiffusionNetBlock", "LearnedTimeDiffusion", "MiniMLP",
     "SpatialGradientFeatures",
+    "PointMLP", "DGCNN", "PointNet2", "ResidualMLP", "POINTMLP_AUTHORS_CONFIG",
+    "farthest_point_sample", "knn", "ball_group", "interpolate_features",
+    "BACKBONES", "POINT_BACKBONES", "build_network",
     "ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "as_seed", "torch_generator",
     "augment", "random_rotation",
     "solve_fmap_torch", "laplacian_mask_torch", "soft_p2p_torch",

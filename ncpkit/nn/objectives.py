@@ -16,7 +16,7 @@ from ..geometry import hks, wks
 from .augment import augment
 from .fmap_layer import solve_fmap_torch
 from .fmap_losses import (bijectivity_loss, coupling_loss, laplacian_commutativity_loss,
-                          orthogonality_loss)
+                          orthogonality_loss, spectral_chamfer_loss)
 from .losses import lie_loss, point_info_nce_loss, supervised_fmap_loss
 from .tensors import ShapeTensors
 
@@ -82,14 +82,20 @@ def network_input(tensors: ShapeTensors, kind: str = "xyz", n_descr: int = 16, *
 def unsupervised_fmap_loss(F_s: torch.Tensor, F_t: torch.Tensor, ts: ShapeTensors,
                            tt: ShapeTensors, *, n_fmap: int, lam: float, mask: str,
                            w_bij: float = 1.0, w_orth: float = 1.0, w_lap: float = 0.0,
-                           w_couple: float = 0.0, tau: float = 0.07) -> torch.Tensor:
+                           w_couple: float = 0.0, tau: float = 0.07,
+                           w_chamfer: float = 0.0) -> torch.Tensor:
     """Stage 1's loss on one pair: the fmaps of its features, bijective and orthogonal.
 
     Both directions are solved in one batched solve, ``C_st`` of shape ``(k_t, k_s)`` and
     ``C_ts`` of shape ``(k_s, k_t)``; the loss is
     ``w_bij (||C_st C_ts - I||^2 + ||C_ts C_st - I||^2) + w_orth (||C_st^T C_st - I||^2
     + ||C_ts^T C_ts - I||^2)`` plus, when their weights are positive, Laplacian
-    commutativity and the coupling of each fmap with the soft point map of the features.
+    commutativity, the coupling of each fmap with the soft point map of the features, and
+    the spectral chamfer loss of the NCP supplement's point-cloud stage 1 in both
+    directions, ``w_chamfer (L_chamfer(s) + L_chamfer(t))``: the chamfer distance between
+    ``Phi_s Phi_s^+ X_s`` and ``Phi_s C_ts C_st Phi_s^+ X_s`` (the coordinates sent
+    through the target's spectrum and back; :func:`~ncpkit.nn.spectral_chamfer_loss`,
+    a mean over points where the supplement sums).
     """
     k = n_fmap
     A_s = ts.evecs_trans[:k] @ F_s
@@ -108,6 +114,10 @@ def unsupervised_fmap_loss(F_s: torch.Tensor, F_t: torch.Tensor, ts: ShapeTensor
         loss = loss + w_couple * (
             coupling_loss(C_st, F_s, F_t, ts.evecs, tt.evecs_trans, temperature=tau)
             + coupling_loss(C_ts, F_t, F_s, tt.evecs, ts.evecs_trans, temperature=tau))
+    if w_chamfer:
+        loss = loss + w_chamfer * (
+            spectral_chamfer_loss(C_st, C_ts, ts.evecs, ts.evecs_trans, ts.xyz)
+            + spectral_chamfer_loss(C_ts, C_st, tt.evecs, tt.evecs_trans, tt.xyz))
     return loss
 
 
