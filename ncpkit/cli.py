@@ -18,11 +18,14 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .datasets import make_creatures
-from .estimators import DescriptorMatcher, make_ncp_pipeline
+from .estimators import DescriptorMatcher, NetworkMatcher, make_ncp_pipeline
 from .geometry import precompute_operators
 from .io import ModelFileError, load_model, save_map, save_model
 from .metrics import evaluate_maps
 from .shape import Shape, ShapeError, load_shape, shape_problems
+
+#: The feature networks ``ncpkit fit --backbone`` offers (the estimators' ``backbone``).
+BACKBONE_CHOICES = tuple(sorted(NetworkMatcher._parameter_constraints["backbone"][0].options))
 
 #: Point sets read as text, one point ``x y z`` a line (``.xyz`` goes through trimesh).
 POINT_TEXT_EXTENSIONS = (".txt", ".pts")
@@ -201,7 +204,7 @@ def _refuse_existing_out(out: Path, force: bool) -> None:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    """Train NCP-UN (stage 1 then stage 2) on a folder of meshes and save stage 2."""
+    """Train NCP-UN (stage 1 then stage 2) on a folder of shapes and save stage 2."""
     out = Path(args.out)
     _refuse_existing_out(out, args.force)
     files = _shape_files(args.inputs)
@@ -213,7 +216,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     _print(f"fitting NCP-UN on {len(shapes)} shapes ({n1} + {n2} steps)")
     pipe = make_ncp_pipeline(stage1={"n_iter": n1},
                              stage2={"n_iter": n2, "map_method": args.map_method},
-                             k=args.k, width=args.width, random_state=args.seed,
+                             k=args.k, width=args.width, backbone=args.backbone,
+                             random_state=args.seed,
                              verbose=True, train_vertices=args.train_vertices,
                              max_time=args.max_time, n_threads=args.threads)
     pipe.fit(shapes)
@@ -260,8 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("files", nargs="+")
     i.set_defaults(func=cmd_info)
 
-    f = sub.add_parser("fit", help="train NCP-UN on meshes and save the model")
-    f.add_argument("inputs", nargs="+", help="a folder of meshes or mesh files")
+    f = sub.add_parser("fit", help="train NCP-UN on meshes or point clouds and save the model")
+    f.add_argument("inputs", nargs="+", help="a folder of shape files, or shape files")
     f.add_argument("--out", required=True, help="model file to write")
     f.add_argument("--force", action="store_true", help="overwrite an existing --out")
     f.add_argument("--n-iter", type=int, default=1000, help="training steps of each stage")
@@ -271,6 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stage-2 steps (default: --n-iter)")
     f.add_argument("--k", type=int, default=128, help="eigenpairs per shape")
     f.add_argument("--width", type=int, default=128, help="network width")
+    f.add_argument("--backbone", choices=BACKBONE_CHOICES, default="diffusionnet",
+                   help="feature network (pointmlp: the paper's for point clouds)")
     f.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's; 1 on a busy machine)")
     f.add_argument("--train-vertices", type=int, default=2000)

@@ -270,3 +270,21 @@ def test_stage2_pointmlp_learns_exact_maps_better_than_random_features():
     before = euclidean_error(untrained.match(shapes, pairs), shapes, pairs)
     after = euclidean_error(trained.match(shapes, pairs), shapes, pairs)
     assert after < 0.3 * before, (before, after)
+
+
+def test_cli_fits_and_matches_point_clouds_with_a_point_backbone(tmp_path, capsys):
+    from ncpkit.cli import main
+    from ncpkit.io import load_map, load_model
+
+    folder = tmp_path / "clouds"
+    folder.mkdir()
+    for i, s in enumerate(make_creatures(3, 200, random_state=2)):
+        np.savetxt(folder / f"c{i}.txt", s.vertices * 2.0)  # any scale: normalised
+    model = tmp_path / "m.ncp"
+    assert main(["fit", str(folder), "--out", str(model), "--backbone", "pointmlp",
+                 "--n-iter", "2", "--k", "40", "--threads", "1"]) == 0
+    assert load_model(model).backbone == "pointmlp"
+    out = tmp_path / "map.txt"
+    assert main(["match", str(model), str(folder / "c0.txt"), str(folder / "c1.txt"),
+                 "--out", str(out)]) == 0
+    assert load_map(out).shape == (200,)
