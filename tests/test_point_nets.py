@@ -288,3 +288,20 @@ def test_cli_fits_and_matches_point_clouds_with_a_point_backbone(tmp_path, capsy
     assert main(["match", str(model), str(folder / "c0.txt"), str(folder / "c1.txt"),
                  "--out", str(out)]) == 0
     assert load_map(out).shape == (200,)
+
+
+def test_point_backbones_run_on_meshes_ignoring_faces():
+    meshes = make_creatures(3, 300, random_state=0)
+    maps = {(s, t): template_map(meshes[s], meshes[t])
+            for s in range(3) for t in range(3) if s != t}
+    ncp = NCPRefiner(backbone="dgcnn", backbone_params=SMALL["dgcnn"], n_iter=2, check_pairs=0,
+                     train_vertices=150, n_samples=100, **TINY).fit(meshes, maps)
+    feats = ncp.predict(meshes)  # trained on ~150-vertex copies, applied at full resolution
+    assert feats[0].shape == (300, 16) and np.isfinite(feats[0]).all()
+    # the faces are never read: a mesh and the cloud of its vertices, placed alike, agree
+    net = ncp.network_
+    cloud_tensors = ShapeTensors.from_shape(as_point_clouds(meshes[0])[0], k=20,
+                                            gradients=False)
+    mesh_tensors = ShapeTensors.from_shape(meshes[0], k=20, gradients=False)
+    with torch.no_grad():
+        assert torch.allclose(net(None, cloud_tensors), net(None, mesh_tensors))

@@ -674,10 +674,12 @@ class PointNet2(PointBackbone):
         Downsampling factor per sampled level (the length is the number of levels).
     radii : sequence of float, default=(0.1, 0.2)
     n_neighbors : sequence of int, default=(32, 64)
-    sa_mlps : sequence of sequence of int, default=((64, 64, 128), (128, 128, 256), (256, 512, 1024))
-        MLP widths of each set abstraction (the last one is the global level).
-    fp_mlps : sequence of sequence of int, default=((256, 256), (256, 128), (128, 128, 128))
-        MLP widths of each feature propagation, coarsest first.
+    sa_mlps : sequence of sequence of int
+        MLP widths of each set abstraction, the last one the global level (default
+        ``((64, 64, 128), (128, 128, 256), (256, 512, 1024))``).
+    fp_mlps : sequence of sequence of int
+        MLP widths of each feature propagation, coarsest first (default
+        ``((256, 256), (256, 128), (128, 128, 128))``).
     head_dim : int, default=128
     norm : {"shape", "batch", None}, default="shape"
     dropout : float, default=0.0
