@@ -2,7 +2,9 @@
 
 Generated data needs no download and carries exact ground truth, so it is what examples
 and tests use. Loaders read the usual research layouts (FAUST_r, SMAL_r, SCAPE_a,
-SHREC'19, the pyFM cat/lion pair) from a folder you provide; nothing is downloaded.
+SHREC'19, the pyFM cat/lion pair, KeypointNet) from a folder you provide; nothing is
+downloaded. :mod:`.clouds` draws point clouds from meshes with exact ground truth,
+:mod:`.templates` defines the template keypoints and parts of FAUST_r, SCAPE_r, SMAL_r.
 """
 
 from .loaders import (
@@ -19,7 +21,11 @@ from .loaders import (
     read_off,
     read_vts,
 )
+from .clouds import CLOUD_DATASETS, load_clouds, sample_clouds
+from .keypointnet import KEYPOINTNET_CATEGORIES, keypointnet_pairs, load_keypointnet, read_pcd
 from .synthetic import LIMB_DIRECTIONS, as_point_clouds, make_creature_pair, make_creatures
+from .templates import (TEMPLATE_ANNOTATIONS, TemplateAnnotation, carry_keypoints, carry_labels,
+                        farthest_template_rows, template_row_labels)
 
 __all__ = [
     "default_data_dir",
@@ -38,4 +44,17 @@ __all__ = [
     "as_point_clouds",
     "make_creature_pair",
     "make_creatures",
+    "CLOUD_DATASETS",
+    "load_clouds",
+    "sample_clouds",
+    "KEYPOINTNET_CATEGORIES",
+    "keypointnet_pairs",
+    "load_keypointnet",
+    "read_pcd",
+    "TEMPLATE_ANNOTATIONS",
+    "TemplateAnnotation",
+    "carry_keypoints",
+    "carry_labels",
+    "farthest_template_rows",
+    "template_row_labels",
 ]

@@ -30,6 +30,7 @@ from sklearn.utils import Bunch, check_random_state
 
 from ..geometry.alignment import rotate_about_axis
 from ..shape import Shape, ShapeError, load_shape
+from .templates import TEMPLATE_ANNOTATIONS, carry_keypoints, carry_labels, template_row_labels
 
 __all__ = [
     "default_data_dir",
@@ -275,7 +276,8 @@ def _check_split(split: str, allowed: Sequence[str]) -> str:
 
 
 def load_faust_r(root: Optional[PathLike] = None, split: str = "test", *,
-                 normalize: bool = True, symmetry: bool = False) -> Bunch:
+                 normalize: bool = True, symmetry: bool = False, keypoints: bool = False,
+                 parts: bool = False) -> Bunch:
     """FAUST_r: 100 human shapes remeshed to ~5k vertices (10 subjects x 10 poses).
 
     Parameters
@@ -289,13 +291,18 @@ def load_faust_r(root: Optional[PathLike] = None, split: str = "test", *,
     normalize : bool, default=True
     symmetry : bool, default=False
         Also read the ``.sym.vts`` files (ground truth of the left-right symmetric map).
+    keypoints, parts : bool, default=False
+        Add the template keypoints / part labels (see :mod:`ncpkit.datasets.templates`).
 
     Returns
     -------
     Bunch
         ``shapes`` (with 5000-row ``correspondence``), ``pairs`` (all ``i < j``),
         ``names``, ``subjects`` (subject id = shape number // 10), ``symmetric_correspondence``
-        (list of arrays, only with ``symmetry=True``), ``name``, ``description``.
+        (list of arrays, only with ``symmetry=True``), ``name``, ``description``; with
+        ``keypoints=True``: ``keypoints`` (per shape ``{keypoint id: vertex}``, ids 0-19)
+        and ``keypoint_rows``; with ``parts=True``: ``labels`` (per shape, one int per
+        vertex, in ``[0, n_parts)``), ``row_labels`` and ``n_parts``.
     """
     _check_split(split, ("test", "train", "all"))
     base = _dataset_root(root, "FAUST_r", "vtx_5k")
@@ -313,11 +320,11 @@ def load_faust_r(root: Optional[PathLike] = None, split: str = "test", *,
         out.symmetric_correspondence = [
             read_vts(folder / "corres" / f"{n}.sym.vts", s.n_vertices)
             for n, s in zip(names, out.shapes)]
-    return out
+    return _annotate(out, "FAUST_r", base, keypoints, parts)
 
 
 def load_smal_r(root: Optional[PathLike] = None, split: str = "test", *,
-                normalize: bool = True) -> Bunch:
+                normalize: bool = True, keypoints: bool = False, parts: bool = False) -> Bunch:
     """SMAL_r: 49 remeshed animal shapes (32 train, 17 test, the DUO-FM split).
 
     Parameters
@@ -327,27 +334,26 @@ def load_smal_r(root: Optional[PathLike] = None, split: str = "test", *,
         or the data folder above it.
     split : {"test", "train", "all"}, default="test"
     normalize : bool, default=True
+    keypoints, parts : bool, default=False
+        Add the template keypoints / part labels, as in :func:`load_faust_r`.
 
     Returns
     -------
     Bunch
         ``shapes`` (3889-row ``correspondence``), ``pairs``, ``names``, ``split_of``
-        (``"train"``/``"test"`` per shape), ``name``, ``description``.
+        (``"train"``/``"test"`` per shape), ``name``, ``description``; ``keypoints``,
+        ``labels`` as in :func:`load_faust_r`.
     """
     return _load_split_folders(
-        root, "SMAL_r", split, normalize,
+        root, "SMAL_r", split, normalize, keypoints, parts,
         f"SMAL animals remeshed (DUO-FM release), split {split!r} (32 train / 17 test "
         "shapes); ground truth: 3889 template rows per shape (.vts).")
 
 
-def _load_split_folders(root: Optional[PathLike], folder: str, split: str, normalize: bool,
-                        description: str) -> Bunch:
-    """The ``shapes_train/``, ``shapes_test/``, ``corres/`` layout (SMAL_r, SCAPE_r)."""
-    _check_split(split, ("test", "train", "all"))
-    base = _dataset_root(root, folder, "corres")
-    parts = ["train", "test"] if split == "all" else [split]
+def _split_files(base: Path, folder: str, split: str) -> tuple[list[Path], list[str]]:
+    """Mesh files of the ``shapes_train/``, ``shapes_test/`` layout, and their split."""
     files, split_of = [], []
-    for part in parts:
+    for part in (["train", "test"] if split == "all" else [split]):
         d = base / f"shapes_{part}"
         if not d.is_dir():
             raise FileNotFoundError(f"{folder}: folder not found: {d}")
@@ -356,10 +362,56 @@ def _load_split_folders(root: Optional[PathLike], folder: str, split: str, norma
             raise FileNotFoundError(f"{folder}: no .off files in {d}")
         files += found
         split_of += [part] * len(found)
+    return files, split_of
+
+
+def _load_split_folders(root: Optional[PathLike], folder: str, split: str, normalize: bool,
+                        keypoints: bool, parts: bool, description: str) -> Bunch:
+    """The ``shapes_train/``, ``shapes_test/``, ``corres/`` layout (SMAL_r, SCAPE_r)."""
+    _check_split(split, ("test", "train", "all"))
+    base = _dataset_root(root, folder, "corres")
+    files, split_of = _split_files(base, folder, split)
     out = load_vts_collection(
         files, [base / "corres" / f"{f.stem}.vts" for f in files], normalize=normalize,
         name=f"{folder}-{split}", description=description)
     out.split_of = split_of
+    return _annotate(out, folder, base, keypoints, parts)
+
+
+def _template_files(dataset: str, base: Path) -> tuple[list[Path], list[Path]]:
+    """Every mesh and ``.vts`` file of a template dataset (all splits), in file order."""
+    if dataset == "FAUST_r":
+        names = [f"tr_reg_{i:03d}" for i in range(100)]
+        return ([base / "vtx_5k" / f"{n}.off" for n in names],
+                [base / "vtx_5k" / "corres" / f"{n}.vts" for n in names])
+    files, _ = _split_files(base, dataset, "all")
+    return files, [base / "corres" / f"{f.stem}.vts" for f in files]
+
+
+def _reference_shape(dataset: str, base: Path) -> Shape:
+    """The shape a dataset's template annotations were defined on, as read from its file."""
+    ref = TEMPLATE_ANNOTATIONS[dataset].reference
+    offs, vts = _template_files(dataset, base)
+    for off, vf in zip(offs, vts):
+        if off.stem == ref:
+            shape = read_off(off)
+            return Shape(shape.vertices, shape.faces, name=ref, validate=False,
+                         correspondence=read_vts(vf, shape.n_vertices))
+    raise FileNotFoundError(f"{dataset}: the reference shape {ref!r} of its template "
+                            f"keypoints and parts is not in {base}")
+
+
+def _annotate(out: Bunch, dataset: str, base: Path, keypoints: bool, parts: bool) -> Bunch:
+    """Add the template keypoints / part labels of ``dataset`` to a loader's Bunch."""
+    ann = TEMPLATE_ANNOTATIONS[dataset]
+    if keypoints:
+        out.keypoint_rows = np.asarray(ann.keypoint_rows, dtype=np.int64)
+        out.keypoints = [carry_keypoints(ann.keypoint_rows, s) for s in out.shapes]
+    if parts:
+        out.row_labels = template_row_labels(_reference_shape(dataset, base),
+                                             ann.part_seed_rows)
+        out.labels = [carry_labels(out.row_labels, s) for s in out.shapes]
+        out.n_parts = ann.n_parts
     return out
 
 
@@ -402,7 +454,7 @@ def load_scape_a(root: Optional[PathLike] = None, *, normalize: bool = True,
 
 
 def load_scape_r(root: Optional[PathLike] = None, split: str = "test", *,
-                 normalize: bool = True) -> Bunch:
+                 normalize: bool = True, keypoints: bool = False, parts: bool = False) -> Bunch:
     """SCAPE_r: SCAPE remeshed to ~5k vertices (train mesh000-050, test mesh052-071).
 
     Parameters
@@ -411,6 +463,8 @@ def load_scape_r(root: Optional[PathLike] = None, split: str = "test", *,
         The ``SCAPE_r`` folder or the data folder above it (layout as :func:`load_smal_r`).
     split : {"test", "train", "all"}, default="test"
     normalize : bool, default=True
+    keypoints, parts : bool, default=False
+        Add the template keypoints / part labels, as in :func:`load_faust_r`.
 
     Returns
     -------
@@ -429,7 +483,7 @@ def load_scape_r(root: Optional[PathLike] = None, split: str = "test", *,
     alignment and is not read.
     """
     return _load_split_folders(
-        root, "SCAPE_r", split, normalize,
+        root, "SCAPE_r", split, normalize, keypoints, parts,
         "SCAPE remeshed to ~5k vertices (Ren et al. 2018; DV-Matcher copy), split "
         f"{split!r} (train mesh000-050, test mesh052-071); ground truth: 12500 template "
         "rows per shape, derived by a fit (not official); shapes not consistently oriented.")

@@ -1,7 +1,8 @@
 """Evaluation of point-to-point maps: geodesic errors, Princeton curves, map quality and
 scikit-learn scorers.
 
-Topic modules: :mod:`.errors` (against the ground truth), :mod:`.quality` (without it),
+Topic modules: :mod:`.errors` (against the ground truth), :mod:`.keypoints` (UKPGAN's
+keypoint IoU, keypoint-transfer errors), :mod:`.quality` (without ground truth),
 :mod:`.scorers` (for cross-validation and grid search). Every public name is re-exported
 here, as is :class:`~ncpkit.geometry.GeodesicCache` (it lives in
 :mod:`ncpkit.geometry.geodesics`).
@@ -12,13 +13,16 @@ shapes except the per-point :func:`geodesic_errors` (unit-area units).
 """
 
 from ..geometry.geodesics import GeodesicCache
-from .errors import (evaluate_maps, geodesic_errors, geodesic_errors_from_gt,
-                     ground_truth_pairs, keypoint_errors, label_transfer_iou,
-                     mean_geodesic_error, pair_errors, pck, point_errors, princeton_auc,
-                     princeton_curve)
+from .errors import (cloud_geodesic_errors, evaluate_maps, geodesic_errors,
+                     geodesic_errors_from_gt, ground_truth_pairs, keypoint_errors,
+                     label_transfer_iou, mean_geodesic_error, mean_iou, pair_errors, pck,
+                     point_errors, princeton_auc, princeton_curve)
+from .keypoints import (KEYPOINT_IOU_THRESHOLDS, keypoint_iou, keypoint_iou_curve,
+                        keypoint_transfer_errors)
 from .quality import bijectivity, coverage, cycle_error, map_smoothness
 from .scorers import cycle_consistency_scorer, geodesic_error_scorer, match_maps
 
-from . import errors, quality, scorers
+from . import errors, keypoints, quality, scorers
 
-__all__ = ["GeodesicCache", *errors.__all__, *quality.__all__, *scorers.__all__]
+__all__ = ["GeodesicCache", *errors.__all__, *keypoints.__all__, *quality.__all__,
+           *scorers.__all__]

@@ -30,12 +30,14 @@ __all__ = [
     "geodesic_errors",
     "mean_geodesic_error",
     "geodesic_errors_from_gt",
+    "cloud_geodesic_errors",
     "point_errors",
     "princeton_curve",
     "princeton_auc",
     "keypoint_errors",
     "pck",
     "label_transfer_iou",
+    "mean_iou",
     "pair_errors",
     "evaluate_maps",
 ]
@@ -146,6 +148,55 @@ def geodesic_errors_from_gt(p2p_st: Any, gt_p2p_st: Any, shape_t: Shape, *,
         p2p, gt = p2p[at], gt[at]
     d = _distances(shape_t, gt, p2p, solver, method)
     return d / _sqrt_area(shape_t)
+
+
+def cloud_geodesic_errors(p2p_st: Any, cloud_s: Shape, cloud_t: Shape, mesh_t: Shape,
+                          mesh_vertices_t: Any, *, solver: Any = None,
+                          method: str = "heat") -> np.ndarray:
+    """Geodesic errors of a map between clouds drawn from meshes, measured on the target's
+    mesh (the fixed rule for :func:`ncpkit.datasets.sample_clouds` clouds).
+
+    Parameters
+    ----------
+    p2p_st : array-like of int, shape (n_s,)
+        Map from ``cloud_s`` to ``cloud_t`` (cloud point indices).
+    cloud_s, cloud_t : Shape
+        Clouds with correspondences to the same drawn template rows.
+    mesh_t : Shape
+        The mesh ``cloud_t`` was drawn from.
+    mesh_vertices_t : array-like of int, shape (n_t,)
+        The mesh vertex of each point of ``cloud_t`` (``sample_clouds(...).mesh_vertices``).
+    solver : GeodesicSolver of ``mesh_t`` or GeodesicCache, optional
+    method : {"heat", "dijkstra", "exact"}, default="heat"
+
+    Returns
+    -------
+    ndarray of shape (n_rows,)
+        At each drawn template row ``k``: the geodesic distance on ``mesh_t`` between the
+        mesh vertices of the predicted and the true cloud points, / ``sqrt(area(mesh_t))``
+        (unit-area units, not x100; 0 exactly where the map is right).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ncpkit.datasets import make_creatures, sample_clouds
+    >>> b = sample_clouds(make_creatures(2, 300, random_state=0), 50, random_state=0)
+    >>> s, t = b.shapes
+    >>> gt = np.empty(50, dtype=int); gt[s.correspondence] = t.correspondence
+    >>> float(cloud_geodesic_errors(gt, s, t, b.meshes[1], b.mesh_vertices[1]).max())
+    0.0
+    """
+    idx_s, idx_t = ground_truth_pairs(cloud_s, cloud_t)
+    p2p = _check_map(p2p_st, cloud_s, cloud_t)
+    _check_shape(mesh_t, "mesh_t")
+    verts = np.asarray(mesh_vertices_t)
+    if verts.shape != (cloud_t.n_vertices,):
+        raise ValueError(f"mesh_vertices_t has shape {verts.shape}, but cloud "
+                         f"{cloud_t.name!r} has {cloud_t.n_vertices} points: give the mesh "
+                         "vertex of each cloud point")
+    verts = _check_index_array(verts, mesh_t.n_vertices, "mesh_vertices_t", mesh_t.name)
+    d = _distances(mesh_t, verts[idx_t], verts[p2p[idx_s]], solver, method)
+    return d / _sqrt_area(mesh_t)
 
 
 # ---------------------------------------------------------------------- curves
@@ -263,9 +314,15 @@ def label_transfer_iou(pred_labels: Any, gt_labels: Any,
     return float(np.mean(inter[present] / union[present]))
 
 
+#: The same function as :func:`label_transfer_iou` (the name label-transfer code uses).
+mean_iou = label_transfer_iou
+
+
 # ---------------------------------------------------------------------- collections
 def point_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
-                 method: str = "heat", cache: Optional[GeodesicCache] = None
+                 method: str = "heat", cache: Optional[GeodesicCache] = None,
+                 meshes: Optional[Sequence[Shape]] = None,
+                 mesh_vertices: Optional[Sequence[Any]] = None
                  ) -> dict[tuple[int, int], np.ndarray]:
     """Per-point geodesic errors (unit-area units) of each map against the ground truth.
 
@@ -281,26 +338,46 @@ def point_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable
         Geodesic method.
     cache : GeodesicCache, optional
         Default: the process-wide cache of ``method``.
+    meshes, mesh_vertices : sequences, optional
+        For clouds drawn from meshes (:func:`ncpkit.datasets.sample_clouds`,
+        :func:`~ncpkit.datasets.load_clouds`): each cloud's source mesh and the mesh vertex
+        of each of its points; errors are then measured on the target's mesh
+        (:func:`cloud_geodesic_errors`), the fixed rule for such clouds.
 
     Returns
     -------
     dict {(s, t): ndarray}
-        In the order of ``pairs``; :func:`geodesic_errors` of each map (concatenated, the
-        input of :func:`princeton_curve`).
+        In the order of ``pairs``; :func:`geodesic_errors` (or
+        :func:`cloud_geodesic_errors`) of each map (concatenated, the input of
+        :func:`princeton_curve`).
     """
     shapes = list(shapes)
     pairs = check_pairs(list(maps) if pairs is None else pairs, len(shapes))
     if not pairs:
         raise ValueError("no pairs to evaluate")
+    if (meshes is None) != (mesh_vertices is None):
+        raise ValueError("give both meshes and mesh_vertices (clouds drawn from meshes), or "
+                         "neither")
+    if meshes is not None and not (len(meshes) == len(mesh_vertices) == len(shapes)):
+        raise ValueError(f"meshes ({len(meshes)}) and mesh_vertices ({len(mesh_vertices)}) "
+                         f"must have one entry per shape ({len(shapes)})")
     cache = _default_cache(method) if cache is None else cache
+
+    def one(s: int, t: int) -> np.ndarray:
+        if meshes is None:
+            return geodesic_errors(maps[(s, t)], shapes[s], shapes[t], solver=cache)
+        return cloud_geodesic_errors(maps[(s, t)], shapes[s], shapes[t], meshes[t],
+                                     mesh_vertices[t], solver=cache)
+
     # group by target so each target's rows are solved while they are hot in the cache
-    errs = {(s, t): geodesic_errors(maps[(s, t)], shapes[s], shapes[t], solver=cache)
-            for s, t in sorted(pairs, key=lambda p: (p[1], p[0]))}
+    errs = {(s, t): one(s, t) for s, t in sorted(pairs, key=lambda p: (p[1], p[0]))}
     return {p: errs[p] for p in pairs}
 
 
 def pair_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
-                method: str = "heat", cache: Optional[GeodesicCache] = None
+                method: str = "heat", cache: Optional[GeodesicCache] = None,
+                meshes: Optional[Sequence[Shape]] = None,
+                mesh_vertices: Optional[Sequence[Any]] = None
                 ) -> dict[tuple[int, int], float]:
     """Mean geodesic error (x100 on unit-area shapes) of each map against the ground truth.
 
@@ -312,12 +389,14 @@ def pair_errors(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable]
         In the order of ``pairs``; :func:`mean_geodesic_error` of each map.
     """
     return {p: float(100.0 * e.mean())
-            for p, e in point_errors(maps, shapes, pairs=pairs, method=method,
-                                     cache=cache).items()}
+            for p, e in point_errors(maps, shapes, pairs=pairs, method=method, cache=cache,
+                                     meshes=meshes, mesh_vertices=mesh_vertices).items()}
 
 
 def evaluate_maps(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterable] = None,
-                  method: str = "heat", cache: Optional[GeodesicCache] = None) -> float:
+                  method: str = "heat", cache: Optional[GeodesicCache] = None,
+                  meshes: Optional[Sequence[Shape]] = None,
+                  mesh_vertices: Optional[Sequence[Any]] = None) -> float:
     """Mean geodesic error (x100 on unit-area shapes) of maps against the ground truth.
 
     The mean over pairs of :func:`pair_errors` (same parameters).
@@ -327,4 +406,5 @@ def evaluate_maps(maps: Any, shapes: Sequence[Shape], *, pairs: Optional[Iterabl
     float
     """
     return float(np.mean(list(pair_errors(maps, shapes, pairs=pairs, method=method,
-                                          cache=cache).values())))
+                                          cache=cache, meshes=meshes,
+                                          mesh_vertices=mesh_vertices).values())))
