@@ -17,7 +17,7 @@ Keypoints
     then spread evenly; the choice needs no anatomical judgement and is re-derivable.
 Parts
     Geodesic Voronoi cells, on the same reference shape, around the first ``n_parts``
-    keypoints (humans: 6, two hands, two feet, head, torso; animals: 7, tail, head, four
+    keypoints (humans: 6, two hands, two feet, head, torso; animals: 7, nose, tail, four
     paws, torso): :func:`template_row_labels` gives one label per template row, and
     :func:`carry_labels` gives every vertex of a shape a label (the rows' majority on the
     vertices they fall on, the nearest such vertex along mesh edges elsewhere).

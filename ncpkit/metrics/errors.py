@@ -1,6 +1,7 @@
-"""Errors of point-to-point maps against the ground truth: geodesic errors, Princeton
-curves and their AUC, keypoint errors and PCK, label-transfer IoU, per-pair and mean
-errors of a collection's maps.
+"""Errors of point-to-point maps against the ground truth: geodesic errors (on meshes, and
+for clouds drawn from meshes on their source meshes), Princeton curves and their AUC,
+keypoint errors and PCK, label-transfer IoU, per-pair and mean errors of a collection's
+maps.
 
 Convention (``DEVELOPERS.md``): a map from shape ``s`` to shape ``t`` is ``p2p_st``, an
 int array of length ``n_s`` with values in ``[0, n_t)``. Ground truth comes from
