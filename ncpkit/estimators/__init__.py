@@ -8,6 +8,8 @@
 ``ZoomOutRefiner``             ZoomOut refinement of any matcher's maps
 ``PairDenoiser``               test-time NCP: each map denoised by its own fresh network
 ``AxisAligner``                turn shapes to one heading about the up axis (no labels)
+``FewShotKeypointDetector``    FSKD: keypoints of a few labelled shapes carried by maps
+``LabelTransfer``              per-vertex part labels carried by maps (one source or a vote)
 =============================  ======================================================
 
 One meaning per verb: matchers ``predict`` per-vertex features, ``match`` maps (lazy
@@ -24,8 +26,9 @@ from .denoise import PairDenoiser
 from .ncp import CycleConsistencyWarning, NCPRefiner, make_ncp_pipeline
 from .refine import ZoomOutRefiner
 from .stage1 import UnsupervisedFMapMatcher
+from .transfer import FewShotKeypointDetector, LabelTransfer, default_transfer_matcher
 
 __all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "CycleConsistencyWarning",
-           "DescriptorMatcher", "NCPRefiner", "NetworkMatcher", "PairDenoiser",
-           "UnsupervisedFMapMatcher", "ZoomOutRefiner", "make_ncp_pipeline",
-           "unit_area"]
+           "DescriptorMatcher", "FewShotKeypointDetector", "LabelTransfer", "NCPRefiner",
+           "NetworkMatcher", "PairDenoiser", "UnsupervisedFMapMatcher", "ZoomOutRefiner",
+           "default_transfer_matcher", "make_ncp_pipeline", "unit_area"]
