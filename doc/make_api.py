@@ -15,6 +15,7 @@ MODULES = [
     "ncpkit",
     "ncpkit.validation",
     "ncpkit.maps",
+    "ncpkit.transfer",
     "ncpkit.geometry",
     "ncpkit.fmaps",
     "ncpkit.nn",

@@ -247,6 +247,9 @@ class FewShotKeypointDetector(_TransferBase):
 
     Notes
     -----
+    ``nu``, ``sigma``, ``cycle_filter`` and ``merge`` are read by :meth:`predict` only:
+    an ablation can switch them with ``set_params`` without fitting the matcher again.
+
     A target with the content of a source (e.g. a fitted source passed to
     :meth:`predict`) gets that source's keypoints back as they are.
 
