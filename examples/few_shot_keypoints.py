@@ -14,8 +14,9 @@ Errors are Euclidean, in bounding-box diagonals of the target (the unit in which
 
 Usage::
 
-    python examples/few_shot_keypoints.py            # xyz + NN + ZoomOut maps, ~20 s
-    python examples/few_shot_keypoints.py --ncp      # the default NCP-UN matcher, ~3 min
+    python examples/few_shot_keypoints.py                  # xyz + NN + ZoomOut maps, ~10 s
+    python examples/few_shot_keypoints.py --matcher wks    # poor maps, ~20 s
+    python examples/few_shot_keypoints.py --matcher ncp    # the default NCP-UN, ~3 min
 """
 
 from __future__ import annotations
@@ -24,10 +25,15 @@ import argparse
 import time
 
 import numpy as np
+from sklearn.frozen import FrozenEstimator
 
 from ncpkit.datasets import make_creatures
-from ncpkit.estimators import (DescriptorMatcher, FewShotKeypointDetector, LabelTransfer,
-                               default_transfer_matcher)
+from ncpkit.estimators import (
+    DescriptorMatcher,
+    FewShotKeypointDetector,
+    LabelTransfer,
+    default_transfer_matcher,
+)
 from ncpkit.transfer import bounding_diagonal
 
 N_KEYPOINTS = 12
@@ -37,8 +43,9 @@ N_LABELLED = 6
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ncp", action="store_true",
-                   help="match with the default NCP-UN pipeline instead of xyz + NN + ZoomOut")
+    p.add_argument("--matcher", choices=["xyz", "wks", "ncp"], default="xyz",
+                   help="xyz + NN + ZoomOut (default), WKS + fmap (poor maps on these "
+                        "near-symmetric shapes: the filter has work), or the default NCP-UN")
     p.add_argument("--n-shapes", type=int, default=12)
     p.add_argument("--n-vertices", type=int, default=1000)
     args = p.parse_args()
@@ -56,8 +63,9 @@ def main() -> None:
     test = shapes[N_LABELLED:]
     truth = [keypoints(t, range(N_KEYPOINTS)) for t in test]
 
-    matcher = (default_transfer_matcher(0) if args.ncp
-               else DescriptorMatcher("xyz", method="nn", k=60, zoomout=40))
+    matcher = {"xyz": lambda: DescriptorMatcher("xyz", method="nn", k=60, zoomout=40),
+               "wks": lambda: DescriptorMatcher("wks", k=60, n_fmap=30),
+               "ncp": lambda: default_transfer_matcher(0)}[args.matcher]()
     t0 = time.time()
     fskd = FewShotKeypointDetector(matcher, n_sources=3).fit(shapes, labelled)
     print(f"fit: {time.time() - t0:.1f} s; sources {fskd.sources_} cover "
@@ -91,8 +99,8 @@ def main() -> None:
 
     parts = {i: labels(shapes[i]) for i in range(N_LABELLED)}
     test_parts = {i: labels(t) for i, t in enumerate(test)}
-    for n in (1, 3):
-        lt = LabelTransfer(fskd.matcher_, n_sources=n).fit(shapes, parts)
+    for n in (1, 3):  # the fitted matcher reused: FrozenEstimator is neither cloned nor refit
+        lt = LabelTransfer(FrozenEstimator(fskd.matcher_), n_sources=n).fit(shapes, parts)
         print(f"label transfer, {n} source(s): mean IoU {lt.score(test, test_parts):.3f}")
 
 

@@ -230,6 +230,18 @@ def test_string_ids_and_list_annotations(shapes):
                                          "tail": kps_of(shapes[5])[5]}]
 
 
+def test_point_clouds_work_as_meshes_do(shapes):
+    from ncpkit import Shape
+
+    clouds = [Shape(s.vertices, None, name=s.name, correspondence=s.correspondence)
+              for s in shapes]
+    kps = {0: kps_of(clouds[0]), 1: kps_of(clouds[1], [0]), 2: None}
+    fskd = FewShotKeypointDetector(ExactMatcher(), n_sources=2).fit(clouds, kps)
+    assert fskd.predict(clouds[3:]) == [kps_of(t) for t in clouds[3:]]
+    lt = LabelTransfer(ExactMatcher()).fit(clouds, {1: labels_of(clouds[1], clouds[0])})
+    np.testing.assert_array_equal(lt.predict(clouds[2:3])[0], labels_of(clouds[2], clouds[0]))
+
+
 def test_keypoint_ids_restricts_detection(shapes):
     kps = {i: kps_of(shapes[i]) for i in range(2)}
     fskd = FewShotKeypointDetector(ExactMatcher(), n_sources=2,
@@ -247,6 +259,23 @@ def test_fskd_with_a_real_matcher_and_a_pipeline(shapes):
     assert 0.0 <= score <= 1.0
     with pytest.raises(TypeError, match="no match"):
         FewShotKeypointDetector(Pipeline([("p", "passthrough")])).fit(shapes, kps)
+
+
+def test_a_frozen_matcher_is_reused_not_refitted(shapes):
+    from sklearn.frozen import FrozenEstimator
+
+    kps = {0: kps_of(shapes[0]), 1: kps_of(shapes[1])}
+    first = FewShotKeypointDetector(ExactMatcher(), n_sources=2).fit(shapes, kps)
+    frozen = FrozenEstimator(first.matcher_)
+    again = FewShotKeypointDetector(frozen, n_sources=2).fit(shapes, kps)
+    assert again.matcher_ is frozen and clone(again).matcher is frozen
+    assert again.predict(shapes[3:]) == first.predict(shapes[3:])
+    pipe = Pipeline([("m", DescriptorMatcher("xyz", method="nn"))]).fit(shapes)
+    lt = LabelTransfer(FrozenEstimator(pipe)).fit(shapes, {0: labels_of(shapes[0], shapes[0])})
+    assert lt.predict(shapes[1:2])[0].shape == (N_V,)
+    with pytest.raises(TypeError, match="no match"):
+        LabelTransfer(FrozenEstimator(Pipeline([("p", "passthrough")]))).fit(
+            shapes, {0: np.zeros(N_V, int)})
 
 
 def test_fskd_clone_pickle_and_grid_search(shapes):

@@ -18,6 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 from sklearn.base import BaseEstimator, _fit_context, clone
+from sklearn.frozen import FrozenEstimator
 from sklearn.pipeline import Pipeline
 from sklearn.utils._param_validation import HasMethods, Interval
 from sklearn.utils.validation import check_is_fitted
@@ -44,9 +45,9 @@ def default_transfer_matcher(random_state: Any = 0) -> Pipeline:
     """The matcher :class:`FewShotKeypointDetector` and :class:`LabelTransfer` use by default.
 
     NCP-UN (:func:`~ncpkit.estimators.make_ncp_pipeline`) with a notebook-sized budget:
-    ``n_iter=300`` steps per stage, trained on simplified copies of about 2000 vertices,
-    one torch thread. For the paper's quality give a longer-trained pipeline as
-    ``matcher``.
+    ``n_iter=300`` steps per stage, trained on simplified copies of about 2000 vertices
+    (about 2 minutes for 8 shapes of 1000 vertices on 2 CPU cores). For the paper's
+    quality give a longer-trained pipeline as ``matcher``.
 
     Examples
     --------
@@ -56,24 +57,32 @@ def default_transfer_matcher(random_state: Any = 0) -> Pipeline:
     from .ncp import make_ncp_pipeline
 
     seed = int(random_state) if isinstance(random_state, Integral) else None
-    return make_ncp_pipeline(n_iter=DEFAULT_N_ITER, train_vertices=2000, n_threads=1,
-                             random_state=seed)
+    return make_ncp_pipeline(n_iter=DEFAULT_N_ITER, train_vertices=2000, random_state=seed)
 
 
-_MATCHER_CONSTRAINT = [HasMethods(["fit", "match"]), Pipeline, None]
+_MATCHER_CONSTRAINT = [HasMethods(["fit", "match"]), Pipeline, FrozenEstimator, None]
+
+
+def _unfrozen(matcher: Any) -> Any:
+    """The estimator inside a ``FrozenEstimator`` (which hides a Pipeline's steps)."""
+    return matcher.estimator if isinstance(matcher, FrozenEstimator) else matcher
 
 
 class _TransferBase(BaseEstimator):
     """What both estimators share: the matcher, the annotations' checks, the sources."""
 
+    def _check_matcher(self) -> None:
+        """Checks ``_parameter_constraints`` cannot make (called first in ``fit``)."""
+        m = _unfrozen(self.matcher)
+        if isinstance(m, Pipeline) and not hasattr(m.steps[-1][1], "match"):
+            raise TypeError(f"{type(self).__name__}: matcher is a Pipeline whose last step "
+                            f"({type(m.steps[-1][1]).__name__}) has no match(); it must end "
+                            "with a matcher or a map refiner")
+
     def _fitted_matcher(self, shapes: list[Shape]) -> Any:
         matcher = (default_transfer_matcher(self.random_state) if self.matcher is None
-                   else clone(self.matcher))
-        if isinstance(matcher, Pipeline) and not hasattr(matcher.steps[-1][1], "match"):
-            raise TypeError(f"{type(self).__name__}: matcher is a Pipeline whose last step "
-                            f"({type(matcher.steps[-1][1]).__name__}) has no match(); it "
-                            "must end with a matcher or a map refiner")
-        return matcher.fit(shapes)
+                   else clone(self.matcher))  # a FrozenEstimator clones to itself
+        return matcher.fit(shapes, None)  # and its fit does nothing
 
     def _pick_sources(self, covers: dict[int, set], what: str) -> list[int]:
         """Indices (into the fitted shapes) of the sources, by greedy maximum coverage."""
@@ -95,7 +104,7 @@ class _TransferBase(BaseEstimator):
         pairs = [p for i, t in enumerate(targets) if same[i] is None for j in range(S)
                  for p in ([(j, S + i), (S + i, j)] if both_ways else [(S + i, j)])]
         group = [*self.source_shapes_, *targets]
-        maps = match_maps(self.matcher_, group, pairs) if pairs else {}
+        maps = match_maps(_unfrozen(self.matcher_), group, pairs) if pairs else {}
         return maps, same
 
     def __sklearn_tags__(self):
@@ -108,14 +117,14 @@ class _TransferBase(BaseEstimator):
 
 def _annotations(y: Any, shapes: list[Shape], what: str) -> dict[int, Any]:
     """``{shape index: annotation}`` from a dict, or from a list aligned with ``shapes``
-    (``None`` for an unlabelled shape; the form cross-validation can split)."""
+    (the form cross-validation can split); ``None`` marks an unlabelled shape in both."""
     n = len(shapes)
     if y is None:
         raise ValueError(f"{what} are required: a dict {{shape index: ...}} for the "
                          "labelled shapes, or a list with one entry per shape (None where "
                          "unlabelled)")
     if isinstance(y, Mapping):
-        items = list(y.items())
+        items = [(i, a) for i, a in y.items() if a is not None]
     elif isinstance(y, (Sequence, np.ndarray)) and not isinstance(y, (str, bytes)):
         if len(y) != n:
             raise ValueError(f"{what}: a list of {len(y)} entries for {n} shapes; give one "
@@ -209,7 +218,10 @@ class FewShotKeypointDetector(_TransferBase):
     matcher : estimator, optional
         Anything that yields maps after ``fit(shapes)``: a matcher (``match(shapes,
         pairs)``), or a ``Pipeline`` ending with a matcher or map refiner. Cloned and
-        fitted on all the shapes given to :meth:`fit`. Default
+        fitted on all the shapes given to :meth:`fit`. To reuse a fitted matcher (an NCP-UN
+        pipeline trained once for several tasks, the ``matcher_`` of another detector),
+        wrap it in :class:`sklearn.frozen.FrozenEstimator`: it is then neither cloned nor
+        refitted, in ``GridSearchCV`` too. Default
         :func:`default_transfer_matcher` (NCP-UN, 300 steps a stage).
     n_sources : int or None, default=3
         Labelled shapes to transfer from (the paper uses 3); ``None``: all of them. With
@@ -311,6 +323,7 @@ class FewShotKeypointDetector(_TransferBase):
         -------
         self
         """
+        self._check_matcher()
         shapes = check_shapes(shapes, min_shapes=1)
         ann = {i: d for i, d in _check_keypoints(keypoints, shapes).items() if d}
         if not ann:
@@ -501,6 +514,7 @@ class LabelTransfer(_TransferBase):
         -------
         self
         """
+        self._check_matcher()
         shapes = check_shapes(shapes, min_shapes=1)
         ann = _check_labels(labels, shapes)
         if not ann:
