@@ -68,7 +68,19 @@ def unit_area(shapes: Sequence[Shape]) -> list[Shape]:
     return out
 
 
-class _MatcherMixin:
+class _ShapeInputTags:
+    """scikit-learn tags of the estimators that take collections of shapes (not 2-D
+    arrays) and must be fitted: matchers, refiners and the transfer estimators."""
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.requires_fit = True
+        tags.non_deterministic = False
+        tags.input_tags.two_d_array = False
+        return tags
+
+
+class _MatcherMixin(_ShapeInputTags):
     """What matchers and refiners share: Pipeline tags and the geodesic / cycle score."""
 
     def score(self, shapes: Sequence[Shape], y: Any = None, *, max_pairs: int = 50) -> float:
@@ -81,13 +93,6 @@ class _MatcherMixin:
         if all(s.correspondence is not None for s in shapes_list):
             return metrics.geodesic_error_scorer(self, shapes, max_pairs=max_pairs)
         return metrics.cycle_consistency_scorer(self, shapes, max_pairs=max_pairs)
-
-    def __sklearn_tags__(self):
-        tags = super().__sklearn_tags__()
-        tags.requires_fit = True
-        tags.non_deterministic = False
-        tags.input_tags.two_d_array = False
-        return tags
 
 
 class BaseMatcher(_MatcherMixin, TransformerMixin, BaseEstimator):

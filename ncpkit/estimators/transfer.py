@@ -34,6 +34,7 @@ from ..transfer import (
     vote_labels,
 )
 from ..validation import check_shapes
+from ._base import _ShapeInputTags
 
 __all__ = ["FewShotKeypointDetector", "LabelTransfer", "default_transfer_matcher"]
 
@@ -68,7 +69,7 @@ def _unfrozen(matcher: Any) -> Any:
     return matcher.estimator if isinstance(matcher, FrozenEstimator) else matcher
 
 
-class _TransferBase(BaseEstimator):
+class _TransferBase(_ShapeInputTags, BaseEstimator):
     """What both estimators share: the matcher, the annotations' checks, the sources."""
 
     def _check_matcher(self) -> None:
@@ -106,13 +107,6 @@ class _TransferBase(BaseEstimator):
         group = [*self.source_shapes_, *targets]
         maps = match_maps(_unfrozen(self.matcher_), group, pairs) if pairs else {}
         return maps, same
-
-    def __sklearn_tags__(self):
-        tags = super().__sklearn_tags__()
-        tags.requires_fit = True
-        tags.non_deterministic = False
-        tags.input_tags.two_d_array = False
-        return tags
 
 
 def _annotations(y: Any, shapes: list[Shape], what: str) -> dict[int, Any]:
