@@ -38,9 +38,12 @@ Experiments (``--experiment``):
   the L2 keypoint-transfer error in the files' coordinates (ShapeNetCore.v2, unit
   bounding-box diagonal; :func:`ncpkit.metrics.keypoint_transfer_errors`), mean over all
   transferred keypoints, and the fraction of keypoints within each threshold of
-  0.00, 0.01, ..., 0.10 (the paper's curve), plus the xyz-NN baseline.
+  0.00, 0.01, ..., 0.10 (the paper's curve), plus the xyz-NN baseline (on the centred,
+  unit-area clouds the networks read, and in the files' coordinates). Stage 2 is trained on
+  stage 1's maps of all 156 ordered pairs.
 * ``ablation`` (Show 2, supplement ``indep_arch_loss``): on ``--dataset`` clouds (default
-  SMAL_r, where stage 1 is noisier than on FAUST_r), stage 1 is trained once and its maps of
+  SMAL_r: the noisier stage 1, as on meshes, paper 7.8 against FAUST_r's 3.8, and in the
+  smoke runs), stage 1 is trained once and its maps of
   the training pairs are computed once: the **same input maps** (optionally perturbed by
   ``--noise``, a share of each map's points sent to random points, as the paper perturbs
   its stage-1 maps; default 0: the stage-1 maps as they are) go to every variant, each a
@@ -65,12 +68,17 @@ coordinates (those of its unit-area mesh), mean over pairs; lower is smoother.
 Every row: ``dataset``, ``method``, ``metric``, ``value``, ``seconds`` (the method's wall
 seconds: training, plus maps and scoring), and the step counts and seconds per step.
 
-Usage::
+Usage (the full-size runs; ``--quick`` for a smoke run of about a minute)::
 
     OMP_NUM_THREADS=1 python benchmarks/cloud_matching.py --experiment meshes-as-clouds \\
-        --threads 1 [--datasets SMAL_r FAUST_r SCAPE_r] [--quick]
-    OMP_NUM_THREADS=1 python benchmarks/cloud_matching.py --experiment keypointnet --threads 1
-    OMP_NUM_THREADS=1 python benchmarks/cloud_matching.py --experiment ablation --threads 1
+        --threads 1 --n-iter1 500 --n-iter2 500       # all three datasets, ~14 min
+    OMP_NUM_THREADS=1 python benchmarks/cloud_matching.py --experiment keypointnet \\
+        --threads 1 --n-iter1 500 --n-iter2 500       # ~6 min
+    OMP_NUM_THREADS=1 python benchmarks/cloud_matching.py --experiment ablation \\
+        --threads 1 --n-iter1 500 --n-iter2 400       # SMAL_r, 6 variants, ~15 min
+
+(wall times extrapolated from the smoke runs' seconds per step on the 2 shared cores at a
+load average of about 3.5; see ``doc/networks.md``).
 """
 
 from __future__ import annotations
@@ -243,11 +251,21 @@ def align_clouds(args, train, test):
 
     t0 = time.perf_counter()
     aligner = AxisAligner(axis="y", random_state=args.seed)
-    train.shapes = aligner.fit_transform(train.shapes)
-    test.shapes = aligner.transform(test.shapes)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        train.shapes = aligner.fit_transform(train.shapes)
+        test.shapes = aligner.transform(test.shapes)
     seconds = time.perf_counter() - t0
-    print(f"  aligned about +y in {seconds:.0f} s", flush=True)
-    return seconds
+    info = {"aligned": "AxisAligner on the clouds (WKS + fmap, no labels)",
+            "align_seconds": round(seconds, 1),
+            "align_turned_train": int(np.sum(np.asarray(aligner.angles_) != 0)),
+            "align_agreement": [round(float(aligner.agreement_before_), 3),
+                                round(float(aligner.agreement_after_), 3)],
+            "align_warnings": sorted({str(w.message)[:200] for w in caught})}
+    print(f"  aligned about +y in {seconds:.0f} s: {info['align_turned_train']} of "
+          f"{len(train.shapes)} training clouds turned; held-out pairs agreeing "
+          f"{info['align_agreement'][0]:.0%} -> {info['align_agreement'][1]:.0%}", flush=True)
+    return info
 
 
 # --------------------------------------------------------------------------- experiments
@@ -258,10 +276,8 @@ def meshes_as_clouds(run: Scorer, args) -> None:
         print(f"{dataset}: {args.n_points}-point clouds", flush=True)
         train = load_split(args, dataset, "train", args.train_shapes)
         test = load_split(args, dataset, "test", args.test_shapes)
-        t_align = align_clouds(args, train, test) if args.align else 0.0
-        common = {"aligned": "AxisAligner on the clouds" if args.align else False,
-                  "n_train": len(train.shapes), "n_test": len(test.shapes),
-                  "align_seconds": round(t_align, 1)}
+        common = {**(align_clouds(args, train, test) if args.align else {"aligned": False}),
+                  "n_train": len(train.shapes), "n_test": len(test.shapes)}
         pairs = spread(unordered_pairs(len(test.shapes)), args.max_pairs)
 
         t0 = time.perf_counter()
@@ -365,10 +381,8 @@ def ablation(run: Scorer, args) -> None:
     print(f"ablation on {dataset} {args.n_points}-point clouds", flush=True)
     train = load_split(args, dataset, "train", args.train_shapes)
     test = load_split(args, dataset, "test", args.test_shapes)
-    t_align = align_clouds(args, train, test) if args.align else 0.0
-    common = {"aligned": "AxisAligner on the clouds" if args.align else False,
-              "n_train": len(train.shapes), "n_test": len(test.shapes),
-              "align_seconds": round(t_align, 1), "noise": args.noise,
+    common = {**(align_clouds(args, train, test) if args.align else {"aligned": False}),
+              "n_train": len(train.shapes), "n_test": len(test.shapes), "noise": args.noise,
               "paper_note": PAPER_ABLATION_NOTE}
     test_pairs = spread(unordered_pairs(len(test.shapes)), args.max_pairs)
     tp = training_pairs(len(train.shapes), args.max_train_pairs, args.seed)
@@ -425,8 +439,8 @@ def main(argv: Any = None) -> int:
                    choices=[v[0] for v in ABLATION_VARIANTS],
                    help="ablation: the stage-2 variants to run (default all)")
     p.add_argument("--n-points", type=int, default=1024, help="points per cloud (1024, 2048)")
-    p.add_argument("--n-iter1", type=int, default=800, help="stage-1 steps")
-    p.add_argument("--n-iter2", type=int, default=800, help="stage-2 steps (each variant)")
+    p.add_argument("--n-iter1", type=int, default=500, help="stage-1 steps")
+    p.add_argument("--n-iter2", type=int, default=500, help="stage-2 steps (each variant)")
     p.add_argument("--train-shapes", type=int, default=None,
                    help="use this many training clouds (evenly spread; default all)")
     p.add_argument("--test-shapes", type=int, default=None,
