@@ -156,9 +156,9 @@ def transfer_keypoints(keypoints: Mapping[Hashable, int], p2p_st: Any, p2p_ts: A
     X = np.asarray(vertices_s, dtype=float)
     n_s = X.shape[0] if X.ndim == 2 else -1
     p2p_ts_arr = np.asarray(p2p_ts)
-    st = check_p2p(p2p_st, n_s, int(p2p_ts_arr.shape[0]) if p2p_ts_arr.ndim == 1 else 0,
-                   name="p2p_st")
-    ts = check_p2p(p2p_ts_arr, len(st), n_s, name="p2p_ts")
+    n_t = int(p2p_ts_arr.shape[0]) if p2p_ts_arr.ndim == 1 else 0
+    st = check_p2p(p2p_st, n_s, n_t, name="p2p_st")
+    ts = check_p2p(p2p_ts_arr, n_t, n_s, name="p2p_ts")  # n_t entries, values in [0, n_s)
     ids = list(keypoints)
     if not ids:
         return _empty_candidates()

@@ -104,6 +104,23 @@ def test_transfer_keypoints_cycle_error_is_in_squared_diagonals(shapes):
     np.testing.assert_allclose(c_mm.cycle_error, c.cycle_error, atol=1e-12)
 
 
+def test_transfer_keypoints_between_shapes_of_different_sizes():
+    # p2p_st has n_s entries in [0, n_t), p2p_ts n_t entries in [0, n_s) (it once asked
+    # p2p_ts for n_s entries, so any real pair of meshes, e.g. FAUST_r's, failed)
+    X = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])      # n_s = 3
+    c = transfer_keypoints({0: 0, 1: 2}, p2p_st=[4, 1, 3], p2p_ts=[0, 1, 1, 2, 0],
+                           vertices_s=X)                     # n_t = 5
+    assert c.target_vertex.tolist() == [4, 3] and c.cycle_error.tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="p2p_ts"):
+        transfer_keypoints({0: 0}, [4, 1, 3], [0, 1, 5, 2, 0], X)    # value 5 >= n_s
+    with pytest.raises(ValueError, match="p2p_st"):
+        transfer_keypoints({0: 0}, [4, 1, 3], [0, 1, 1, 2], X)       # 4 >= n_t = 4
+    shapes = make_creatures(3, 300, random_state=0) + make_creatures(1, 340, random_state=1)
+    fskd = FewShotKeypointDetector(DescriptorMatcher("wks", k=30, n_fmap=20), n_sources=1)
+    pred = fskd.fit(shapes[:3], {0: {0: 3, 1: 40}}).predict(shapes[3:], return_details=True)
+    assert set(pred[0][0]) <= {0, 1} and len(pred[1][0]) == 2
+
+
 def test_merge_keypoints_filter_and_merge_switches():
     Y = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
     from ncpkit.transfer import KeypointCandidates
