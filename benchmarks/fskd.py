@@ -233,18 +233,13 @@ def _unit_diagonal(shape):
 
 
 def _id_iou(preds, truths, shapes, threshold: float = 0.05) -> float:
-    """Pooled id-aware IoU: a predicted id is a hit when the target has it within
-    ``threshold`` bounding-box diagonals (Euclidean)."""
-    tp = n_pred = n_true = 0
-    for p, t, s in zip(preds, truths, shapes):
-        both = [k for k in p if k in t]
-        if both:
-            d = np.linalg.norm(s.vertices[[p[k] for k in both]]
-                               - s.vertices[[t[k] for k in both]], axis=1)
-            tp += int(np.sum(d <= threshold))
-        n_pred, n_true = n_pred + len(p), n_true + len(t)
+    """Pooled id-aware IoU (:func:`ncpkit.metrics.keypoint_id_matches` summed over shapes)."""
+    from ncpkit.metrics import keypoint_id_matches
+
+    tp, n_pred, n_true = np.sum([keypoint_id_matches(p, t, s.vertices, threshold=threshold)
+                                 for p, t, s in zip(preds, truths, shapes)], axis=0)
     union = n_pred + n_true - tp
-    return 1.0 if union == 0 else tp / union
+    return 1.0 if union == 0 else float(tp / union)
 
 
 def run_keypoints(ds: dict, args) -> list[dict]:

@@ -23,10 +23,9 @@ from sklearn.pipeline import Pipeline
 from sklearn.utils._param_validation import HasMethods, Interval
 from sklearn.utils.validation import check_is_fitted
 
-from ..metrics import label_transfer_iou, match_maps
+from ..metrics import keypoint_id_matches, label_transfer_iou, match_maps
 from ..shape import Shape
 from ..transfer import (
-    bounding_diagonal,
     greedy_cover,
     merge_keypoints,
     transfer_keypoints,
@@ -175,17 +174,6 @@ def _check_keypoints(keypoints: Any, shapes: list[Shape]) -> dict[int, dict]:
 
 def _sorted_ids(ids: Any) -> list:
     return sorted(set(ids))
-
-
-def _id_iou(pred: dict, true: dict, vertices: np.ndarray, threshold: float) -> float:
-    """Id-aware keypoint IoU: TP / (TP + FP + FN), a predicted id counting as a TP when it
-    is true and within ``threshold`` bounding-box diagonals of its true vertex."""
-    both = [k for k in pred if k in true]
-    d = (np.linalg.norm(vertices[[pred[k] for k in both]] - vertices[[true[k] for k in both]],
-                        axis=1) / bounding_diagonal(vertices)) if both else np.zeros(0)
-    tp = int(np.sum(d <= threshold))
-    union = len(pred) + len(true) - tp
-    return 1.0 if union == 0 else tp / union
 
 
 class FewShotKeypointDetector(_TransferBase):
@@ -414,7 +402,10 @@ class FewShotKeypointDetector(_TransferBase):
         for i, p in zip(order, preds):
             true = ann[i] if wanted is None else {k: v for k, v in ann[i].items()
                                                   if k in wanted}
-            ious.append(_id_iou(p, true, targets[i].vertices, float(threshold)))
+            tp, n_pred, n_true = keypoint_id_matches(p, true, targets[i].vertices,
+                                                     threshold=float(threshold))
+            union = n_pred + n_true - tp
+            ious.append(1.0 if union == 0 else tp / union)
         return float(np.mean(ious))
 
 

@@ -17,8 +17,8 @@ from .errors import (cloud_geodesic_errors, evaluate_maps, geodesic_errors,
                      geodesic_errors_from_gt, ground_truth_pairs, keypoint_errors,
                      label_transfer_iou, mean_geodesic_error, mean_iou, pair_errors, pck,
                      point_errors, princeton_auc, princeton_curve)
-from .keypoints import (KEYPOINT_IOU_THRESHOLDS, keypoint_iou, keypoint_iou_curve,
-                        keypoint_transfer_errors)
+from .keypoints import (KEYPOINT_IOU_THRESHOLDS, keypoint_id_matches, keypoint_iou,
+                        keypoint_iou_curve, keypoint_transfer_errors)
 from .quality import (bijectivity, coverage, cycle_error, embedding_dirichlet,
                       embedding_min_distance, map_smoothness)
 from .scorers import cycle_consistency_scorer, geodesic_error_scorer, match_maps

@@ -33,12 +33,14 @@ import numpy as np
 
 from ..geometry.geodesics import GeodesicSolver
 from ..shape import Shape
+from ..transfer import bounding_diagonal
 from ..validation import check_indices
 from ._common import _check_map, _check_shape
 
 __all__ = [
     "KEYPOINT_IOU_THRESHOLDS",
     "keypoint_iou",
+    "keypoint_id_matches",
     "keypoint_iou_curve",
     "keypoint_transfer_errors",
 ]
@@ -226,3 +228,39 @@ def keypoint_transfer_errors(p2p_st: Any, keypoints_s: Mapping[int, int],
     dst = np.array([keypoints_t[i] for i in ids], dtype=np.int64)
     x = shape_t.vertices
     return np.linalg.norm(x[p2p[src]] - x[dst], axis=1)
+
+
+def keypoint_id_matches(pred: Mapping[Any, int], true: Mapping[Any, int], vertices: Any, *,
+                        threshold: float = 0.05) -> tuple[int, int, int]:
+    """Counts of the id-aware keypoint IoU on one shape: ``(tp, n_pred, n_true)``.
+
+    A predicted id is a true positive when the shape has that id within ``threshold``
+    bounding-box diagonals (Euclidean, :func:`ncpkit.transfer.bounding_diagonal`) of the
+    prediction; the IoU is ``tp / (n_pred + n_true - tp)``, per shape or pooled over
+    shapes by summing the counts. Unlike UKPGAN's :func:`keypoint_iou` it scores the
+    labelling too: a keypoint predicted under the wrong id is a miss.
+
+    Parameters
+    ----------
+    pred, true : mapping {keypoint id: vertex}
+    vertices : array-like, shape (n, 3)
+        The shape's vertices (both mappings index them).
+    threshold : float, default=0.05
+
+    Returns
+    -------
+    tp, n_pred, n_true : int
+
+    Examples
+    --------
+    >>> X = [[0.0, 0, 0], [1.0, 0, 0], [0.02, 0, 0]]
+    >>> keypoint_id_matches({0: 2, 1: 0}, {0: 0, 1: 1, 2: 2}, X)
+    (1, 2, 3)
+    """
+    X = np.asarray(vertices, dtype=float)
+    both = [k for k in pred if k in true]
+    tp = 0
+    if both:
+        d = np.linalg.norm(X[[pred[k] for k in both]] - X[[true[k] for k in both]], axis=1)
+        tp = int(np.sum(d / bounding_diagonal(X) <= threshold))
+    return tp, len(pred), len(true)
