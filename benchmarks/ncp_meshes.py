@@ -192,6 +192,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     from sklearn.base import clone
 
     from ncpkit.estimators import DescriptorMatcher, make_ncp_pipeline
+    from ncpkit.geometry.alignment import axis_rotation_fit
 
     a = run.args
     pipe = make_ncp_pipeline(
@@ -237,8 +238,13 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         used = [used[i] for i in np.unique(np.linspace(0, len(used) - 1, a.supervision_pairs)
                                            .round().astype(int))]
         train_label = f"{a.train_name} (stage-2 training pairs)"
+        # label-free: the rotation about the up axis each supervision map implies, next to
+        # its error (a pair between shapes left facing different ways shows ~180 degrees)
+        headings = [round(float(np.degrees(abs(axis_rotation_fit(
+            train[s].vertices, train[t].vertices[supervision.maps[(s, t)]], a.up_axis)[0]))), 1)
+            for s, t in used]
         run.evaluate(train_label, "supervision (stage 1 maps)", _Fixed(supervision.maps),
-                     train, t_stage1, pairs=used)
+                     train, t_stage1, pairs=used, heading_deg=headings)
         run.evaluate(train_label, "stage 2 (NN)", stage2, train, t_stage2, pairs=used)
     for name, shapes in tests.items():
         run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
