@@ -34,6 +34,56 @@ taken from an official file. **SMAL_r** rows use the staged DUO-FM split (32/17,
 animals in train and test), easier than the paper's 25/25 split with species held out.
 """
 
+#: The headline of each NCP-UN benchmark: the paper's figure, ncpkit run the paper's way
+#: ("faithful": its regulariser, rotation augmentation, no aligner) and ncpkit's best
+#: configuration, each read from a results file as (file stem, dataset, method). Every
+#: setting that differs from the paper is written in ``config``.
+HEADLINES: list[dict] = []
+
+
+def headline_table() -> list[str]:
+    """The "paper / faithful ncpkit / best ncpkit" table, from :data:`HEADLINES`."""
+    if not HEADLINES:
+        return []
+    cache: dict = {}
+
+    def lookup(ref):
+        if ref is None:
+            return None
+        stem, dataset, method = ref
+        if stem not in cache:
+            path = RESULTS / f"{stem}.json"
+            cache[stem] = json.loads(path.read_text())["rows"] if path.exists() else []
+        for r in cache[stem]:
+            if r.get("dataset") == dataset and r.get("method") == method:
+                return r
+        return None
+
+    out = ["## Headlines: paper / faithful ncpkit / best ncpkit", "",
+           "Stage 2 (NN) unless the row says otherwise; each cell gives the stage-1 figure it "
+           "was trained from, then stage 2, then the results file. *faithful* is the paper's "
+           "configuration as far as it can be run here; *best* is the best configuration "
+           "measured. Wall minutes are end to end (alignment, both stages, evaluation), one "
+           "torch thread, with another one-thread benchmark beside it.", "",
+           "| benchmark | paper stage 1 / 2 | faithful ncpkit | best ncpkit | best configuration |",
+           "|---|---|---|---|---|"]
+    for h in HEADLINES:
+        cells = []
+        for key in ("faithful", "best"):
+            ref = h.get(key)
+            r2, r1 = lookup(ref), lookup(None if ref is None else (ref[0], ref[1], h.get(
+                "stage1_method", "stage 1")))
+            if r2 is None:
+                cells.append("not run")
+                continue
+            minutes = r2.get("total_wall_minutes")
+            cells.append(f"{_fmt(r1['value']) if r1 else '?'} / **{_fmt(r2['value'])}** "
+                         f"({r2.get('n_pairs')} pairs, {minutes} min, `{ref[0]}`)")
+        out.append(f"| {h['benchmark']} | {h['paper']} | {cells[0]} | {cells[1]} | "
+                   f"{h['config']} |")
+    return out + [""]
+
+
 PREFERRED = ["dataset", "method", "metric", "value", "std", "paper", "seconds", "n_pairs"]
 
 
@@ -68,7 +118,7 @@ def table(rows: list[dict]) -> list[str]:
 
 def render() -> str:
     files = sorted(RESULTS.glob("*.json"), key=lambda p: ("_quick" in p.stem, p.stem))
-    lines = [INTRO]
+    lines = [INTRO, *headline_table()]
     for path in files:
         data = json.loads(path.read_text())
         quick = "_quick" in path.stem

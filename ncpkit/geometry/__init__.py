@@ -9,6 +9,7 @@ from .alignment import (
     axis_angles_from_maps,
     axis_rotation,
     estimate_axis_rotation,
+    heading_disagreement,
     synchronize_axis_rotations,
     vote_angle,
 )
@@ -29,7 +30,7 @@ from .operators import (
 
 __all__ = [
     "axis_rotation",
-    "estimate_axis_rotation",
+    "estimate_axis_rotation", "heading_disagreement",
     "synchronize_axis_rotations",
     "vote_angle",
     "axis_angles_from_maps",
