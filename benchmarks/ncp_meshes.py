@@ -203,7 +203,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
                     clip_grad=a.clip_grad1 or None),
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
-                    max_train_pairs=a.max_train_pairs, max_heading_angle=a.max_heading))
+                    max_train_pairs=a.max_train_pairs))
     t0 = time.perf_counter()
     if a.stage1 == "deep":
         stage1 = pipe["stage1"].fit(train)
@@ -232,8 +232,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     stage2 = pipe["stage2"].fit(supervision)
     t_stage2 = time.perf_counter() - t0
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
-          f"{t_stage2:.0f} s ({len(stage2.dropped_pairs_)} left out by max_heading_angle)",
-          flush=True)
+          f"{t_stage2:.0f} s", flush=True)
     if a.supervision_pairs:  # stage 2 against the very maps it learned from
         used = stage2.train_pairs_
         used = [used[i] for i in np.unique(np.linspace(0, len(used) - 1, a.supervision_pairs)
@@ -251,9 +250,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
                      n_iter=stage2.n_iter_, supervision=("stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
                                                if a.supervision_zoomout else "")),
-                     n_train_pairs=stage2.n_train_pairs_,
-                     max_heading_angle=a.max_heading,
-                     n_dropped_pairs=len(stage2.dropped_pairs_))
+                     n_train_pairs=stage2.n_train_pairs_)
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
@@ -334,10 +331,6 @@ def main(argv=None) -> int:
     p.add_argument("--n-input-descr", type=int, default=16,
                    help="HKS/WKS input channels (--input hks/wks)")
     p.add_argument("--max-train-pairs", type=int, default=None)
-    p.add_argument("--max-heading", type=float, default=None,
-                   help="stage 2 leaves out supervision maps that disagree with a common "
-                        "heading by more than this many degrees (NCPRefiner."
-                        "max_heading_angle; with --align)")
     p.add_argument("--max-pairs", type=int, default=None, help="evaluate a subset of pairs")
     p.add_argument("--test-shapes", type=int, default=None,
                    help="evaluate on this many test shapes of each set, evenly spaced "

@@ -400,15 +400,3 @@ def test_axis_aligner_refuses_or_clusters_a_mixed_collection(two_classes):
     new = _turn(make_creatures(5, 400, random_state=0)[4:], [1.5])
     turned = al.angles(new)
     assert abs(_wrap_deg(turned[0] + 1.5 - (al.angles_[0] + TRUE[0]))) < 10
-
-
-def test_heading_disagreement_reads_the_turn_and_flags_mirrors():
-    from ncpkit.geometry.alignment import axis_rotation, heading_disagreement
-
-    X = np.random.RandomState(1).randn(200, 3) * [2.0, 1.0, 0.5]
-    for deg in (0.0, 45.0, 120.0, 180.0):
-        turned = X @ axis_rotation(np.radians(deg), "y").T
-        assert abs(heading_disagreement(X, turned, "y") - deg) < 1e-6
-    assert heading_disagreement(X, X * [1, 1, -1], "y") == 180.0
-    noisy = X + 0.05 * np.random.RandomState(2).randn(*X.shape)
-    assert heading_disagreement(X, noisy, "y") < 5

@@ -218,35 +218,3 @@ def test_other_bad_inputs(creatures):
         NCPRefiner().predict(creatures[:1])
     with pytest.raises(ValueError, match="needs more than k"):
         NCPRefiner(n_iter=1, **{**TINY, "k": 500}).fit(creatures[:2], {(0, 1): np.zeros(400, int)})
-
-
-def test_max_heading_angle_leaves_out_maps_between_shapes_facing_away(creatures):
-    from sklearn.utils._param_validation import InvalidParameterError
-
-    from ncpkit.geometry.alignment import rotate_about_axis
-
-    shapes = list(creatures[:4])
-    shapes[3] = rotate_about_axis(shapes[3], np.pi, "z")  # one creature turned about its up axis
-    maps = noisy_maps(shapes, 0.1)
-    est = NCPRefiner(n_iter=2, max_heading_angle=45, up_axis="z", check_pairs=0, **TINY)
-    est.fit(shapes, maps)
-    turned = sorted(p for p in maps if 3 in p)
-    assert est.dropped_pairs_ == turned
-    assert sorted(est.train_pairs_) == sorted(p for p in maps if 3 not in p)
-    # with a cap, the pairs left out are replaced by good ones
-    capped = clone(est).set_params(max_train_pairs=4).fit(shapes, maps)
-    assert len(capped.train_pairs_) == 4 and all(3 not in p for p in capped.train_pairs_)
-    # it changes what is learned, and the paper's setting (None) keeps every map
-    kept_all = clone(est).set_params(max_heading_angle=None).fit(shapes, maps)
-    assert kept_all.dropped_pairs_ == [] and len(kept_all.train_pairs_) == len(maps)
-    assert not np.allclose(est.predict(shapes[:1])[0], kept_all.predict(shapes[:1])[0])
-    # the fitted record survives persistence
-    again = pickle.loads(pickle.dumps(est))
-    assert again.dropped_pairs_ == turned
-    assert est.get_fitted_state()["attributes"]["dropped_pairs_"] == [list(p) for p in turned]
-    # every map disagreeing (the wrong up axis: the creatures stand on z) is refused by name
-    only_turned = {p: maps[p] for p in turned}
-    with pytest.raises(ValueError, match="max_heading_angle=45"):
-        clone(est).fit(shapes, only_turned)
-    with pytest.raises(InvalidParameterError, match="max_heading_angle"):
-        clone(est).set_params(max_heading_angle=200).fit(shapes, maps)

@@ -21,7 +21,6 @@ from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
 
 from ..fmaps import p2p_to_fmap
-from ..geometry.alignment import heading_disagreement
 from ..maps import MatchedShapes
 from ..metrics import cycle_error
 from ..shape import Shape
@@ -56,15 +55,6 @@ class NCPRefiner(NetworkMatcher):
         PointInfoNCE temperature.
     max_train_pairs : int, optional
         Train on at most this many (randomly chosen) of the given pairs.
-    max_heading_angle : float, optional
-        Leave out of training every map whose matches disagree with a common heading about
-        ``up_axis`` by more than this many degrees
-        (:func:`~ncpkit.geometry.alignment.heading_disagreement`; a left-right flip counts
-        as 180). For shapes turned to one heading (:class:`AxisAligner`) and extrinsic input
-        (``input_features="xyz"``, no ``rotate``): a map between two shapes left facing
-        different ways, or a flipped one, teaches the network two headings at once, and a
-        few such maps spoil the rest. Label-free; with ``max_train_pairs``, the pairs left
-        out are replaced by others. ``None`` keeps every map (the paper).
     check_pairs : int, default=10
         After training, compare the cycle error (no labels needed) of the fitted maps with
         the supervision's on up to this many training pairs given in both directions
@@ -85,10 +75,8 @@ class NCPRefiner(NetworkMatcher):
         Whether training stopped at a non-finite loss (see ``TrainingDivergedWarning``).
     n_train_pairs_ : int
     train_pairs_ : list of (int, int)
-        The pairs of ``maps`` it was trained on (after ``max_heading_angle`` and
-        ``max_train_pairs``): compare stage 2 with the very maps it learned from on these.
-    dropped_pairs_ : list of (int, int)
-        The pairs ``max_heading_angle`` left out (those it looked at).
+        The pairs of ``maps`` it was trained on (after ``max_train_pairs``): compare stage 2
+        with the very maps it learned from on these.
     supervision_cycle_error_, cycle_error_ : float or None
         Mean cycle error (x100) of the supervision maps and of the fitted maps on the
         checked pairs (``None`` when no pair was given in both directions).
@@ -108,7 +96,6 @@ class NCPRefiner(NetworkMatcher):
     n_samples: int = 1000
     tau: float = 0.07
     max_train_pairs: Optional[int] = None
-    max_heading_angle: Optional[float] = None
     check_pairs: int = 10
 
     _parameter_constraints: ClassVar[dict] = {
@@ -117,7 +104,6 @@ class NCPRefiner(NetworkMatcher):
         "n_samples": [Interval(Integral, 1, None, closed="left")],
         "tau": [Interval(Real, 0, None, closed="neither")],
         "max_train_pairs": [Interval(Integral, 1, None, closed="left"), None],
-        "max_heading_angle": [Interval(Real, 0, 180, closed="both"), None],
         "check_pairs": [Interval(Integral, 0, None, closed="left")],
     }
 
@@ -127,7 +113,6 @@ class NCPRefiner(NetworkMatcher):
     def _extra_fitted_state(self) -> dict:
         return {"n_train_pairs_": int(self.n_train_pairs_),
                 "train_pairs_": [list(p) for p in self.train_pairs_],
-                "dropped_pairs_": [list(p) for p in self.dropped_pairs_],
                 "supervision_cycle_error_": self.supervision_cycle_error_,
                 "cycle_error_": self.cycle_error_}
 
@@ -158,10 +143,14 @@ class NCPRefiner(NetworkMatcher):
                              "stage-1 matcher before it in a Pipeline")
         shapes_in = shapes
         shapes = check_shapes(shapes, min_shapes=2)
-        if self.max_heading_angle is None:
-            maps, self.dropped_pairs_ = self._choose_pairs(maps, shapes_in, rng), []
-        else:
-            maps, self.dropped_pairs_ = self._heading_pairs(maps, shapes_in, shapes, rng)
+        pairs = list(maps.keys()) if hasattr(maps, "keys") else None
+        if pairs is not None and self.max_train_pairs is not None and \
+                len(pairs) > self.max_train_pairs:
+            keep = rng.choice(len(pairs), self.max_train_pairs, replace=False)
+            chosen = [pairs[i] for i in sorted(keep)]
+            maps = maps.subset(chosen) if hasattr(maps, "subset") else \
+                {p: maps[p] for p in chosen}
+        maps = check_maps(maps, shapes_in)  # reads lazy maps once: int arrays, small
         shapes = unit_area(shapes)
         seed = int(rng.randint(0, 2**31 - 1))
         gen = torch_generator(seed)
@@ -187,55 +176,6 @@ class NCPRefiner(NetworkMatcher):
         self._train(step, "stage 2")
         self._check_cycle_consistency(shapes, maps)
         return self
-
-    def _choose_pairs(self, maps: Any, shapes_in: Any, rng) -> dict:
-        """``max_train_pairs`` of ``maps`` at random (lazy maps are read only for those)."""
-        pairs = list(maps.keys()) if hasattr(maps, "keys") else None
-        if pairs is not None and self.max_train_pairs is not None and \
-                len(pairs) > self.max_train_pairs:
-            keep = rng.choice(len(pairs), self.max_train_pairs, replace=False)
-            maps = _subset(maps, [pairs[i] for i in sorted(keep)])
-        return check_maps(maps, shapes_in)  # reads lazy maps once: int arrays, small
-
-    def _heading_pairs(self, maps: Any, shapes_in: Any, shapes: list[Shape], rng
-                       ) -> tuple[dict, list]:
-        """The maps that agree with a common heading, up to ``max_train_pairs`` of them.
-
-        Pairs are visited in a random order, a batch at a time, so that lazy maps are read
-        only as far as needed to find ``max_train_pairs`` that agree.
-        """
-        if not hasattr(maps, "keys"):
-            maps = check_maps(maps, shapes_in)
-        pairs = list(maps.keys())
-        order = [pairs[i] for i in rng.permutation(len(pairs))]
-        cap = len(order) if self.max_train_pairs is None else self.max_train_pairs
-        kept: dict = {}
-        dropped: list = []
-        start = 0
-        while len(kept) < cap and start < len(order):
-            batch = order[start:start + cap - len(kept)]
-            start += len(batch)
-            for (s, t), p2p in check_maps(_subset(maps, batch), shapes_in).items():
-                angle = heading_disagreement(shapes[s].vertices, shapes[t].vertices[p2p],
-                                             self.up_axis)
-                if angle <= self.max_heading_angle:
-                    kept[(s, t)] = p2p
-                else:
-                    dropped.append((int(s), int(t)))
-        if not kept:
-            raise ValueError(
-                f"NCPRefiner: all {len(dropped)} maps disagree with a common heading about "
-                f"{self.up_axis!r} by more than max_heading_angle={self.max_heading_angle:g} "
-                "degrees: turn the shapes to one heading first (AxisAligner), check up_axis, "
-                "or set max_heading_angle=None")
-        if len(dropped) > len(kept):
-            warnings.warn(
-                f"NCPRefiner: max_heading_angle={self.max_heading_angle:g} left out "
-                f"{len(dropped)} of the {len(dropped) + len(kept)} maps it looked at: are the "
-                f"shapes turned to one heading about {self.up_axis!r}?", UserWarning,
-                stacklevel=4)
-        # the order of the given maps, as without the filter
-        return {p: kept[p] for p in pairs if p in kept}, sorted(dropped)
 
     def _check_cycle_consistency(self, shapes: list[Shape], maps: dict) -> None:
         """Warn when the fitted maps are less cycle-consistent than their supervision."""
@@ -286,11 +226,6 @@ class NCPRefiner(NetworkMatcher):
                             ts.evecs[:, :k].cpu().numpy(), ts.mass.cpu().numpy())
             out.append(torch.as_tensor(C, dtype=ts.xyz.dtype, device=ts.xyz.device))
         return out
-
-
-def _subset(maps: Any, pairs: list) -> Any:
-    """``maps`` restricted to ``pairs``, still lazy where ``maps`` is."""
-    return maps.subset(pairs) if hasattr(maps, "subset") else {p: maps[p] for p in pairs}
 
 
 def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] = None,

@@ -9,7 +9,6 @@ from .alignment import (
     axis_angles_from_maps,
     axis_rotation,
     estimate_axis_rotation,
-    heading_disagreement,
     synchronize_axis_rotations,
     vote_angle,
 )
@@ -30,7 +29,7 @@ from .operators import (
 
 __all__ = [
     "axis_rotation",
-    "estimate_axis_rotation", "heading_disagreement",
+    "estimate_axis_rotation",
     "synchronize_axis_rotations",
     "vote_angle",
     "axis_angles_from_maps",

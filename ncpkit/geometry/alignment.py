@@ -40,7 +40,7 @@ from ..shape import Shape
 __all__ = ["axis_index", "axis_rotation", "estimate_axis_rotation", "axis_rotation_fit", "synchronize_axis_rotations",
            "synchronize_components", "agreement", "SynchronizationCheck", "check_synchronization",
            "proper_pairs", "vote_angle", "axis_angles_from_maps", "align_about_axis",
-           "rotate_about_axis", "wrap_angle", "heading_disagreement"]
+           "rotate_about_axis", "wrap_angle"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -159,43 +159,6 @@ def axis_rotation_fit(source: np.ndarray, target: np.ndarray, axis: Union[str, i
     coherence = float(np.hypot(sin, cos) / norm) if norm > 0 else 0.0
     return (float(np.arctan2(sin, cos)), bool(np.hypot(c_ref, s_ref) > np.hypot(sin, cos)),
             coherence)
-
-
-def heading_disagreement(source: np.ndarray, target: np.ndarray,
-                         axis: Union[str, int] = "y") -> float:
-    """How far matches between two shapes are from a common heading, in degrees.
-
-    For shapes turned to one heading about ``axis`` (an :class:`~ncpkit.estimators.AxisAligner`
-    output), a good map carries each vertex to about the same place in the plane: the best
-    rotation about the axis (:func:`axis_rotation_fit`) is near 0. A map between shapes left
-    facing different ways, or one that swaps front and back, shows the angle between them;
-    a map that a reflection in the plane explains better than any rotation (a left-right
-    flip) agrees with no heading and counts as 180. Label-free.
-
-    Parameters
-    ----------
-    source : (n, 3) array
-        Vertices of the source shape.
-    target : (n, 3) array
-        The vertices the map sends them to (``target_shape.vertices[p2p_st]``).
-    axis : {"x", "y", "z"} or int, default="y"
-
-    Returns
-    -------
-    float
-        In ``[0, 180]``.
-
-    Examples
-    --------
-    >>> rng = np.random.RandomState(0)
-    >>> X = rng.randn(50, 3)
-    >>> round(heading_disagreement(X, X @ axis_rotation(np.radians(30), "y").T), 6)
-    30.0
-    >>> heading_disagreement(X, X * [1, 1, -1])  # mirrored left to right
-    180.0
-    """
-    theta, mirrored, _ = axis_rotation_fit(source, target, axis)
-    return 180.0 if mirrored else float(abs(np.degrees(theta)))
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
