@@ -98,10 +98,13 @@ n_fmap : int, default=30
     Size of the functional maps (where an fmap is solved).
 lam : float, default=1e-3
     Weight of the Laplacian-commutativity regulariser in the fmap solve; ``0`` disables it.
-mask : {"resolvent", "squared_difference"}, default="resolvent"
-    Which regulariser mask: the resolvent mask of DPFM/ULRSSM or the squared
-    eigenvalue-difference mask of GeomFMaps (their ``lam`` scales differ; see
-    :func:`ncpkit.fmaps.laplacian_mask`).
+mask : {"squared_difference", "resolvent"}, default="squared_difference"
+    Which regulariser mask: the squared eigenvalue-difference mask of GeomFMaps and of
+    the NCP paper (with ``lam=1e-3`` on unit-area shapes, the paper's setting), or the
+    resolvent mask of DPFM/ULRSSM (their ``lam`` scales differ: the resolvent needs about
+    ``lam=100``, and at ``1e-3`` is no regulariser; see :func:`ncpkit.fmaps.laplacian_mask`
+    and ``doc/functional_maps.md``). The paper's is the default since issue 11: it wins on
+    every real benchmark measured (FAUST_r validation, SMAL_r), not on the generated demo.
 zoomout : int, optional
     Refine every predicted map with ZoomOut up to this spectral size (``<= k``).
 zoomout_init : int, default=20
@@ -168,7 +171,7 @@ class NetworkMatcher(BaseMatcher):
     map_method: str = "nn"
     n_fmap: int = 30
     lam: float = 1e-3
-    mask: str = "resolvent"
+    mask: str = "squared_difference"
     zoomout: Optional[int] = None
     zoomout_init: int = 20
     zoomout_subsample: Optional[int] = 2000
