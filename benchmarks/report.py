@@ -38,7 +38,40 @@ animals in train and test), easier than the paper's 25/25 split with species hel
 #: ("faithful": its regulariser, rotation augmentation, no aligner) and ncpkit's best
 #: configuration, each read from a results file as (file stem, dataset, method). Every
 #: setting that differs from the paper is written in ``config``.
-HEADLINES: list[dict] = []
+_COMMON = ("2000 / 2500 steps, `train_vertices=1000`, 100 raw stage-1 maps as supervision, "
+           "heat geodesics")
+_FAITHFUL = ("the paper's regulariser, `rotate=\"up\"`, scaling and jitter, no aligner, "
+             "no clipping, LIE; " + _COMMON)
+_BEST = ("`AxisAligner` (orient), the paper's regulariser, stage 1 `clip_grad=1`, stage 2 "
+         "NCE; " + _COMMON)
+_WKS = ("WKS input (128 energies, intrinsic: SCAPE_r's shapes carry axis permutations and "
+        "tilts an up-axis aligner cannot undo), no aligner, the paper's regulariser, stage 2 "
+        "NCE; " + _COMMON)
+HEADLINES: list[dict] = [
+    {"benchmark": "SMAL_r (staged 32/17 split, easier than the paper's)", "paper": "7.8 / 6.0",
+     "faithful": ("ncp_smal_steps_faithful", "SMAL_r", "stage 2 (NN)"),
+     "best": ("ncp_smal_steps_paper_reg_nce", "SMAL_r", "stage 2 (NN)"),
+     "config": _BEST},
+    {"benchmark": "FAUST_r (190 pairs)", "paper": "3.8 / 3.0",
+     "faithful": None,
+     "best": ("ncp_faust_steps_best", "FAUST_r", "stage 2 (NN)"),
+     "config": _BEST + "; faithful not run on the test set (validation screen: 19.49 / "
+                       "24.00, `screen_faust_regulariser`)"},
+    {"benchmark": "FAUST_r + ZoomOut 60", "paper": "1.9 / 1.9", "faithful": None,
+     "stage1_method": "stage 1 + ZoomOut",
+     "best": ("ncp_faust_steps_best", "FAUST_r", "stage 2 + ZoomOut"), "config": "as above"},
+    {"benchmark": "F on S (SCAPE_r, ground truth by a fit)", "paper": "4.8 / 4.2",
+     "faithful": None,
+     "best": ("ncp_faust_steps_best", "SCAPE_r (trained on FAUST_r)", "stage 2 (NN)"),
+     "config": "as FAUST_r; SCAPE_r test shapes aligned through their maps to the FAUST_r "
+               "training shapes"},
+    {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
+     "faithful": None, "best": ("ncp_scape_steps_wks", "SCAPE_r", "stage 2 (NN)"),
+     "config": _WKS},
+    {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": None,
+     "best": ("ncp_scape_steps_wks", "FAUST_r (trained on SCAPE_r)", "stage 2 (NN)"),
+     "config": _WKS},
+]
 
 
 def headline_table() -> list[str]:
