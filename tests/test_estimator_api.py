@@ -157,7 +157,7 @@ def test_diverged_training_says_so_and_keeps_finite_weights(small):
 
     maps = {(0, 1): np.zeros(small[0].n_vertices, int), (1, 2): np.zeros(small[1].n_vertices, int)}
     with pytest.warns(TrainingDivergedWarning, match="stage 2: training diverged at step"):
-        m = estimators.NCPRefiner(n_iter=30, lr=1e3, **TINY).fit(small, maps)
+        m = estimators.NCPRefiner(n_iter=30, lr=1e3, loss="lie", **TINY).fit(small, maps)
     assert m.diverged_ and m.n_iter_ < 30
     feats = m.predict(small[2:])
     assert all(np.isfinite(f).all() for f in feats)

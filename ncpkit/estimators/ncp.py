@@ -42,10 +42,14 @@ class NCPRefiner(NetworkMatcher):
 
     Parameters
     ----------
-    loss : {"lie", "nce", "fmap"}, default="lie"
-        ``"lie"``: soft-correspondence loss of Marin et al. 2020 (supplement eq. LIE);
-        ``"nce"``: PointInfoNCE (temperature ``tau``); ``"fmap"``: supervised
-        functional-map loss of GeomFMaps (NCP-UN_fmap).
+    loss : {"nce", "lie", "fmap"}, default="nce"
+        ``"nce"``: PointInfoNCE (temperature ``tau``); ``"lie"``: soft-correspondence loss
+        of Marin et al. 2020 (supplement eq. LIE), the paper's choice for NCP-UN;
+        ``"fmap"``: supervised functional-map loss of GeomFMaps (NCP-UN_fmap). NCE is the
+        default since issue 11: trained on the training split's stage-1 maps, it beat LIE
+        on the training pairs themselves (FAUST_r 3.72 -> 2.76 against 3.59) and on new
+        shapes (FAUST_r 190 test pairs 2.73 against 3.67, SMAL_r 136 pairs 4.46 against
+        8.26; ``doc/estimators.md``).
     map_method : {"nn", "fmap"}, default="nn"
         How maps are read off the features: nearest neighbours in feature space, or the
         fmap pipeline ("Stage2 + fmap" in the paper).
@@ -92,7 +96,7 @@ class NCPRefiner(NetworkMatcher):
     (300, 128)
     """
 
-    loss: str = "lie"
+    loss: str = "nce"
     n_samples: int = 1000
     tau: float = 0.07
     max_train_pairs: Optional[int] = None
