@@ -40,7 +40,8 @@ from ..shape import Shape
 __all__ = ["axis_index", "axis_rotation", "estimate_axis_rotation", "axis_rotation_fit", "synchronize_axis_rotations",
            "synchronize_components", "agreement", "SynchronizationCheck", "check_synchronization",
            "proper_pairs", "vote_angle", "axis_angles_from_maps", "align_about_axis",
-           "rotate_about_axis", "wrap_angle"]
+           "rotate_about_axis", "wrap_angle", "rotation_angle", "project_to_rotation",
+           "estimate_rotation", "synchronize_rotations", "rotate_shape"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -498,3 +499,245 @@ def axis_angles_from_maps(shapes: Sequence[Shape], maps: Mapping[tuple[int, int]
         len(shapes), proper_pairs(relative, mirrored, len(shapes)), reference=reference,
         outlier_angle=outlier_angle)
     return phi, residual, len(mirrored)
+
+
+# ---------------------------------------------------------------------- full rotations
+# The same steps in SO(3), for collections that do not share an up axis. Convention:
+# ``R_st`` carries shape ``s`` onto shape ``t`` (``t ~ R_st s``, both centred); absolute
+# rotations ``R_i`` carry each shape into the common frame (``x = R_i x_i``), so
+# ``R_st = R_t^T R_s`` and the reference shape has ``R = I``.
+
+def rotation_angle(R: np.ndarray, other: Optional[np.ndarray] = None) -> np.ndarray:
+    """The angle (radians, in ``[0, pi]``) of rotations ``R``, or between ``R`` and ``other``.
+
+    Parameters
+    ----------
+    R : (..., 3, 3) array
+        Rotation matrices.
+    other : (..., 3, 3) array, optional
+        Broadcast against ``R``; the result is then the angle of ``R other^T``, the geodesic
+        distance between the two rotations.
+
+    Returns
+    -------
+    ndarray of shape (...)
+        Computed from ``||R - other||_F = 2 sqrt(2) sin(angle / 2)``, which stays accurate
+        near 0 (unlike ``arccos`` of the trace).
+
+    Examples
+    --------
+    >>> round(float(np.degrees(rotation_angle(axis_rotation(0.3, "x")))), 6)
+    17.188734
+    >>> rotation_angle(np.stack([np.eye(3), axis_rotation(np.pi, "z")])).round(6)
+    array([0.      , 3.141593])
+    """
+    R = np.asarray(R, dtype=float)
+    other = np.eye(3) if other is None else np.asarray(other, dtype=float)
+    d = np.linalg.norm(R - other, axis=(-2, -1)) / (2 * np.sqrt(2))
+    return 2 * np.arcsin(np.clip(d, 0.0, 1.0))
+
+
+def project_to_rotation(M: np.ndarray) -> np.ndarray:
+    """The nearest proper rotations (Frobenius norm) to 3x3 matrices ``M`` (..., 3, 3).
+
+    >>> R = project_to_rotation(2.0 * axis_rotation(0.4, "y"))
+    >>> bool(np.allclose(R, axis_rotation(0.4, "y")))
+    True
+    """
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=float))
+    d = np.sign(np.linalg.det(U @ Vt))
+    d = np.where(d == 0, 1.0, d)
+    return (U * np.stack([np.ones_like(d), np.ones_like(d), d], -1)[..., None, :]) @ Vt
+
+
+def estimate_rotation(source: np.ndarray, target: np.ndarray,
+                      weights: Optional[np.ndarray] = None) -> tuple[np.ndarray, bool, float]:
+    """The proper rotation that best carries matched ``source`` points onto ``target``.
+
+    Weighted Kabsch: each point set is centred on its weighted mean ``c``, and ``R_st``
+    minimises ``sum_i w_i ||R (s_i - c_s) - (t_i - c_t)||^2`` over rotations (det +1).
+    Convention: ``R_st`` carries shape ``s`` onto shape ``t`` (``t ~ R_st s``, centred).
+
+    Parameters
+    ----------
+    source, target : (n, 3) arrays
+        Row ``i`` of ``source`` corresponds to row ``i`` of ``target``; e.g.
+        ``shape_s.vertices`` and ``shape_t.vertices[p2p_st]``.
+    weights : (n,) array, optional
+        Non-negative weights (e.g. vertex areas of the source).
+
+    Returns
+    -------
+    R : (3, 3) array
+        The rotation, ``det(R) = +1``.
+    mirrored : bool
+        Whether an improper orthogonal map (a rotation times a reflection) fits the
+        matches better than any rotation: the sign of a left-right flipped map.
+    coherence : float
+        In ``[0, 1]``: the Procrustes correlation
+        ``sum_i w_i <R s_i, t_i> / sqrt(sum_i w_i |s_i|^2 sum_i w_i |t_i|^2)`` (centred).
+        1 when ``target`` is ``source`` rotated (and scaled); low for matches unrelated
+        to the geometry, as :func:`axis_rotation_fit`'s.
+
+    Examples
+    --------
+    >>> from scipy.spatial.transform import Rotation
+    >>> rng = np.random.RandomState(0)
+    >>> X = rng.randn(50, 3)
+    >>> Q = Rotation.random(random_state=0).as_matrix()
+    >>> R, mirrored, rho = estimate_rotation(X, X @ Q.T + 1.0)
+    >>> bool(np.allclose(R, Q)), mirrored, round(rho, 6)
+    (True, False, 1.0)
+    >>> estimate_rotation(X, X * [1, 1, -1])[1]
+    True
+    >>> estimate_rotation(X, rng.randn(50, 3))[2] < 0.5
+    True
+    """
+    source = np.asarray(source, dtype=float)
+    target = np.asarray(target, dtype=float)
+    if source.ndim != 2 or source.shape[1] != 3 or source.shape != target.shape:
+        raise ValueError(f"source and target must be matching (n, 3) arrays, got "
+                         f"{source.shape} and {target.shape}")
+    w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=float)
+    if w.shape != (len(source),) or np.any(w < 0) or not w.sum() > 0:
+        raise ValueError(f"weights must be {len(source)} non-negative values, not all 0")
+    w = w / w.sum()
+    S = source - w @ source
+    T = target - w @ target
+    U, sig, Vt = np.linalg.svd((T * w[:, None]).T @ S)  # sum_i w_i t_i s_i^T
+    d = 1.0 if np.linalg.det(U @ Vt) >= 0 else -1.0
+    R = (U * [1.0, 1.0, d]) @ Vt
+    fit = sig[0] + sig[1] + d * sig[2]
+    norm = np.sqrt(np.sum(w * np.sum(S ** 2, 1)) * np.sum(w * np.sum(T ** 2, 1)))
+    # a reflection fits strictly better only if the smallest singular value is not 0
+    mirrored = bool(d < 0 and sig[2] > 1e-12 * max(sig[0], 1e-300))
+    coherence = float(np.clip(fit / norm, 0.0, 1.0)) if norm > 0 else 0.0
+    return R, mirrored, coherence
+
+
+def _spectral_rotations(n: int, s: np.ndarray, t: np.ndarray, rel: np.ndarray,
+                        w: np.ndarray, reference: int) -> np.ndarray:
+    """Spectral synchronisation of the pairs ``(s, t)`` with rotations ``rel`` (m, 3, 3)."""
+    # Y_i = R_i^T stacked: Y Y^T has block (t, s) = R_t^T R_s = R_st, so its top-3
+    # eigenvectors span Y up to a 3x3 orthogonal factor
+    G = np.zeros((n, 3, n, 3))
+    G[np.arange(n), :, np.arange(n), :] = np.eye(3)
+    np.add.at(G, (t, slice(None), s, slice(None)), w[:, None, None] * rel)
+    np.add.at(G, (s, slice(None), t, slice(None)), w[:, None, None] * rel.transpose(0, 2, 1))
+    deg = 1.0 + np.bincount(s, w, n) + np.bincount(t, w, n)
+    d = np.repeat(1.0 / np.sqrt(deg), 3)  # so that shapes with more pairs do not dominate
+    G = G.reshape(3 * n, 3 * n)
+    V = d[:, None] * np.linalg.eigh(d[:, None] * G * d[None, :])[1][:, -3:]
+    blocks = V.reshape(n, 3, 3)
+    if np.sum(np.linalg.det(blocks) < 0) > n / 2:  # the eigenvectors may span an O(3) gauge
+        blocks = blocks * [1.0, 1.0, -1.0]
+    A = project_to_rotation(blocks)  # A_i ~ R_i^T Q
+    return A[reference] @ A.transpose(0, 2, 1)  # R_i = R_ref^T R_i, with R_ref = I
+
+
+def synchronize_rotations(n: int, relative: Mapping[tuple[int, int], np.ndarray], *,
+                          reference: int = 0,
+                          weights: Optional[Mapping[tuple[int, int], float]] = None,
+                          outlier_angle: float = np.pi / 6,
+                          n_rounds: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Absolute rotations (one per shape) from pairwise ones, ``R_st ~ R_t^T R_s``.
+
+    Spectral synchronisation: the top-3 eigenvectors of the degree-normalised symmetric
+    ``3n x 3n`` matrix whose block ``(t, s)`` is ``R_st`` (block ``(s, t)`` its transpose,
+    identity blocks on the diagonal), each 3x3 block projected to SO(3) (SVD with a
+    determinant fix), the global gauge fixed by ``R[reference] = I``. Then ``n_rounds``
+    rounds of outlier removal: pairs that disagree with the current solution by more than
+    ``outlier_angle`` are dropped and the rest re-solved (a round that would disconnect
+    a shape from the reference keeps the previous pairs). A map that flips a shape gives
+    a pair far off; the other pairs outvote it when most maps are right.
+
+    Parameters
+    ----------
+    n : int
+        Number of shapes.
+    relative : Mapping {(s, t): R_st}
+        Pairwise rotations (3x3), ``R_st`` carrying shape ``s`` onto shape ``t`` (as
+        :func:`estimate_rotation` returns it).
+    reference : int, default=0
+        The shape whose frame is kept (``R[reference] = I``).
+    weights : Mapping {(s, t): float}, optional
+        Non-negative confidence of each pair (e.g. squared coherence); default 1.
+    outlier_angle : float, default=pi/6
+        Radians.
+    n_rounds : int, default=3
+
+    Returns
+    -------
+    R : (n, 3, 3) array
+        ``R[i]`` carries shape ``i`` (centred) into the frame of ``reference``.
+    residual : (n,) array
+        Per shape, the mean angle (radians) between its measured pairwise rotations
+        (all given pairs, the dropped ones included) and those the solution predicts.
+
+    Raises
+    ------
+    ValueError
+        If the pairs do not connect every shape to ``reference``; the message names the
+        shapes left out (synchronise each component on its own, or add pairs).
+
+    Examples
+    --------
+    >>> from scipy.spatial.transform import Rotation
+    >>> R = Rotation.random(4, random_state=0).as_matrix()
+    >>> rel = {(s, t): R[t].T @ R[s] for s in range(4) for t in range(s + 1, 4)}
+    >>> est, res = synchronize_rotations(4, rel)
+    >>> bool(np.allclose(est, R[0].T @ R)), bool(res.max() < 1e-6)
+    (True, True)
+    """
+    if not 0 <= reference < n:
+        raise ValueError(f"reference={reference} is not a shape index in [0, {n})")
+    pairs = np.array([p for p in relative if p[0] != p[1]], dtype=int).reshape(-1, 2)
+    if len(pairs) == 0 or pairs.min() < 0 or pairs.max() >= n:
+        raise ValueError(f"relative must name pairs of shapes in [0, {n})")
+    labels = _components(n, pairs)
+    lost = np.flatnonzero(labels != labels[reference])
+    if len(lost):
+        raise ValueError(f"the pairs do not connect shapes {lost.tolist()} to the reference "
+                         f"shape {reference}: cannot synchronise them")
+    rel = np.stack([np.asarray(relative[tuple(p)], dtype=float) for p in pairs])
+    if rel.shape[1:] != (3, 3):
+        raise ValueError(f"relative rotations must be 3x3 matrices, got {rel.shape[1:]}")
+    w = (np.ones(len(pairs)) if weights is None
+         else np.array([float(weights[tuple(p)]) for p in pairs]))
+    if np.any(w < 0) or not np.all(np.isfinite(w)):
+        raise ValueError("weights must be finite and non-negative")
+    s, t = pairs[:, 0], pairs[:, 1]
+    keep = w > 0
+    R = _spectral_rotations(n, s[keep], t[keep], rel[keep], w[keep], reference)
+    for _ in range(int(n_rounds)):
+        err = rotation_angle(rel, R[t].transpose(0, 2, 1) @ R[s])
+        new = (err <= outlier_angle) & (w > 0)
+        if np.array_equal(new, keep) or not _connected(n, pairs[new]):
+            break
+        keep = new
+        R = _spectral_rotations(n, s[keep], t[keep], rel[keep], w[keep], reference)
+    err = rotation_angle(rel, R[t].transpose(0, 2, 1) @ R[s])
+    count = np.bincount(s, minlength=n) + np.bincount(t, minlength=n)
+    per_shape = (np.bincount(s, err, n) + np.bincount(t, err, n)) / np.maximum(count, 1)
+    return R, per_shape
+
+
+def rotate_shape(shape: Shape, R: np.ndarray, center: Optional[np.ndarray] = None) -> Shape:
+    """A copy of ``shape`` rotated by ``R`` (3x3) about ``center`` (default: its
+    area-weighted centroid); faces, name, ground truth and normalisation kept.
+
+    >>> from ncpkit.datasets import make_creatures
+    >>> a = make_creatures(1, 300, random_state=0)[0]
+    >>> b = rotate_shape(a, axis_rotation(1.0, "x"))
+    >>> bool(np.allclose(b.vertex_areas @ b.vertices, a.vertex_areas @ a.vertices))
+    True
+    """
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"shape {shape.name!r}: R must be a 3x3 matrix, got {R.shape}")
+    if center is None:
+        a = shape.vertex_areas
+        center = a @ shape.vertices / a.sum()
+    out = shape.with_vertices((shape.vertices - center) @ R.T + center)
+    out.normalization = shape.normalization
+    return out
