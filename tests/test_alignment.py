@@ -400,3 +400,131 @@ def test_axis_aligner_refuses_or_clusters_a_mixed_collection(two_classes):
     new = _turn(make_creatures(5, 400, random_state=0)[4:], [1.5])
     turned = al.angles(new)
     assert abs(_wrap_deg(turned[0] + 1.5 - (al.angles_[0] + TRUE[0]))) < 10
+
+
+# ---------------------------------------------------------------------- full rotations
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from ncpkit.estimators import RotationAligner  # noqa: E402
+from ncpkit.geometry.alignment import (  # noqa: E402
+    estimate_rotation,
+    rotate_shape,
+    rotation_angle,
+    synchronize_rotations,
+    trimmed_rotation,
+)
+from sklearn.utils._param_validation import InvalidParameterError  # noqa: E402
+
+
+def test_estimate_rotation_recovers_flags_and_scores():
+    rng = np.random.RandomState(0)
+    X = rng.randn(200, 3)
+    Q = Rotation.random(random_state=1).as_matrix()
+    R, mirrored, rho = estimate_rotation(X, X @ Q.T + [1.0, -2.0, 0.5], rng.rand(200))
+    np.testing.assert_allclose(R, Q, atol=1e-10)
+    assert not mirrored and rho == pytest.approx(1.0)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    R, mirrored, _ = estimate_rotation(X, (X * [-1, 1, 1]) @ Q.T)
+    assert mirrored and np.linalg.det(R) == pytest.approx(1.0)
+    assert estimate_rotation(X, rng.randn(200, 3))[2] < 0.3
+    with pytest.raises(ValueError, match="matching"):
+        estimate_rotation(X, X[:10])
+
+
+def test_trimmed_rotation_ignores_a_swapped_part():
+    rng = np.random.RandomState(0)
+    X = rng.randn(300, 3) * [3.0, 1.0, 0.5]
+    Q = Rotation.random(random_state=2).as_matrix()
+    Y = X @ Q.T
+    Y[:90] = X[:90] @ (Q @ axis_rotation(np.pi / 2, "z")).T  # 30 % matched to a turned part
+    assert rotation_angle(estimate_rotation(X, Y)[0], Q) > 1e-3
+    assert rotation_angle(trimmed_rotation(X, Y)[0], Q) < 1e-8
+
+
+def test_rotation_angle_is_vectorised():
+    angles = np.array([0.0, 0.1, 1.0, 3.0])
+    Rs = np.stack([Rotation.from_rotvec([0, a, 0]).as_matrix() for a in angles])
+    np.testing.assert_allclose(rotation_angle(Rs), angles, atol=1e-9)
+    np.testing.assert_allclose(rotation_angle(Rs, Rs[::-1]), np.abs(angles - angles[::-1]),
+                               atol=1e-9)
+
+
+def test_synchronize_rotations_with_noise_and_outliers():
+    rng = np.random.RandomState(0)
+    n = 10
+    R = Rotation.random(n, random_state=0).as_matrix()
+    rel = {(s, t): Rotation.from_rotvec(rng.randn(3) * np.radians(1)).as_matrix()
+           @ R[t].T @ R[s] for s in range(n) for t in range(s + 1, n)}
+    keys = list(rel)
+    bad = rng.choice(len(keys), len(keys) // 10, replace=False)
+    for b in bad:
+        rel[keys[b]] = Rotation.random(random_state=rng).as_matrix()
+    est, res = synchronize_rotations(n, rel)
+    np.testing.assert_allclose(est[0], np.eye(3), atol=1e-9)
+    err = np.degrees(rotation_angle(est, R[0].T @ R))
+    assert err.max() < 2.0, err
+    # the shapes in outlier pairs disagree more on average
+    hit = np.unique(np.array(keys)[bad])
+    assert res[hit].mean() > res[np.setdiff1d(np.arange(n), hit)].mean()
+
+
+def test_synchronize_rotations_names_disconnected_shapes():
+    rel = {(0, 1): np.eye(3), (2, 3): np.eye(3)}
+    with pytest.raises(ValueError, match=r"shapes \[2, 3\]"):
+        synchronize_rotations(4, rel)
+
+
+def _gt_rotation(a, b):
+    return estimate_rotation(a.vertices[a.correspondence], b.vertices[b.correspondence])[0]
+
+
+def _pair_errors(shapes):
+    return np.degrees([rotation_angle(_gt_rotation(shapes[i], shapes[j]))
+                       for i in range(len(shapes)) for j in range(i + 1, len(shapes))])
+
+
+@pytest.fixture(scope="module")
+def tumbled():
+    shapes = make_creatures(7, 400, random_state=0)
+    turns = Rotation.random(len(shapes), random_state=0).as_matrix()
+    return [rotate_shape(s, R) for s, R in zip(shapes, turns)]
+
+
+def test_rotation_aligner_aligns_tumbled_creatures(tumbled):
+    fitted, new = tumbled[:6], tumbled[6:]
+    assert np.median(_pair_errors(fitted)) > 45
+    al = RotationAligner(random_state=0)  # default WKS matcher: no ground truth used
+    out = al.fit_transform(fitted)
+    err = _pair_errors(out)
+    assert np.median(err) < 15 and np.mean(err < 20) > 0.8, err
+    assert al.rotations_.shape == (6, 3, 3) and al.residuals_.shape == (6,)
+    assert [s.name for s in out] == [s.name for s in fitted]
+    assert np.array_equal(out[0].faces, fitted[0].faces)
+    assert np.array_equal(out[0].correspondence, fitted[0].correspondence)
+    moved = al.transform(new)[0]
+    to_fitted = np.degrees([rotation_angle(_gt_rotation(moved, o)) for o in out])
+    assert np.median(to_fitted) < 15, to_fitted
+
+
+def test_rotation_aligner_is_an_estimator(tumbled):
+    al = RotationAligner(n_partners=3, outlier_angle=20)
+    assert clone(al).get_params() == al.get_params()
+    fitted = RotationAligner(n_partners=None, n_references=2, random_state=0).fit(tumbled[:3])
+    assert len(fitted.references_) == len(fitted.reference_indices_) == 2
+    again = pickle.loads(pickle.dumps(fitted))
+    np.testing.assert_allclose(again.rotations(tumbled[3:4]), fitted.rotations(tumbled[3:4]),
+                               atol=1e-9)
+
+
+@pytest.mark.parametrize("params", [{"n_partners": 0}, {"n_references": 0},
+                                    {"outlier_angle": 0}, {"trim": 0}, {"matcher": "wks"}])
+def test_rotation_aligner_bad_params(tumbled, params):
+    with pytest.raises(InvalidParameterError, match=next(iter(params))):
+        RotationAligner(**params).fit(tumbled[:2])
+
+
+def test_rotation_aligner_bad_input(tumbled):
+    with pytest.raises(ValueError, match="at least 2"):
+        RotationAligner().fit(tumbled[:1])
+    with pytest.raises(TypeError, match=r"shapes\[1\]"):
+        RotationAligner().fit([tumbled[0], "mesh"])

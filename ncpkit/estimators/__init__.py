@@ -8,6 +8,7 @@
 ``ZoomOutRefiner``             ZoomOut refinement of any matcher's maps
 ``PairDenoiser``               test-time NCP: each map denoised by its own fresh network
 ``AxisAligner``                turn shapes to one heading about the up axis (no labels)
+``RotationAligner``            turn shapes into one frame by full 3-D rotations (no labels)
 ``FewShotKeypointDetector``    FSKD: keypoints of a few labelled shapes carried by maps
 ``LabelTransfer``              per-vertex part labels carried by maps (one source or a vote)
 =============================  ======================================================
@@ -25,10 +26,11 @@ from .baselines import DescriptorMatcher
 from .denoise import PairDenoiser
 from .ncp import CycleConsistencyWarning, NCPRefiner, make_ncp_pipeline
 from .refine import ZoomOutRefiner
+from .rotation_align import RotationAligner
 from .stage1 import UnsupervisedFMapMatcher
 from .transfer import FewShotKeypointDetector, LabelTransfer, default_transfer_matcher
 
 __all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "CycleConsistencyWarning",
            "DescriptorMatcher", "FewShotKeypointDetector", "LabelTransfer", "NCPRefiner",
-           "NetworkMatcher", "PairDenoiser", "UnsupervisedFMapMatcher", "ZoomOutRefiner",
+           "NetworkMatcher", "PairDenoiser", "RotationAligner", "UnsupervisedFMapMatcher", "ZoomOutRefiner",
            "default_transfer_matcher", "make_ncp_pipeline", "unit_area"]

@@ -42,6 +42,43 @@ from .baselines import DescriptorMatcher
 __all__ = ["AxisAligner"]
 
 
+# shared with RotationAligner
+def alignment_matcher(matcher: Any, shapes: Sequence[Shape]):
+    """A clone of ``matcher``, or the aligners' default for ``shapes``: WKS + fmap, with
+    the orientation-preserving term when every shape is a mesh."""
+    if matcher is None:
+        if all(s.is_mesh for s in shapes):
+            return DescriptorMatcher("wks", n_fmap=30, solver="energy", lam_orient=1.0)
+        return DescriptorMatcher("wks", n_fmap=30)
+    return clone(matcher)
+
+
+def partner_pairs(n: int, n_partners: Optional[int], rng) -> list[tuple[int, int]]:
+    """Sorted pairs ``(s, t)``, ``s < t``: each shape with ``n_partners`` random others
+    (all pairs when ``None`` or at least ``n - 1``)."""
+    if n_partners is None or n_partners >= n - 1:
+        return [(s, t) for s in range(n) for t in range(s + 1, n)]
+    pairs = set()
+    for s in range(n):
+        others = np.delete(np.arange(n), s)
+        for t in rng.choice(others, int(n_partners), replace=False):
+            pairs.add((min(s, int(t)), max(s, int(t))))
+    return sorted(pairs)
+
+
+def pick_references(residuals: np.ndarray, k: int, rng,
+                    members: Optional[np.ndarray] = None) -> np.ndarray:
+    """Sorted indices of ``k`` references among ``members`` (default: all): a random draw
+    from their better-agreeing half (lower ``residuals``; NaN counts as worst)."""
+    members = np.arange(len(residuals)) if members is None else np.asarray(members)
+    k = int(k)
+    order = members[np.argsort(np.nan_to_num(residuals[members], nan=np.inf), kind="stable")]
+    pool = order[: max(k, (len(order) + 1) // 2)]
+    if k >= len(pool):
+        return np.sort(pool)
+    return np.sort(rng.choice(pool, k, replace=False))
+
+
 class AxisAligner(TransformerMixin, BaseEstimator):
     """Rotate shapes about a shared up axis so that they all face the same way.
 
@@ -187,32 +224,13 @@ class AxisAligner(TransformerMixin, BaseEstimator):
 
     # ------------------------------------------------------------------ helpers
     def _matcher(self, shapes: Sequence[Shape]):
-        if self.matcher is None:
-            if all(s.is_mesh for s in shapes):
-                return DescriptorMatcher("wks", n_fmap=30, solver="energy", lam_orient=1.0)
-            return DescriptorMatcher("wks", n_fmap=30)
-        return clone(self.matcher)
+        return alignment_matcher(self.matcher, shapes)
 
     def _pairs(self, n: int, rng) -> list[tuple[int, int]]:
-        if self.n_partners is None or self.n_partners >= n - 1:
-            return [(s, t) for s in range(n) for t in range(s + 1, n)]
-        pairs = set()
-        for s in range(n):
-            others = np.delete(np.arange(n), s)
-            for t in rng.choice(others, int(self.n_partners), replace=False):
-                pairs.add((min(s, int(t)), max(s, int(t))))
-        return sorted(pairs)
+        return partner_pairs(n, self.n_partners, rng)
 
     def _references(self, residuals: np.ndarray, rng, members: np.ndarray) -> np.ndarray:
-        """Indices of the references among ``members``: a random draw from their
-        better-agreeing half."""
-        k = int(self.n_references)
-        order = members[np.argsort(np.nan_to_num(residuals[members], nan=np.inf),
-                                   kind="stable")]
-        pool = order[: max(k, (len(order) + 1) // 2)]
-        if k >= len(pool):
-            return np.sort(pool)
-        return np.sort(rng.choice(pool, k, replace=False))
+        return pick_references(residuals, self.n_references, rng, members)
 
     def _fits(self, shapes: Sequence[Shape], maps, pairs) -> dict:
         """``{(s, t): (theta_st, mirrored, coherence)}`` read off the maps."""

@@ -41,7 +41,7 @@ __all__ = ["axis_index", "axis_rotation", "estimate_axis_rotation", "axis_rotati
            "synchronize_components", "agreement", "SynchronizationCheck", "check_synchronization",
            "proper_pairs", "vote_angle", "axis_angles_from_maps", "align_about_axis",
            "rotate_about_axis", "wrap_angle", "rotation_angle", "project_to_rotation",
-           "estimate_rotation", "synchronize_rotations", "rotate_shape"]
+           "estimate_rotation", "trimmed_rotation", "synchronize_rotations", "vote_rotation", "rotate_shape"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -615,6 +615,40 @@ def estimate_rotation(source: np.ndarray, target: np.ndarray,
     return R, mirrored, coherence
 
 
+def trimmed_rotation(source: np.ndarray, target: np.ndarray, keep: float = 0.5,
+                     n_iter: int = 3) -> tuple[np.ndarray, bool, float]:
+    """:func:`estimate_rotation` refitted on the matches it explains best.
+
+    Each of ``n_iter`` refits keeps the share ``keep`` of the matches with the smallest
+    residual under the previous rotation. Rough maps send whole parts to the wrong place
+    (a swapped limb); those matches pull plain Kabsch, not the trimmed fit. ``mirrored``
+    and ``coherence`` are those of the untrimmed fit (a fit on its own best matches would
+    flatter them). ``keep=1`` is plain :func:`estimate_rotation`.
+
+    Examples
+    --------
+    >>> rng = np.random.RandomState(0)
+    >>> X = rng.randn(100, 3)
+    >>> Y = X @ axis_rotation(0.5, "x").T
+    >>> Y[:30] = rng.randn(30, 3)  # 30 wrong matches
+    >>> R, _, _ = trimmed_rotation(X, Y)
+    >>> round(float(rotation_angle(R, axis_rotation(0.5, "x"))), 6)
+    0.0
+    """
+    R, mirrored, coherence = estimate_rotation(source, target)
+    if keep >= 1:
+        return R, mirrored, coherence
+    source = np.asarray(source, dtype=float)
+    target = np.asarray(target, dtype=float)
+    w = np.ones(len(source))
+    for _ in range(int(n_iter)):
+        cs, ct = w @ source / w.sum(), w @ target / w.sum()
+        r = np.linalg.norm((source - cs) @ R.T - (target - ct), axis=1)
+        w = (r <= np.quantile(r, keep)).astype(float)
+        R = estimate_rotation(source, target, w)[0]
+    return R, mirrored, coherence
+
+
 def _spectral_rotations(n: int, s: np.ndarray, t: np.ndarray, rel: np.ndarray,
                         w: np.ndarray, reference: int) -> np.ndarray:
     """Spectral synchronisation of the pairs ``(s, t)`` with rotations ``rel`` (m, 3, 3)."""
@@ -720,6 +754,32 @@ def synchronize_rotations(n: int, relative: Mapping[tuple[int, int], np.ndarray]
     count = np.bincount(s, minlength=n) + np.bincount(t, minlength=n)
     per_shape = (np.bincount(s, err, n) + np.bincount(t, err, n)) / np.maximum(count, 1)
     return R, per_shape
+
+
+def vote_rotation(proposals: np.ndarray, outlier_angle: float = np.pi / 6) -> np.ndarray:
+    """The consensus of several proposals (m, 3, 3) for one rotation.
+
+    The proposal with the most others within ``outlier_angle`` (radians) of it is the
+    centre; the result is the chordal L2 mean (the sum projected to SO(3)) of the
+    proposals within ``outlier_angle`` of the centre. A minority that is far off (a
+    flipped map) does not pull the result.
+
+    Examples
+    --------
+    >>> from scipy.spatial.transform import Rotation
+    >>> good = [axis_rotation(a, "z") for a in (0.49, 0.5, 0.51)]
+    >>> bad = Rotation.random(2, random_state=0).as_matrix()
+    >>> R = vote_rotation(np.concatenate([good, bad]))
+    >>> round(float(rotation_angle(R, axis_rotation(0.5, "z"))), 6)
+    0.0
+    """
+    prop = np.asarray(proposals, dtype=float).reshape(-1, 3, 3)
+    if len(prop) == 0:
+        raise ValueError("vote_rotation needs at least one proposal")
+    agree = rotation_angle(prop[:, None], prop[None, :]) <= outlier_angle
+    centre = prop[np.argmax(agree.sum(1))]
+    near = rotation_angle(prop, centre) <= outlier_angle
+    return project_to_rotation(prop[near].sum(0))
 
 
 def rotate_shape(shape: Shape, R: np.ndarray, center: Optional[np.ndarray] = None) -> Shape:
