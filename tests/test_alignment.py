@@ -5,10 +5,12 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 from sklearn.base import BaseEstimator, clone
+from sklearn.utils._param_validation import InvalidParameterError
 
 from ncpkit.datasets import make_creatures
-from ncpkit.estimators import AxisAligner
+from ncpkit.estimators import AxisAligner, RotationAligner
 from ncpkit.geometry.alignment import (
     agreement,
     align_about_axis,
@@ -16,8 +18,13 @@ from ncpkit.geometry.alignment import (
     check_synchronization,
     axis_rotation,
     estimate_axis_rotation,
+    estimate_rotation,
     proper_pairs,
+    rotate_shape,
+    rotation_angle,
     synchronize_axis_rotations,
+    synchronize_rotations,
+    trimmed_rotation,
     vote_angle,
 )
 
@@ -403,17 +410,6 @@ def test_axis_aligner_refuses_or_clusters_a_mixed_collection(two_classes):
 
 
 # ---------------------------------------------------------------------- full rotations
-from scipy.spatial.transform import Rotation  # noqa: E402
-
-from ncpkit.estimators import RotationAligner  # noqa: E402
-from ncpkit.geometry.alignment import (  # noqa: E402
-    estimate_rotation,
-    rotate_shape,
-    rotation_angle,
-    synchronize_rotations,
-    trimmed_rotation,
-)
-from sklearn.utils._param_validation import InvalidParameterError  # noqa: E402
 
 
 def test_estimate_rotation_recovers_flags_and_scores():

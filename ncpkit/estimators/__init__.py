@@ -32,5 +32,6 @@ from .transfer import FewShotKeypointDetector, LabelTransfer, default_transfer_m
 
 __all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "CycleConsistencyWarning",
            "DescriptorMatcher", "FewShotKeypointDetector", "LabelTransfer", "NCPRefiner",
-           "NetworkMatcher", "PairDenoiser", "RotationAligner", "UnsupervisedFMapMatcher", "ZoomOutRefiner",
+           "NetworkMatcher", "PairDenoiser", "RotationAligner", "UnsupervisedFMapMatcher",
+           "ZoomOutRefiner",
            "default_transfer_matcher", "make_ncp_pipeline", "unit_area"]

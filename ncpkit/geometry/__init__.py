@@ -1,5 +1,6 @@
 """Geometry core: Laplacian and mass, spectra, gradients, descriptors, geodesics,
-simplification, alignment about an up axis and the per-shape operator cache.
+simplification, alignment about an up axis or by full rotations and the per-shape operator
+cache.
 
 See ``doc/operators.md`` for a user guide.
 """
@@ -9,7 +10,11 @@ from .alignment import (
     axis_angles_from_maps,
     axis_rotation,
     estimate_axis_rotation,
+    estimate_rotation,
+    rotate_shape,
+    rotation_angle,
     synchronize_axis_rotations,
+    synchronize_rotations,
     vote_angle,
 )
 from .descriptors import hks, hks_times, wks, wks_energies
@@ -34,6 +39,10 @@ __all__ = [
     "vote_angle",
     "axis_angles_from_maps",
     "align_about_axis",
+    "estimate_rotation",
+    "synchronize_rotations",
+    "rotation_angle",
+    "rotate_shape",
     "laplacian_and_mass",
     "clear_laplacian_cache",
     "eigendecomposition",

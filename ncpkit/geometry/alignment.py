@@ -1,4 +1,6 @@
-"""Rigid alignment of a collection about a known up axis, from point-to-point maps.
+"""Rigid alignment of a collection about a known up axis, from point-to-point maps (and
+the same in SO(3), for shapes that share no axis: :func:`estimate_rotation`,
+:func:`synchronize_rotations`, used by :class:`~ncpkit.estimators.RotationAligner`).
 
 Real collections are often upright but face different ways: every SMAL_r animal has its
 own heading about ``+y``. A network fed ``xyz`` coordinates then sees unrelated inputs for
@@ -37,11 +39,12 @@ from sklearn.utils import check_random_state
 
 from ..shape import Shape
 
-__all__ = ["axis_index", "axis_rotation", "estimate_axis_rotation", "axis_rotation_fit", "synchronize_axis_rotations",
-           "synchronize_components", "agreement", "SynchronizationCheck", "check_synchronization",
-           "proper_pairs", "vote_angle", "axis_angles_from_maps", "align_about_axis",
-           "rotate_about_axis", "wrap_angle", "rotation_angle", "project_to_rotation",
-           "estimate_rotation", "trimmed_rotation", "synchronize_rotations", "vote_rotation", "rotate_shape"]
+__all__ = ["axis_index", "axis_rotation", "estimate_axis_rotation", "axis_rotation_fit",
+           "synchronize_axis_rotations", "synchronize_components", "agreement",
+           "SynchronizationCheck", "check_synchronization", "proper_pairs", "vote_angle",
+           "axis_angles_from_maps", "align_about_axis", "rotate_about_axis", "wrap_angle",
+           "rotation_angle", "project_to_rotation", "estimate_rotation", "trimmed_rotation",
+           "synchronize_rotations", "vote_rotation", "rotate_shape"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
