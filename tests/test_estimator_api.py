@@ -22,7 +22,8 @@ from ncpkit import estimators
 
 ESTIMATORS = [estimators.UnsupervisedFMapMatcher, estimators.NCPRefiner,
               estimators.DescriptorMatcher, estimators.ZoomOutRefiner, estimators.AxisAligner,
-              estimators.PairDenoiser, estimators.FewShotKeypointDetector,
+              estimators.RotationAligner, estimators.PairDenoiser,
+              estimators.FewShotKeypointDetector,
               estimators.LabelTransfer]
 MATCHERS = [cls for cls in ESTIMATORS
             if issubclass(cls, (estimators.BaseMatcher, estimators.BaseMapRefiner))]
