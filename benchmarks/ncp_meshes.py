@@ -228,7 +228,10 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     t0 = time.perf_counter()
     if a.supervision_zoomout:  # stage 2 learns from the ZoomOut-refined stage-1 maps
         stage1.set_params(zoomout=a.supervision_zoomout)
-    supervision = stage1.transform(train)
+    collection = train
+    if a.stage2_on == "train+test":  # transductive: the test shapes too, without labels
+        collection = list(train) + [sh for shapes in tests.values() for sh in shapes]
+    supervision = stage1.transform(collection)
     stage2 = pipe["stage2"].fit(supervision)
     t_stage2 = time.perf_counter() - t0
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
@@ -241,16 +244,16 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         # label-free: the rotation about the up axis each supervision map implies, next to
         # its error (a pair between shapes left facing different ways shows ~180 degrees)
         headings = [round(float(np.degrees(abs(axis_rotation_fit(
-            train[s].vertices, train[t].vertices[supervision.maps[(s, t)]], a.up_axis)[0]))), 1)
-            for s, t in used]
+            collection[s].vertices, collection[t].vertices[supervision.maps[(s, t)]],
+            a.up_axis)[0]))), 1) for s, t in used]
         run.evaluate(train_label, "supervision (stage 1 maps)", _Fixed(supervision.maps),
-                     train, t_stage1, pairs=used, heading_deg=headings)
-        run.evaluate(train_label, "stage 2 (NN)", stage2, train, t_stage2, pairs=used)
+                     collection, t_stage1, pairs=used, heading_deg=headings)
+        run.evaluate(train_label, "stage 2 (NN)", stage2, collection, t_stage2, pairs=used)
     for name, shapes in tests.items():
         run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
                      n_iter=stage2.n_iter_, supervision=("stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
                                                if a.supervision_zoomout else "")),
-                     n_train_pairs=stage2.n_train_pairs_)
+                     n_train_pairs=stage2.n_train_pairs_, stage2_on=a.stage2_on)
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
@@ -260,7 +263,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             stage2.set_params(zoomout=None)
     if a.repeat_stage2:  # the paper's optional second round: stage 2 on stage 2's maps
         t0 = time.perf_counter()
-        again = clone(pipe["stage2"]).fit(stage2.transform(train))
+        again = clone(pipe["stage2"]).fit(stage2.transform(collection))
         t_again = time.perf_counter() - t0
         print(f"stage 2 repeated: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
         for name, shapes in tests.items():
@@ -331,6 +334,10 @@ def main(argv=None) -> int:
     p.add_argument("--n-input-descr", type=int, default=16,
                    help="HKS/WKS input channels (--input hks/wks)")
     p.add_argument("--max-train-pairs", type=int, default=None)
+    p.add_argument("--stage2-on", choices=("train", "train+test"), default="train",
+                   help="the shapes whose stage-1 maps supervise stage 2: the training split "
+                        "(the paper's protocol) or also the test shapes (transductive, no "
+                        "labels: a user fitting stage 2 on the collection to be matched)")
     p.add_argument("--max-pairs", type=int, default=None, help="evaluate a subset of pairs")
     p.add_argument("--test-shapes", type=int, default=None,
                    help="evaluate on this many test shapes of each set, evenly spaced "
