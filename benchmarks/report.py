@@ -53,9 +53,12 @@ _F_ON_S = "; SCAPE_r test shapes turned through their maps to the aligned FAUST_
 HEADLINES: list[dict] = [
     {"benchmark": "SMAL_r (staged 32/17 split, easier than the paper's)", "paper": "7.8 / 6.0",
      "faithful": [("ncp_smal_steps_faithful", "SMAL_r", _FAITHFUL)],
-     "best": [("ncp_smal_steps_paper_reg_nce", "SMAL_r", _BEST),
-              ("ncp_smal_steps_best_seed1", "SMAL_r", _BEST + ", seed 1"),
-              ("ncp_smal_steps_nce", "SMAL_r", _BEST_RESOLVENT)]},
+     "best": [("ncp_smal_steps_paper_reg_nce", "SMAL_r", _BEST + "; seed 0"),
+              ("ncp_smal_steps_best_seed1", "SMAL_r", _BEST + "; seed 1"),
+              ("ncp_smal_steps_nce", "SMAL_r", _BEST_RESOLVENT)],
+     "note": "the same configuration with seed 1 gives 13.68 / 12.96: the aligner leaves a "
+             "test hippo reversed (its 16 pairs near 80; medians 5.02 / 3.96), "
+             "`ncp_smal_steps_best_seed1`"},
     {"benchmark": "FAUST_r (190 pairs)", "paper": "3.8 / 3.0",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
      "best": [("ncp_faust_steps_best", "FAUST_r", _BEST),
@@ -118,8 +121,9 @@ def headline_table() -> list[str]:
             cells.append(f"{_fmt(r1['value']) if r1 else '?'} / **{_fmt(r2['value'])}** "
                          f"({r2.get('n_pairs')} pairs, {r2.get('total_wall_minutes')} min, "
                          f"`{stem}`)")
+        note = f". **Note:** {h['note']}" if h.get("note") else ""
         out.append(f"| {h['benchmark']} | {h['paper']} | {cells[0]} | {cells[1]} | "
-                   f"{best_config} |")
+                   f"{best_config}{note} |")
     return out + [""]
 
 
