@@ -81,6 +81,19 @@ def axis_rotation(angle: float, axis: Union[str, int] = "y") -> np.ndarray:
     return R
 
 
+def _matched_points(source, target, weights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Matched ``(n, 3)`` point sets as float arrays and their weights (ones by default)."""
+    source = np.asarray(source, dtype=float)
+    target = np.asarray(target, dtype=float)
+    if source.ndim != 2 or source.shape[1] != 3 or source.shape != target.shape:
+        raise ValueError(f"source and target must be matching (n, 3) arrays, got "
+                         f"{source.shape} and {target.shape}")
+    w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=float)
+    if w.shape != (len(source),) or np.any(w < 0) or not w.sum() > 0:
+        raise ValueError(f"weights must be {len(source)} non-negative values, not all 0")
+    return source, target, w
+
+
 def estimate_axis_rotation(source: np.ndarray, target: np.ndarray,
                            axis: Union[str, int] = "y",
                            weights: Optional[np.ndarray] = None, *,
@@ -141,14 +154,7 @@ def axis_rotation_fit(source: np.ndarray, target: np.ndarray, axis: Union[str, i
     >>> round(axis_rotation_fit(X, rng.randn(50, 3))[2], 1) < 0.5
     True
     """
-    source = np.asarray(source, dtype=float)
-    target = np.asarray(target, dtype=float)
-    if source.ndim != 2 or source.shape[1] != 3 or source.shape != target.shape:
-        raise ValueError(f"source and target must be matching (n, 3) arrays, got "
-                         f"{source.shape} and {target.shape}")
-    w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=float)
-    if w.shape != (len(source),) or np.any(w < 0) or not w.sum() > 0:
-        raise ValueError(f"weights must be {len(source)} non-negative values, not all 0")
+    source, target, w = _matched_points(source, target, weights)
     u, v = _plane(axis_index(axis))
     w = w / w.sum()
     S = source - w @ source
@@ -596,14 +602,7 @@ def estimate_rotation(source: np.ndarray, target: np.ndarray,
     >>> estimate_rotation(X, rng.randn(50, 3))[2] < 0.5
     True
     """
-    source = np.asarray(source, dtype=float)
-    target = np.asarray(target, dtype=float)
-    if source.ndim != 2 or source.shape[1] != 3 or source.shape != target.shape:
-        raise ValueError(f"source and target must be matching (n, 3) arrays, got "
-                         f"{source.shape} and {target.shape}")
-    w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=float)
-    if w.shape != (len(source),) or np.any(w < 0) or not w.sum() > 0:
-        raise ValueError(f"weights must be {len(source)} non-negative values, not all 0")
+    source, target, w = _matched_points(source, target, weights)
     w = w / w.sum()
     S = source - w @ source
     T = target - w @ target
