@@ -55,6 +55,8 @@ HEADLINES: list[dict] = [
      "faithful": [("ncp_smal_steps_faithful", "SMAL_r", _FAITHFUL)],
      "best": [("ncp_smal_steps_paper_reg_nce", "SMAL_r", _BEST + "; seed 0"),
               ("ncp_smal_steps_best_seed1", "SMAL_r", _BEST + "; seed 1"),
+              ("ncp_smal_steps_best_5000", "SMAL_r",
+               _BEST.replace("2000 / 2500 steps", "2000 / 5000 steps") + "; seed 0"),
               ("ncp_smal_steps_nce", "SMAL_r", _BEST_RESOLVENT)],
      "note": "the same configuration with seed 1 gives 13.68 / 12.96: the aligner leaves a "
              "test hippo reversed (its 16 pairs near 80; medians 5.02 / 3.96), "
