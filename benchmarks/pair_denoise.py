@@ -44,8 +44,9 @@ def smal(run: Runner, args) -> None:
         train, test = train[:4], test[:3]
     if args.align:  # one heading about the up axis (label-free), as ncp_meshes.py --align
         train, (test,) = align(run, train, [test])
+    # mask: the recorded runs' regulariser (the default until issue 11)
     net = dict(k=128, train_vertices=args.train_vertices, random_state=args.seed,
-               n_threads=args.threads, verbose=args.verbose)
+               n_threads=args.threads, verbose=args.verbose, mask="resolvent")
     t0 = time.perf_counter()
     stage1 = UnsupervisedFMapMatcher(n_iter=args.n_iter1, clip_grad=1.0, **net).fit(train)
     t_stage1 = time.perf_counter() - t0

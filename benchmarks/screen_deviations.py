@@ -93,6 +93,9 @@ def main(argv=None) -> int:
     p.add_argument("--n-iter", type=int, default=400, help="steps per stage")
     p.add_argument("--stage2", action="store_true", help="also train and score stage 2")
     p.add_argument("--max-train-pairs", type=int, default=100)
+    p.add_argument("--loss", default="lie", choices=("lie", "nce", "fmap"),
+                   help="stage-2 loss (lie: the one the recorded screens used, NCPRefiner's "
+                        "default until issue 11)")
     p.add_argument("--train-vertices", type=int, default=1000)
     p.add_argument("--up-axis", default="y")
     p.add_argument("--threads", type=int, default=1)
@@ -144,7 +147,8 @@ def main(argv=None) -> int:
         pipe = make_ncp_pipeline(
             n_iter=args.n_iter, train_vertices=args.train_vertices, random_state=args.seed,
             n_threads=args.threads, up_axis=args.up_axis, **shared,
-            stage1=own1, stage2={"max_train_pairs": args.max_train_pairs, **own2})
+            stage1=own1, stage2={"max_train_pairs": args.max_train_pairs,
+                                 "loss": args.loss, **own2})
         t0 = time.perf_counter()
         stage1 = pipe["stage1"].fit(tr)
         t1 = time.perf_counter() - t0 + t_align

@@ -69,7 +69,8 @@ def main(argv=None) -> int:
     cache = GeodesicCache(max_bytes=4 * 2**30, disk=True)
     est = UnsupervisedFMapMatcher(n_iter=0, lr=args.lr, clip_grad=args.clip_grad or None,
                                   w_lap=args.w_lap, train_vertices=args.train_vertices,
-                                  warm_start=True, random_state=args.seed)
+                                  warm_start=True, random_state=args.seed,
+                                  mask="resolvent")  # the recorded runs' (pre-issue-11 default)
     rows, steps, t_train = [], 0, 0.0
     while True:
         t0 = time.perf_counter()

@@ -61,7 +61,9 @@ def main(argv=None) -> int:
     cache = GeodesicCache(disk=True)
     rows = []
     for label, kw in settings:
-        params = dict(n_iter=args.n_iter, train_vertices=args.train_vertices, random_state=0)
+        # mask: the recorded runs' regulariser (the default until issue 11)
+        params = dict(n_iter=args.n_iter, train_vertices=args.train_vertices, random_state=0,
+                      mask="resolvent")
         params.update(kw)
         t0 = time.perf_counter()
         m = UnsupervisedFMapMatcher(**params).fit(train)

@@ -87,6 +87,8 @@ def stage1_key(args) -> str:
               "seed": args.seed, "version": 1}
     if args.stage1 == "deep":
         fields.update(n_iter1=args.n_iter1, train_vertices=args.train_vertices)
+        if args.mask != "resolvent":  # the saved maps so far were all made with it
+            fields.update(mask=args.mask)
     if args.stage1 == "wks_zoomout":
         fields.update(zoomout=args.zoomout)
     blob = json.dumps(fields, sort_keys=True).encode()
@@ -118,7 +120,7 @@ def stage1_maps(run: Runner, args):
     t0 = time.perf_counter()
     if args.stage1 == "deep":
         m = UnsupervisedFMapMatcher(n_iter=args.n_iter1, clip_grad=1.0, k=128,
-                                    train_vertices=args.train_vertices,
+                                    mask=args.mask, train_vertices=args.train_vertices,
                                     random_state=args.seed, n_threads=args.threads,
                                     verbose=args.verbose).fit(train)
     else:
@@ -197,6 +199,9 @@ def main(argv=None) -> int:
     p.add_argument("--n-iter2", type=int, default=2500)
     p.add_argument("--denoise-iter", type=int, default=500, help="most steps per pair")
     p.add_argument("--patience", type=int, default=100)
+    p.add_argument("--mask", default="resolvent", choices=("resolvent", "squared_difference"),
+                   help="deep stage 1's regulariser mask (resolvent: what the recorded runs "
+                        "used, the default until issue 11)")
     p.add_argument("--train-vertices", type=int, default=1000)
     p.add_argument("--zoomout", type=int, default=60)
     p.add_argument("--no-align", dest="align", action="store_false")
