@@ -30,6 +30,7 @@ from sklearn.utils.validation import check_is_fitted
 from ..geometry.alignment import (
     axis_rotation_fit,
     check_synchronization,
+    matched_vertices,
     proper_pairs,
     rotate_about_axis,
     vote_angle,
@@ -223,19 +224,9 @@ class AxisAligner(TransformerMixin, BaseEstimator):
                              "cannot be combined with clusters (use one or the other)")
 
     # ------------------------------------------------------------------ helpers
-    def _matcher(self, shapes: Sequence[Shape]):
-        return alignment_matcher(self.matcher, shapes)
-
-    def _pairs(self, n: int, rng) -> list[tuple[int, int]]:
-        return partner_pairs(n, self.n_partners, rng)
-
-    def _references(self, residuals: np.ndarray, rng, members: np.ndarray) -> np.ndarray:
-        return pick_references(residuals, self.n_references, rng, members)
-
     def _fits(self, shapes: Sequence[Shape], maps, pairs) -> dict:
         """``{(s, t): (theta_st, mirrored, coherence)}`` read off the maps."""
-        return {(s, t): axis_rotation_fit(shapes[s].vertices,
-                                          shapes[t].vertices[np.asarray(maps[(s, t)])],
+        return {(s, t): axis_rotation_fit(*matched_vertices(shapes, s, t, maps[(s, t)]),
                                           self.axis)
                 for s, t in pairs}
 
@@ -260,7 +251,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
     def _synchronise(self, shapes: Sequence[Shape], rng) -> dict:
         """Maps, pairwise angles, clusters, the check and the resulting angles."""
         n = len(shapes)
-        pairs = self._pairs(n, rng)
+        pairs = partner_pairs(n, self.n_partners, rng)
         fits = self._fits(shapes, self.matcher_.match(shapes, pairs), pairs)
         labels = self._cluster_labels(n, fits, rng)
         within = {p: f[0] for p, f in fits.items() if labels[p[0]] == labels[p[1]]}
@@ -332,7 +323,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         self._check_consistency()
         shapes = check_shapes(shapes, min_shapes=2)
         rng = check_random_state(self.random_state)
-        self.matcher_ = self._matcher(shapes).fit(shapes)
+        self.matcher_ = alignment_matcher(self.matcher, shapes).fit(shapes)
         info = self._synchronise(shapes, rng)
         self._warn(info, "fit")
         self.angles_, self.residuals_ = info["phi"], info["residual"]
@@ -341,8 +332,8 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         self.cluster_agreement_ = info["table"]
         self.agreement_before_, self.agreement_after_ = info["before"], info["after"]
         self._angles_by_content_ = {s.content_hash(): a for s, a in zip(shapes, self.angles_)}
-        refs = np.concatenate([self._references(self.residuals_, rng,
-                                                np.flatnonzero(self.clusters_ == c))
+        refs = np.concatenate([pick_references(self.residuals_, self.n_references, rng,
+                                               np.flatnonzero(self.clusters_ == c))
                                for c in np.unique(self.clusters_)])
         self.references_ = [rotate_about_axis(shapes[i], self.angles_[i], self.axis)
                             for i in refs]

@@ -20,6 +20,7 @@ from sklearn.utils._param_validation import HasMethods, Interval
 from sklearn.utils.validation import check_is_fitted
 
 from ..geometry.alignment import (
+    matched_vertices,
     proper_pairs,
     rotate_shape,
     synchronize_rotations,
@@ -36,15 +37,8 @@ __all__ = ["RotationAligner", "rotation_fits"]
 def rotation_fits(shapes: Sequence[Shape], maps, pairs, trim: float = 0.5) -> dict:
     """``{(s, t): (R_st, mirrored, coherence)}`` read off the maps ``p2p_st`` by
     :func:`~ncpkit.geometry.alignment.trimmed_rotation` (keeping the share ``trim``)."""
-    out = {}
-    for s, t in pairs:
-        p2p = np.asarray(maps[(s, t)])
-        if p2p.shape != (shapes[s].n_vertices,):
-            raise ValueError(f"map ({s}, {t}) has shape {p2p.shape}; expected "
-                             f"({shapes[s].n_vertices},), one entry per vertex of shape "
-                             f"{shapes[s].name!r}")
-        out[(s, t)] = trimmed_rotation(shapes[s].vertices, shapes[t].vertices[p2p], trim)
-    return out
+    return {(s, t): trimmed_rotation(*matched_vertices(shapes, s, t, maps[(s, t)]), trim)
+            for s, t in pairs}
 
 
 class RotationAligner(TransformerMixin, BaseEstimator):

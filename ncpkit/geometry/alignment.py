@@ -44,7 +44,7 @@ __all__ = ["axis_index", "axis_rotation", "estimate_axis_rotation", "axis_rotati
            "SynchronizationCheck", "check_synchronization", "proper_pairs", "vote_angle",
            "axis_angles_from_maps", "align_about_axis", "rotate_about_axis", "wrap_angle",
            "rotation_angle", "project_to_rotation", "estimate_rotation", "trimmed_rotation",
-           "synchronize_rotations", "vote_rotation", "rotate_shape"]
+           "synchronize_rotations", "vote_rotation", "rotate_shape", "matched_vertices"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -430,10 +430,7 @@ def _connected(n: int, pairs: np.ndarray) -> bool:
 def rotate_about_axis(shape: Shape, angle: float, axis: Union[str, int]) -> Shape:
     """A copy of ``shape`` turned by ``angle`` (radians) about ``axis`` through its vertex
     centroid (faces, name, ground truth and normalisation kept)."""
-    c = shape.vertices.mean(0)
-    out = shape.with_vertices((shape.vertices - c) @ axis_rotation(angle, axis).T + c)
-    out.normalization = shape.normalization
-    return out
+    return rotate_shape(shape, axis_rotation(angle, axis), center=shape.vertices.mean(0))
 
 
 def align_about_axis(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.ndarray],
@@ -476,6 +473,24 @@ def align_about_axis(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.
     return [rotate_about_axis(sh, a, axis) for sh, a in zip(shapes, phi)], phi
 
 
+def matched_vertices(shapes: Sequence[Shape], s: int, t: int, p2p_st: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The matches a map gives: ``shapes[s].vertices`` and the vertices of ``shapes[t]``
+    that ``p2p_st`` sends them to, the input of the rotation fits of this module.
+
+    Raises
+    ------
+    ValueError
+        When ``p2p_st`` does not have one entry per vertex of ``shapes[s]`` (named).
+    """
+    p2p = np.asarray(p2p_st)
+    if p2p.shape != (shapes[s].n_vertices,):
+        raise ValueError(f"map ({s}, {t}) has shape {p2p.shape}; expected "
+                         f"({shapes[s].n_vertices},), one entry per vertex of shape "
+                         f"{shapes[s].name!r}")
+    return shapes[s].vertices, shapes[t].vertices[p2p]
+
+
 def axis_angles_from_maps(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.ndarray],
                           axis: Union[str, int] = "y", *, reference: int = 0,
                           outlier_angle: float = np.pi / 6
@@ -495,13 +510,8 @@ def axis_angles_from_maps(shapes: Sequence[Shape], maps: Mapping[tuple[int, int]
     """
     relative, mirrored = {}, set()
     for (s, t), p2p in maps.items():
-        p2p = np.asarray(p2p)
-        if p2p.shape != (shapes[s].n_vertices,):
-            raise ValueError(f"map ({s}, {t}) has shape {p2p.shape}; expected "
-                             f"({shapes[s].n_vertices},), one entry per vertex of shape "
-                             f"{shapes[s].name!r}")
         relative[(s, t)], flip = estimate_axis_rotation(
-            shapes[s].vertices, shapes[t].vertices[p2p], axis, return_mirror=True)
+            *matched_vertices(shapes, s, t, p2p), axis, return_mirror=True)
         if flip:
             mirrored.add((s, t))
     phi, residual = synchronize_axis_rotations(
