@@ -68,6 +68,9 @@ CONFIGS = {
     # ncpkit's aligner instead of rotations (SMAL_r)
     "aligned": ({"mask": "resolvent", "lam": 1e-3}, {}, {}, "orient"),
     "paper_reg_aligned": ({"mask": "squared_difference", "lam": 1e-3}, {}, {}, "orient"),
+    # a cosine learning-rate decay over each stage's steps (issue 11, section 3 lever)
+    "paper_reg_aligned_cosine": ({"mask": "squared_difference", "lam": 1e-3,
+                                  "lr_schedule": "cosine"}, {}, {}, "orient"),
 }
 
 

@@ -204,6 +204,31 @@ def test_fit_network_early_stopping_keeps_the_best_weights_and_divergence_still_
     assert all(torch.isfinite(p).all() for p in net2.parameters())
 
 
+def test_fit_network_cosine_schedule_shrinks_the_late_steps():
+    x = torch.ones(4, 2)
+
+    def run(schedule):
+        torch.manual_seed(0)
+        net = torch.nn.Linear(2, 1)
+        trace = []
+
+        def step(it):
+            trace.append(torch.cat([p.detach().flatten() for p in net.parameters()]))
+            return (net(x) - 5.0).pow(2).mean()
+
+        fit_network(net, step, n_iter=20, lr=0.1, lr_schedule=schedule)
+        moves = [float((b - a).norm()) for a, b in zip(trace, trace[1:])]
+        return moves
+
+    constant, cosine = run("constant"), run("cosine")
+    # Adam's steps are about lr each: constant stays near 0.1, cosine decays towards 0
+    assert cosine[0] == pytest.approx(constant[0], rel=1e-3)
+    assert cosine[-1] < 0.1 * constant[-1]
+    with pytest.raises(ValueError, match="lr_schedule"):
+        fit_network(torch.nn.Linear(2, 1), lambda it: x.sum(), n_iter=1, lr=0.1,
+                    lr_schedule="linear")
+
+
 def test_the_input_map_back_sets_the_cycle_loss_to_beat(data):
     shapes, _, noisy = data
     kw = dict(n_iter=2, patience=100, **SMALL)

@@ -100,6 +100,7 @@ def test_shared_parameters_are_declared_once():
     (dict(n_iter=20.0), "n_iter"), (dict(n_iter="20"), "n_iter"), (dict(n_fmap=0), "n_fmap"),
     (dict(max_time=-1), "max_time"), (dict(lr=0), "lr"), (dict(rotate="yes"), "rotate"),
     (dict(dropout=1.0), "dropout"), (dict(input_features="rgb"), "input_features"),
+    (dict(lr_schedule="step"), "lr_schedule"),
 ])
 def test_bad_parameters_are_named_before_any_work(small, bad, name):
     maps = {(0, 1): np.zeros(small[0].n_vertices, int)}

@@ -145,6 +145,22 @@ def test_pickle_joblib_and_fresh_process(creatures, tmp_path):
     assert out.returncode == 0 and "same" in out.stdout, out.stderr
 
 
+def test_lr_schedule_changes_training_and_round_trips(creatures, tmp_path):
+    from ncpkit.io import load_model, save_model
+
+    maps = noisy_maps(creatures[:3], 0.2)
+    kw = dict(n_iter=6, lr=3e-3, augment=False, n_samples=200, **TINY)
+    const = NCPRefiner(**kw).fit(creatures[:3], maps)
+    cos = NCPRefiner(lr_schedule="cosine", **kw).fit(creatures[:3], maps)
+    assert const.loss_curve_[0] == pytest.approx(cos.loss_curve_[0])  # same start
+    assert const.loss_curve_[-1] != pytest.approx(cos.loss_curve_[-1])  # smaller late steps
+    assert clone(cos).get_params()["lr_schedule"] == "cosine"
+    back = load_model(save_model(cos, tmp_path / "cos.ncp"))
+    assert back.lr_schedule == "cosine"
+    np.testing.assert_allclose(back.predict(creatures[3:4])[0], cos.predict(creatures[3:4])[0],
+                               atol=1e-6)
+
+
 def test_model_file_round_trip_and_tampering(creatures, tmp_path):
     from ncpkit.io import ModelFileError, load_model, save_model
 

@@ -69,6 +69,10 @@ max_time : float, optional
     Stop training after this many seconds.
 lr : float, default=1e-3
     Adam learning rate.
+lr_schedule : {"constant", "cosine"}, default="constant"
+    ``"cosine"``: decay the learning rate from ``lr`` to 0 along half a cosine over the
+    ``n_iter`` steps (:func:`ncpkit.nn.fit_network`); a run stopped by ``max_time`` ends
+    before the decay does, so budget such runs in steps.
 clip_grad : float or None, default=None
     Clip the gradient's norm to this value before each step (``None``: no clipping).
 train_vertices : int, optional
@@ -160,6 +164,7 @@ class NetworkMatcher(BaseMatcher):
     n_iter: int = 1000
     max_time: Optional[float] = None
     lr: float = 1e-3
+    lr_schedule: str = "constant"
     clip_grad: Optional[float] = None
     train_vertices: Optional[int] = None
     augment: bool = True
@@ -195,6 +200,7 @@ class NetworkMatcher(BaseMatcher):
         "n_iter": [Interval(Integral, 0, None, closed="left")],
         "max_time": [Interval(Real, 0, None, closed="neither"), None],
         "lr": [Interval(Real, 0, None, closed="neither")],
+        "lr_schedule": [StrOptions({"constant", "cosine"})],
         "clip_grad": [Interval(Real, 0, None, closed="neither"), None],
         "train_vertices": [Interval(Integral, 4, None, closed="left"), None],
         "augment": ["boolean"],
@@ -322,7 +328,7 @@ class NetworkMatcher(BaseMatcher):
         from ..nn import fit_network
 
         result = fit_network(self.network_, step, n_iter=self.n_iter, lr=self.lr,
-                             max_time=self.max_time, clip_grad=self.clip_grad,
+                             lr_schedule=self.lr_schedule, max_time=self.max_time, clip_grad=self.clip_grad,
                              n_threads=self.n_threads, verbose=bool(self.verbose), desc=desc)
         self.loss_curve_ = result.losses
         self.n_iter_ = len(result.losses)

@@ -90,8 +90,8 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
                 clip_grad: Optional[float] = None, n_threads: Optional[int] = None,
                 verbose: bool = False, desc: str = "training",
                 monitor: Optional[Callable[[int], float]] = None,
-                patience: Optional[int] = None, baseline: float = float("inf")
-                ) -> TrainingResult:
+                patience: Optional[int] = None, baseline: float = float("inf"),
+                lr_schedule: str = "constant") -> TrainingResult:
     """Adam over ``network`` for ``n_iter`` steps or ``max_time`` seconds.
 
     With a ``monitor`` the loop does early stopping: ``monitor(it)`` is evaluated at each
@@ -128,6 +128,10 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
     baseline : float, default=inf
         The value to beat: with a finite baseline, a run whose ``monitor`` never goes
         below it keeps its last finite weights and reports ``best_step=None``.
+    lr_schedule : {"constant", "cosine"}, default="constant"
+        ``"cosine"``: the learning rate decays from ``lr`` to 0 along half a cosine over
+        the ``n_iter`` steps (SGDR without restarts); a loop stopped early by
+        ``max_time`` or ``patience`` ends before the decay does.
 
     Returns
     -------
@@ -145,7 +149,11 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
     >>> len(res.losses), res.best_step
     (4, 0)
     """
+    if lr_schedule not in ("constant", "cosine"):
+        raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {lr_schedule!r}")
     opt = torch.optim.Adam(network.parameters(), lr=lr)
+    sched = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, n_iter))
+             if lr_schedule == "cosine" else None)
     network.train()
     result = TrainingResult()
     good, good_step = _snapshot(network), 0  # the last weights whose loss was finite
@@ -179,6 +187,8 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
             if clip_grad is not None:
                 torch.nn.utils.clip_grad_norm_(network.parameters(), clip_grad)
             opt.step()
+            if sched is not None:
+                sched.step()
             result.losses.append(value)
             bar.update(1)
             if it % 20 == 0:
