@@ -199,7 +199,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         k=128, train_vertices=a.train_vertices, random_state=a.seed, verbose=a.verbose,
         augment=a.augment, rotate=a.rotate, up_axis=a.up_axis, input_features=a.input,
         n_input_descr=a.n_input_descr, dropout=a.dropout, n_fmap=a.n_fmap, lam=a.lam,
-        mask=a.mask,
+        mask=a.mask, heading_check=a.heading_check, lr_schedule=a.lr_schedule,
         stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
                     clip_grad=a.clip_grad1 or None),
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
@@ -216,6 +216,13 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     # the paper's figures are for its deep stage 1; with another stage 1 they don't apply
     ref = {} if a.stage1 == "deep" else {"paper": None}
     print(f"stage 1 ({a.stage1}) trained: {steps} steps in {t_stage1:.0f} s", flush=True)
+    turned = getattr(stage1, "heading_angles_", None)
+    if turned is not None:
+        names = [sh.name for sh, ang in zip(train, turned) if ang]
+        print(f"heading check turned {len(names)} training shapes: {names}", flush=True)
+        for shapes in tests.values():
+            names = [sh.name for sh, ang in zip(shapes, stage1.headings(shapes)) if ang]
+            print(f"  and {len(names)} test shapes: {names}", flush=True)
     for name, shapes in tests.items():
         run.evaluate(name, "stage 1", stage1, shapes, t_stage1, **ref, n_iter=steps,
                      stage1=a.stage1)
@@ -244,7 +251,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         # label-free: the rotation about the up axis each supervision map implies, next to
         # its error (a pair between shapes left facing different ways shows ~180 degrees)
         headings = [round(float(np.degrees(abs(axis_rotation_fit(
-            collection[s].vertices, collection[t].vertices[supervision.maps[(s, t)]],
+            supervision[s].vertices, supervision[t].vertices[supervision.maps[(s, t)]],
             a.up_axis)[0]))), 1) for s, t in used]
         run.evaluate(train_label, "supervision (stage 1 maps)", _Fixed(supervision.maps),
                      collection, t_stage1, pairs=used, heading_deg=headings)
@@ -331,6 +338,10 @@ def main(argv=None) -> int:
     p.add_argument("--mask", default="resolvent", choices=("resolvent", "squared_difference"),
                    help="regulariser mask of the fmap solves (both stages)")
     p.add_argument("--dropout", type=float, default=0.0)
+    p.add_argument("--heading-check", action="store_true",
+                   help="both stages check each shape's heading with their trained network "
+                        "(half turns about the up axis; label-free)")
+    p.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"))
     p.add_argument("--n-input-descr", type=int, default=16,
                    help="HKS/WKS input channels (--input hks/wks)")
     p.add_argument("--max-train-pairs", type=int, default=None)

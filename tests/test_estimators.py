@@ -234,3 +234,32 @@ def test_other_bad_inputs(creatures):
         NCPRefiner().predict(creatures[:1])
     with pytest.raises(ValueError, match="needs more than k"):
         NCPRefiner(n_iter=1, **{**TINY, "k": 500}).fit(creatures[:2], {(0, 1): np.zeros(400, int)})
+
+
+def test_heading_check_reads_a_backwards_shape_turned(creatures, tmp_path):
+    from ncpkit.geometry.alignment import rotate_about_axis
+    from ncpkit.io import load_model, save_model
+
+    shapes = make_creatures(8, 400, random_state=0)
+    backwards = [rotate_about_axis(s, np.pi, "z") if i == 2 else s for i, s in enumerate(shapes)]
+    kw = dict(n_iter=150, k=30, width=32, n_blocks=2, out_channels=32, n_fmap=15,
+              up_axis="z", random_state=0)
+    m = UnsupervisedFMapMatcher(heading_check=True, **kw).fit(backwards)
+    np.testing.assert_array_equal(m.heading_angles_ != 0, np.arange(8) == 2)
+    # the turned reading is the shape as it should face: the same features
+    np.testing.assert_allclose(m.predict([backwards[2]])[0], m.predict([shapes[2]])[0],
+                               atol=1e-4)
+    new = rotate_about_axis(shapes[5], np.pi, "z")  # a new shape facing backwards
+    assert np.allclose(m.headings([new, shapes[5]]), [np.pi, 0.0])
+    passed_on = m.transform(backwards)
+    np.testing.assert_allclose(passed_on[2].vertices, shapes[2].vertices, atol=1e-9)
+    assert passed_on[3] is backwards[3]
+    # off: nothing turned, the same features as before the option existed
+    off = UnsupervisedFMapMatcher(**kw).fit(backwards)
+    assert off.heading_angles_ is None and not off.headings([new]).any()
+    back = load_model(save_model(m, tmp_path / "h.ncp"))
+    np.testing.assert_array_equal(back.heading_angles_, m.heading_angles_)
+    assert np.allclose(back.headings([new]), [np.pi])
+    assert clone(m).get_params()["heading_check"] is True
+    with pytest.raises(ValueError, match="heading_check=True .* rotate=None"):
+        UnsupervisedFMapMatcher(heading_check=True, rotate="up", **kw).fit(backwards)

@@ -124,6 +124,11 @@ class BaseMatcher(_MatcherMixin, TransformerMixin, BaseEstimator):
         raise NotImplementedError
 
     # ------------------------------------------------------------------ provided
+    def _shapes_and_features(self, shapes: list[Shape]) -> tuple[list[Shape], list]:
+        """The shapes :meth:`transform` passes on (a subclass may turn them, as the
+        network matchers' heading check does) and their features."""
+        return shapes, self.predict(shapes)
+
     def _pair_features(self, shape_s: Shape, shape_t: Shape, feat_s: Optional[np.ndarray],
                        feat_t: Optional[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Fill in features the caller of :meth:`match_pair` did not give."""
@@ -161,11 +166,12 @@ class BaseMatcher(_MatcherMixin, TransformerMixin, BaseEstimator):
         -------
         MatchedShapes
             A sequence of the same shapes with ``.features`` (:meth:`predict`) and
-            ``.maps`` (all ordered pairs, computed on demand).
+            ``.maps`` (all ordered pairs, computed on demand). A network matcher with
+            ``heading_check=True`` passes on the turned copies of the shapes it reads
+            turned (same vertices, so the maps hold for the shapes as given).
         """
         check_is_fitted(self)
-        shape_list = check_shapes(shapes, min_shapes=1)
-        features = self.predict(shape_list)
+        shape_list, features = self._shapes_and_features(check_shapes(shapes, min_shapes=1))
         maps = PairMaps(shape_list, None, compute=PairwiseCompute(self, shape_list, features),
                         max_cached=MAX_CACHED_MAPS)
         return MatchedShapes(shape_list, features, maps, source=type(self).__name__)

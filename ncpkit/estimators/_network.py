@@ -25,11 +25,17 @@ from sklearn.utils.validation import check_is_fitted
 
 from ..fmaps import features_to_p2p, fmap_to_p2p, solve_fmap, zoomout_refine
 from ..geometry import compute_operators, precompute_operators, simplify
+from ..geometry.alignment import axis_rotation, rotate_about_axis
 from ..shape import Shape
 from ..validation import check_shapes
 from ._base import BaseMatcher, unit_area, warn_if_degenerate
+from .align import pick_references
+from .headings import half_turn_angles, half_turn_scores
 
-__all__ = ["NetworkMatcher", "TrainShape", "SHARED_PARAMETERS_DOC"]
+__all__ = ["NetworkMatcher", "TrainShape", "SHARED_PARAMETERS_DOC", "HEADING_REFERENCES"]
+
+#: Reference shapes of the heading check (``heading_check=True``).
+HEADING_REFERENCES = 8
 
 _positive_int = [Interval(Integral, 1, None, closed="left")]
 _optional_positive_int = [Interval(Integral, 1, None, closed="left"), None]
@@ -93,8 +99,19 @@ rotate : {None, "up", "so3"}, default=None
     steps they cost accuracy (on the generated default, stage 2 after 100 steps: 1.6
     without rotations, 8.1 with ``"up"``). Use them for data of mixed orientation.
 up_axis : {"x", "y", "z"}, default="y"
-    The vertical axis for ``rotate="up"`` ("y" for FAUST_r, "z" for
-    :func:`~ncpkit.datasets.make_creatures`).
+    The vertical axis for ``rotate="up"`` and ``heading_check`` ("y" for FAUST_r, "z"
+    for :func:`~ncpkit.datasets.make_creatures`).
+heading_check : bool, default=False
+    After training, check each shape's heading with the trained network
+    (:mod:`ncpkit.estimators.headings`): a network reading xyz learns the heading of
+    most of its collection, and a shape left facing backwards (``AxisAligner`` leaves
+    SMAL_r's hippos head to tail) gives maps to the others with a larger round-trip
+    error than its half turn about ``up_axis`` does. A shape, fitted or new, whose half
+    turn has a median cycle error below 0.9 times its own against ``HEADING_REFERENCES``
+    (8) training shapes is read turned: ``predict`` computes its features on the turned
+    copy (maps are vertex indices, unchanged) and ``transform`` returns the turned
+    copies, so that the next stage trains on them. New shapes are checked at the
+    training resolution. Needs ``input_features="xyz"`` and ``rotate=None``.
 warm_start : bool, default=False
     Continue training the fitted network on a new ``fit`` (a fresh optimiser each time)
     instead of starting from a new one.
@@ -172,6 +189,7 @@ class NetworkMatcher(BaseMatcher):
     jitter: float = 0.01
     rotate: Optional[str] = None
     up_axis: str = "y"
+    heading_check: bool = False
     warm_start: bool = False
     map_method: str = "nn"
     n_fmap: int = 30
@@ -208,6 +226,7 @@ class NetworkMatcher(BaseMatcher):
         "jitter": [Interval(Real, 0, None, closed="left")],
         "rotate": [StrOptions({"up", "so3"}), None],
         "up_axis": [StrOptions({"x", "y", "z"})],
+        "heading_check": ["boolean"],
         "warm_start": ["boolean"],
         "map_method": [StrOptions({"nn", "fmap"})],
         "n_fmap": _positive_int,
@@ -246,6 +265,12 @@ class NetworkMatcher(BaseMatcher):
         if self._uses_fmap() and self.n_fmap > self.k:
             raise ValueError(f"n_fmap={self.n_fmap} must be <= k={self.k} (the fmap needs "
                              "that many eigenpairs)")
+        if self.heading_check and (self.input_features != "xyz" or self.rotate is not None):
+            raise ValueError(
+                "heading_check=True compares a shape's xyz features with its half turn's: "
+                f"it needs input_features='xyz' and rotate=None (got input_features="
+                f"{self.input_features!r}, rotate={self.rotate!r}), whose networks do not "
+                "learn a heading")
         if self.zoomout is not None and not self.zoomout_init <= self.zoomout <= self.k:
             raise ValueError(f"zoomout={self.zoomout} must lie in [zoomout_init="
                              f"{self.zoomout_init}, k={self.k}]")
@@ -335,20 +360,109 @@ class NetworkMatcher(BaseMatcher):
         self.fit_time_ = result.seconds
         self.diverged_ = result.diverged_at is not None
 
+    # ---------------------------------------------------------------- headings
+    def _both_headings(self, tensors: Sequence[Any]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per shape, the features as read and of its half turn about ``up_axis``."""
+        import torch
+
+        from ..nn import torch_threads
+
+        R = torch.as_tensor(axis_rotation(np.pi, self.up_axis))
+        out = []
+        self.network_.eval()
+        with torch.no_grad(), torch_threads(self.n_threads):
+            for t in tensors:
+                x = self._input(t)
+                c = x.mean(0, keepdim=True)
+                turned = (x - c) @ R.to(x).T + c
+                t_turned = t.with_xyz(turned) if self._reads_positions() else t
+                out.append((self.network_(x, t).cpu().numpy(),
+                            self.network_(turned, t_turned).cpu().numpy()))
+        return out
+
+    def _fit_headings(self, train: Sequence[TrainShape], shapes: Sequence[Shape],
+                      seed: int) -> None:
+        """The heading check of the fitted shapes (``heading_check=True``): two rounds, the
+        second against references drawn from the better-agreeing half of the first."""
+        if not self.heading_check:
+            self.heading_angles_ = None
+            return
+        rng = np.random.RandomState(seed)
+        n = len(train)
+        feats = self._both_headings([t.tensors for t in train])
+        verts = [t.shape.vertices for t in train]
+        refs = np.sort(rng.choice(n, min(HEADING_REFERENCES, n), replace=False))
+        angles = np.zeros(n)
+        for _ in range(2):
+            ref_feats = [feats[r][int(angles[r] != 0)] for r in refs]
+            skip = [[j for j, r in enumerate(refs) if r == i] for i in range(n)]
+            scores = half_turn_scores(feats, verts, ref_feats, skip=skip,
+                                      random_state=seed % 2**31)
+            angles = half_turn_angles(scores)
+            chosen = scores[np.arange(n), (angles != 0).astype(int)]
+            refs = pick_references(chosen, min(HEADING_REFERENCES, n), rng)
+        self.heading_angles_ = angles
+        self.heading_scores_ = scores
+        self.heading_references_ = [rotate_about_axis(train[r].shape, angles[r], self.up_axis)
+                                    for r in refs]
+        self.heading_by_content_ = {s.content_hash(): float(a) for s, a in zip(shapes, angles)}
+
+    def headings(self, shapes: Sequence[Shape]) -> np.ndarray:
+        """The turn (radians about ``up_axis``: 0 or pi) the network reads each shape with.
+
+        Fitted shapes (by content) get the angle of the check in ``fit``; a new shape is
+        checked against :attr:`heading_references_` (at the training resolution). All 0
+        with ``heading_check=False``.
+        """
+        check_is_fitted(self, "network_")
+        shapes = unit_area(check_shapes(shapes))
+        if getattr(self, "heading_angles_", None) is None:
+            return np.zeros(len(shapes))
+        known = [self.heading_by_content_.get(s.content_hash()) for s in shapes]
+        todo = [i for i, k in enumerate(known) if k is None]
+        if todo:
+            small = []
+            for i in todo:
+                s = shapes[i]
+                if self.train_vertices is not None and s.is_mesh and \
+                        s.n_vertices > self.train_vertices:
+                    s = simplify(s, self.train_vertices, random_state=0)[0]
+                small.append(s)
+            feats = self._both_headings(self._tensors(small))
+            refs = [f for f, _ in self._both_headings(self._tensors(self.heading_references_))]
+            angles = half_turn_angles(half_turn_scores(feats, [s.vertices for s in small], refs))
+            for i, a in zip(todo, angles):
+                known[i] = float(a)
+        return np.array(known, dtype=float)
+
+    def _headed(self, shapes: list[Shape]) -> list[Shape]:
+        """The shapes as the network reads them: turned where the heading check says so."""
+        if getattr(self, "heading_angles_", None) is None:
+            return shapes
+        return [rotate_about_axis(s, a, self.up_axis) if a else s
+                for s, a in zip(shapes, self.headings(shapes))]
+
+    def _shapes_and_features(self, shapes: list[Shape]) -> tuple[list[Shape], list]:
+        headed = self._headed(shapes)
+        return headed, self._network_features(headed)
+
     # ---------------------------------------------------------------- features
     def predict(self, shapes: Sequence[Shape]) -> list[np.ndarray]:
-        """Per-vertex features of the fitted network, at each shape's full resolution.
+        """Per-vertex features of the fitted network, at each shape's full resolution
+        (of its turned copy where the heading check turns it, ``heading_check``).
 
         Returns
         -------
         list of ndarray of shape (n_i, out_channels), float32
         """
+        check_is_fitted(self, "network_")
+        return self._shapes_and_features(check_shapes(shapes))[1]
+
+    def _network_features(self, shapes: Sequence[Shape]) -> list[np.ndarray]:
         import torch
 
         from ..nn import torch_threads
 
-        check_is_fitted(self, "network_")
-        shapes = check_shapes(shapes)
         out = []
         self.network_.eval()
         with torch.no_grad(), torch_threads(self.n_threads):
@@ -398,6 +512,15 @@ class NetworkMatcher(BaseMatcher):
                       "fit_time_": float(self.fit_time_),
                       "diverged_": bool(self.diverged_)}
         attributes.update(self._extra_fitted_state())
+        if getattr(self, "heading_angles_", None) is not None:
+            attributes.update({
+                "heading_angles_": [float(a) for a in self.heading_angles_],
+                "heading_scores_": np.asarray(self.heading_scores_).tolist(),
+                "heading_by_content_": dict(self.heading_by_content_),
+                "heading_references_": [{"name": r.name, "vertices": r.vertices.tolist(),
+                                         "faces": None if r.faces is None else
+                                         r.faces.tolist()}
+                                        for r in self.heading_references_]})
         weights = {k: v.detach().cpu() for k, v in self.network_.state_dict().items()}
         return {"weights": weights, "attributes": attributes}
 
@@ -422,6 +545,12 @@ class NetworkMatcher(BaseMatcher):
         net.eval()
         self.network_ = net
         for name, value in state.get("attributes", {}).items():
+            if name == "heading_references_":
+                value = [Shape(np.asarray(r["vertices"], dtype=float),
+                               None if r["faces"] is None else np.asarray(r["faces"]),
+                               name=r["name"]) for r in value]
+            elif name in ("heading_angles_", "heading_scores_"):
+                value = np.asarray(value, dtype=float)
             setattr(self, name, value)
 
     def __getstate__(self) -> dict:

@@ -90,6 +90,15 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
     diverged_ : bool
         Whether training stopped at a non-finite loss (a ``TrainingDivergedWarning`` said
         so; the weights are the last finite ones).
+    heading_angles_ : ndarray of shape (n_shapes,) or None
+        With ``heading_check=True``: the turn (0 or pi about ``up_axis``) each fitted
+        shape is read with; ``None`` otherwise.
+    heading_scores_ : ndarray of shape (n_shapes, 2)
+        The check's median cycle errors (x100) as read and turned.
+    heading_references_ : list of Shape
+        The training-resolution shapes (in their heading) new shapes are checked against.
+    heading_by_content_ : dict
+        Content hash of each fitted shape -> its angle.
 
     Examples
     --------
@@ -162,4 +171,5 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
                                           w_chamfer=self.w_chamfer)
 
         self._train(step, "stage 1")
+        self._fit_headings(train, shapes, seed)
         return self

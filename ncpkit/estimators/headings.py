@@ -1,0 +1,95 @@
+"""The network heading check: is a shape read better as it is, or turned half a turn?
+
+A network that reads ``xyz`` learns the heading of most of its training collection. A
+shape left facing backwards (``AxisAligner`` turns SMAL_r's hippos head to tail, since
+every rough map between a hippo and another animal swaps its ends) gives maps to the other
+shapes that are far from bijective; read turned by half a turn about the up axis it gives
+maps as good as any. The round-trip (cycle) error of the maps to a few reference shapes
+tells the two apart without labels: :func:`half_turn_scores` computes it for both
+readings, :func:`half_turn_angles` decides.
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import numpy as np
+
+from ..fmaps import features_to_p2p
+
+__all__ = ["HALF_TURN_RATIO", "half_turn_scores", "half_turn_angles"]
+
+#: A shape is turned when its half turn's median cycle error is below this share of its
+#: own: a clear win, so that a shape the network reads alike both ways (a rotation-
+#: invariant network, a front-back symmetric shape) is left as it is.
+HALF_TURN_RATIO = 0.9
+
+
+def _cycle(feat: np.ndarray, vertices: np.ndarray, ref: np.ndarray, idx: np.ndarray) -> float:
+    """Mean round-trip distance x100 of ``vertices[idx]`` through the reference."""
+    to_ref = features_to_p2p(ref, feat[idx])          # sample -> reference
+    back = features_to_p2p(feat, ref[to_ref])         # -> back to the shape
+    return float(100.0 * np.linalg.norm(vertices[back] - vertices[idx], axis=1).mean())
+
+
+def half_turn_scores(features: Sequence[tuple[np.ndarray, np.ndarray]],
+                     vertices: Sequence[np.ndarray], references: Sequence[np.ndarray], *,
+                     skip: Optional[Sequence[Sequence[int]]] = None, n_samples: int = 1000,
+                     random_state: int = 0) -> np.ndarray:
+    """Median cycle error of each shape's maps to the references, as read and turned.
+
+    Parameters
+    ----------
+    features : sequence of (ndarray, ndarray)
+        Per shape, the network's features of the shape as it is and of its half turn
+        (same vertices, so the same rows).
+    vertices : sequence of ndarray of shape (n_i, 3)
+        The shapes' vertices (unit area: the errors are then x100 of the usual unit).
+    references : sequence of ndarray of shape (m_r, d)
+        Features of the reference shapes, in their own heading.
+    skip : sequence of sequence of int, optional
+        Per shape, the references it must not be compared with (itself).
+    n_samples : int, default=1000
+        Round trips start from this many random vertices of each shape.
+    random_state : int, default=0
+
+    Returns
+    -------
+    ndarray of shape (n_shapes, 2)
+        Column 0: as read; column 1: turned.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> F = rng.normal(size=(50, 4))
+    >>> V = rng.normal(size=(50, 3))
+    >>> s = half_turn_scores([(F, F[::-1])], [V], [F])   # as read: the identity round trip
+    >>> float(s[0, 0])
+    0.0
+    """
+    rng = np.random.default_rng(random_state)
+    out = np.full((len(features), 2), np.nan)
+    for i, (pair, V) in enumerate(zip(features, vertices)):
+        V = np.asarray(V, dtype=float)
+        idx = np.sort(rng.choice(len(V), min(int(n_samples), len(V)), replace=False))
+        excluded = set() if skip is None else set(int(j) for j in skip[i])
+        refs = [r for j, r in enumerate(references) if j not in excluded]
+        if not refs:
+            continue
+        for h, feat in enumerate(pair):
+            out[i, h] = np.median([_cycle(np.asarray(feat), V, np.asarray(r), idx)
+                                   for r in refs])
+    return out
+
+
+def half_turn_angles(scores: np.ndarray, ratio: float = HALF_TURN_RATIO) -> np.ndarray:
+    """``pi`` where the turned reading wins clearly (``scores[:, 1] < ratio * scores[:, 0]``),
+    else 0 (also where a score is missing).
+
+    >>> half_turn_angles(np.array([[2.0, 6.0], [5.0, 3.0], [2.0, 1.9]]))
+    array([0.        , 3.14159265, 0.        ])
+    """
+    scores = np.asarray(scores, dtype=float)
+    turn = np.nan_to_num(scores[:, 1], nan=np.inf) < ratio * np.nan_to_num(scores[:, 0],
+                                                                           nan=-np.inf)
+    return np.where(turn, np.pi, 0.0)
