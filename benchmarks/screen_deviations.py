@@ -71,6 +71,15 @@ CONFIGS = {
     # a cosine learning-rate decay over each stage's steps (issue 11, section 3 lever)
     "paper_reg_aligned_cosine": ({"mask": "squared_difference", "lam": 1e-3,
                                   "lr_schedule": "cosine"}, {}, {}, "orient"),
+    # more of stage 1's maps as stage 2's supervision (the paper uses every training pair)
+    "paper_reg_aligned_pairs400": ({"mask": "squared_difference", "lam": 1e-3}, {},
+                                   {"max_train_pairs": 400}, "orient"),
+    # the trained networks check each shape's heading (half turns about the up axis)
+    "paper_reg_aligned_heading": ({"mask": "squared_difference", "lam": 1e-3,
+                                   "heading_check": True}, {}, {}, "orient"),
+    "paper_reg_aligned_heading_pairs400": ({"mask": "squared_difference", "lam": 1e-3,
+                                            "heading_check": True}, {},
+                                           {"max_train_pairs": 400}, "orient"),
 }
 
 
@@ -94,6 +103,8 @@ def main(argv=None) -> int:
     p.add_argument("--configs", nargs="+", default=["default", "paper_reg", "resolvent_100"],
                    choices=sorted(CONFIGS))
     p.add_argument("--n-iter", type=int, default=400, help="steps per stage")
+    p.add_argument("--n-iter2", type=int, default=None,
+                   help="stage-2 steps (default: --n-iter)")
     p.add_argument("--stage2", action="store_true", help="also train and score stage 2")
     p.add_argument("--max-train-pairs", type=int, default=100)
     p.add_argument("--loss", default="lie", choices=("lie", "nce", "fmap"),
@@ -115,7 +126,7 @@ def main(argv=None) -> int:
         return 2
     label, train, val = _load(args)
     if args.quick:
-        train, val, args.n_iter = train[:3], val[:3], 10
+        train, val, args.n_iter, args.n_iter2 = train[:3], val[:3], 10, None
     pairs = [(s, t) for s in range(len(val)) for t in range(s + 1, len(val))]
     both = pairs + [(t, s) for s, t in pairs]
     cache = GeodesicCache(max_bytes=2 * 2**30, disk=True)
@@ -137,6 +148,7 @@ def main(argv=None) -> int:
               f"  ({seconds:.0f} s)", flush=True)
 
     aligned: dict = {}  # one alignment per matcher, shared by the configurations
+    stage1s: dict = {}  # one stage 1 per stage-1 configuration
     for config in args.configs:
         shared, own1, own2, align = CONFIGS[config]
         tr, va, t_align = train, val, 0.0
@@ -151,10 +163,15 @@ def main(argv=None) -> int:
             n_iter=args.n_iter, train_vertices=args.train_vertices, random_state=args.seed,
             n_threads=args.threads, up_axis=args.up_axis, **shared,
             stage1=own1, stage2={"max_train_pairs": args.max_train_pairs,
-                                 "loss": args.loss, **own2})
-        t0 = time.perf_counter()
-        stage1 = pipe["stage1"].fit(tr)
-        t1 = time.perf_counter() - t0 + t_align
+                                 "loss": args.loss, "n_iter": args.n_iter2 or args.n_iter,
+                                 **own2})
+        # configurations that differ only in stage 2 share one stage 1
+        key1 = (repr(sorted(shared.items())), repr(sorted(own1.items())), align)
+        if key1 not in stage1s:
+            t0 = time.perf_counter()
+            fitted = pipe["stage1"].fit(tr)
+            stage1s[key1] = (fitted, time.perf_counter() - t0 + t_align)
+        stage1, t1 = stage1s[key1]
         score(config, "stage 1", stage1, va, t1, **shared, **own1)
         if not args.stage2:
             continue
