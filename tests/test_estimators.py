@@ -241,15 +241,16 @@ def test_heading_check_reads_a_backwards_shape_turned(creatures, tmp_path):
     from ncpkit.io import load_model, save_model
 
     shapes = make_creatures(8, 400, random_state=0)
-    backwards = [rotate_about_axis(s, np.pi, "z") if i == 2 else s for i, s in enumerate(shapes)]
-    kw = dict(n_iter=150, k=30, width=32, n_blocks=2, out_channels=32, n_fmap=15,
+    backwards = [rotate_about_axis(s, np.pi, "z", center="area") if i == 2 else s
+                 for i, s in enumerate(shapes)]
+    kw = dict(n_iter=300, k=30, width=32, n_blocks=2, out_channels=32, n_fmap=15,
               up_axis="z", random_state=0)
     m = UnsupervisedFMapMatcher(heading_check=True, **kw).fit(backwards)
     np.testing.assert_array_equal(m.heading_angles_ != 0, np.arange(8) == 2)
     # the turned reading is the shape as it should face: the same features
     np.testing.assert_allclose(m.predict([backwards[2]])[0], m.predict([shapes[2]])[0],
                                atol=1e-4)
-    new = rotate_about_axis(shapes[5], np.pi, "z")  # a new shape facing backwards
+    new = rotate_about_axis(shapes[5], np.pi, "z", center="area")  # new, facing backwards
     assert np.allclose(m.headings([new, shapes[5]]), [np.pi, 0.0])
     passed_on = m.transform(backwards)
     np.testing.assert_allclose(passed_on[2].vertices, shapes[2].vertices, atol=1e-9)

@@ -373,7 +373,8 @@ class NetworkMatcher(BaseMatcher):
         with torch.no_grad(), torch_threads(self.n_threads):
             for t in tensors:
                 x = self._input(t)
-                c = x.mean(0, keepdim=True)
+                # about the area-weighted centroid, as _headed turns (and unit_area centres)
+                c = (t.mass[:, None] * x).sum(0, keepdim=True) / t.mass.sum()
                 turned = (x - c) @ R.to(x).T + c
                 t_turned = t.with_xyz(turned) if self._reads_positions() else t
                 out.append((self.network_(x, t).cpu().numpy(),
@@ -403,7 +404,8 @@ class NetworkMatcher(BaseMatcher):
             refs = pick_references(chosen, min(HEADING_REFERENCES, n), rng)
         self.heading_angles_ = angles
         self.heading_scores_ = scores
-        self.heading_references_ = [rotate_about_axis(train[r].shape, angles[r], self.up_axis)
+        self.heading_references_ = [rotate_about_axis(train[r].shape, angles[r], self.up_axis,
+                                                      center="area")
                                     for r in refs]
         self.heading_by_content_ = {s.content_hash(): float(a) for s, a in zip(shapes, angles)}
 
@@ -439,7 +441,7 @@ class NetworkMatcher(BaseMatcher):
         """The shapes as the network reads them: turned where the heading check says so."""
         if getattr(self, "heading_angles_", None) is None:
             return shapes
-        return [rotate_about_axis(s, a, self.up_axis) if a else s
+        return [rotate_about_axis(s, a, self.up_axis, center="area") if a else s
                 for s, a in zip(shapes, self.headings(shapes))]
 
     def _shapes_and_features(self, shapes: list[Shape]) -> tuple[list[Shape], list]:

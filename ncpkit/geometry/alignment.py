@@ -427,10 +427,21 @@ def _connected(n: int, pairs: np.ndarray) -> bool:
     return n > 0 and bool(np.all(_components(n, pairs) == 0))
 
 
-def rotate_about_axis(shape: Shape, angle: float, axis: Union[str, int]) -> Shape:
+def rotate_about_axis(shape: Shape, angle: float, axis: Union[str, int],
+                      center: str = "vertices") -> Shape:
     """A copy of ``shape`` turned by ``angle`` (radians) about ``axis`` through its vertex
-    centroid (faces, name, ground truth and normalisation kept)."""
-    return rotate_shape(shape, axis_rotation(angle, axis), center=shape.vertices.mean(0))
+    centroid (``center="vertices"``) or its area-weighted centroid (``"area"``, the centre
+    :meth:`Shape.normalized` uses: a centred shape stays centred, so that a network
+    reading xyz sees a turn and no shift); faces, name, ground truth and normalisation
+    kept."""
+    if center == "vertices":
+        c = shape.vertices.mean(0)
+    elif center == "area":
+        w = shape.vertex_areas
+        c = w @ shape.vertices / max(float(w.sum()), np.finfo(float).tiny)
+    else:
+        raise ValueError(f"center must be 'vertices' or 'area', got {center!r}")
+    return rotate_shape(shape, axis_rotation(angle, axis), center=c)
 
 
 def align_about_axis(shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.ndarray],
