@@ -50,17 +50,22 @@ _WKS = ("WKS input (128 energies, intrinsic: SCAPE_r's shapes carry axis permuta
         "tilts an up-axis aligner cannot undo), no aligner, the paper's regulariser, stage 2 "
         "NCE; " + _COMMON + "; 10 test shapes of each set (45 pairs)")
 _F_ON_S = "; SCAPE_r test shapes turned through their maps to the aligned FAUST_r shapes"
+_HEADING = ("; `heading_check=True` (the trained networks turn shapes that face backwards "
+            "half a turn, label-free)")
 HEADLINES: list[dict] = [
     {"benchmark": "SMAL_r (staged 32/17 split, easier than the paper's)", "paper": "7.8 / 6.0",
      "faithful": [("ncp_smal_steps_faithful", "SMAL_r", _FAITHFUL)],
-     "best": [("ncp_smal_steps_paper_reg_nce", "SMAL_r", _BEST + "; seed 0"),
+     "best": [("ncp_smal_steps_heading_seed0", "SMAL_r", _BEST + _HEADING + "; seed 0"),
+              ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
+              ("ncp_smal_steps_paper_reg_nce", "SMAL_r", _BEST + "; seed 0"),
               ("ncp_smal_steps_best_seed1", "SMAL_r", _BEST + "; seed 1"),
               ("ncp_smal_steps_best_5000", "SMAL_r",
                _BEST.replace("2000 / 2500 steps", "2000 / 5000 steps") + "; seed 0"),
               ("ncp_smal_steps_nce", "SMAL_r", _BEST_RESOLVENT)],
-     "note": "the same configuration with seed 1 gives 13.68 / 12.96: the aligner leaves a "
-             "test hippo reversed (its 16 pairs near 80; medians 5.02 / 3.96), "
-             "`ncp_smal_steps_best_seed1`"},
+     "note": "with seed 1: 5.21 / 4.22 (`ncp_smal_steps_heading_seed1`). Without the "
+             "heading check seed 1 gave 13.68 / 12.96: the aligner leaves a test hippo "
+             "reversed (its 16 pairs near 80), `ncp_smal_steps_best_seed1`; the check turns "
+             "it, and the 4 training hippos the aligner reverses with every seed"},
     {"benchmark": "FAUST_r (190 pairs)", "paper": "3.8 / 3.0",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
      "best": [("ncp_faust_steps_best", "FAUST_r", _BEST),

@@ -62,6 +62,7 @@ import ncpkit  # noqa: E402
 from ncpkit.datasets.loaders import load_faust_r  # noqa: E402
 from ncpkit.fmaps import fmap_to_p2p, solve_fmap, zoomout  # noqa: E402
 from ncpkit.geometry import compute_operators, simplify, wks  # noqa: E402
+from ncpkit.geometry.laplacian import eigendecomposition, laplacian_and_mass  # noqa: E402
 from ncpkit.metrics import GeodesicCache, mean_geodesic_error  # noqa: E402
 
 K_OPS, LAM = 128, 0.1
@@ -116,6 +117,11 @@ def bench_operators(rows, label, shape, repeats):
 
     ext = DiffusionnetFeatureExtractor(k=K_OPS, dropout=False)
     t_o, _ = timed(ours, repeats)
+    # where ncpkit's time goes: the eigensolver (ARPACK shift-invert) against the rest
+    L, mass = laplacian_and_mass(shape)
+    t_eig, _ = timed(lambda: eigendecomposition(L, mass, K_OPS), repeats)
+    _row(rows, label, "ncpkit eigendecomposition alone (k=128, shift-invert eigsh)", "seconds",
+         t_eig, t_eig, share_of_operators=round(t_eig / t_o, 3))
     t_g, _ = timed(lambda: ext._get_operators(_gf_mesh(shape), k=K_OPS), repeats)
     _row(rows, label, "ncpkit compute_operators + ShapeTensors", "seconds", t_o, t_o)
     _row(rows, label, "geomfum DiffusionNet _get_operators", "seconds", t_g, t_g)
@@ -158,6 +164,20 @@ def bench_training(rows, label, shape, repeats):
     _row(rows, label, "geomfum DiffusionNet (network alone) step", "seconds", t_n, t_n)
     _ratio(rows, label, "training step vs feature extractor", t_o, t_e)
     _ratio(rows, label, "training step vs network alone", t_o, t_n)
+    # the floor: the step's dense arithmetic against this machine's matmul rate
+    n, C, k = shape.n_vertices, 128, K_OPS
+    forward = 4 * (4 * n * k * C + 18 * n * C * C) + 2 * n * 3 * C + 2 * n * C * C
+    flops = 3 * forward  # backward: about twice the forward's products
+    a, b = torch.randn(n, 3 * C), torch.randn(3 * C, C)
+    t_mm, _ = timed(lambda: [torch.mm(a, b) for _ in range(20)], repeats)
+    rate = 20 * 2 * n * 3 * C * C / t_mm
+    _row(rows, label, "dense matmul rate of this machine ((n, 384) x (384, 128), float32)",
+         "GFLOP/s", rate / 1e9, t_mm)
+    _row(rows, label, "ncpkit DiffusionNet step: dense arithmetic rate", "GFLOP/s",
+         flops / t_o / 1e9, t_o, step_gflop=round(flops / 1e9, 2),
+         share_of_matmul_rate=round(flops / t_o / rate, 3),
+         seconds_at_matmul_rate=round(flops / rate, 4),
+         seconds_for_half_of_geomfum=round(0.5 * t_e, 4))
 
 
 def _spectral(ops, feats, k):
