@@ -203,7 +203,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
                     clip_grad=a.clip_grad1 or None),
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
-                    max_train_pairs=a.max_train_pairs))
+                    max_train_pairs=a.max_train_pairs, select_every=a.select_every))
     t0 = time.perf_counter()
     if a.stage1 == "deep":
         stage1 = pipe["stage1"].fit(train)
@@ -243,6 +243,9 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     t_stage2 = time.perf_counter() - t0
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
           f"{t_stage2:.0f} s", flush=True)
+    if stage2.selected_step_ is not None:
+        print(f"  kept the weights of step {stage2.selected_step_}; cycle errors: "
+              f"{[(i, round(v, 2)) for i, v in stage2.selection_curve_]}", flush=True)
     if a.supervision_pairs:  # stage 2 against the very maps it learned from
         used = stage2.train_pairs_
         used = [used[i] for i in np.unique(np.linspace(0, len(used) - 1, a.supervision_pairs)
@@ -260,7 +263,9 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
                      n_iter=stage2.n_iter_, supervision=("stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
                                                if a.supervision_zoomout else "")),
-                     n_train_pairs=stage2.n_train_pairs_, stage2_on=a.stage2_on)
+                     n_train_pairs=stage2.n_train_pairs_, stage2_on=a.stage2_on,
+                     selected_step=stage2.selected_step_,
+                     selection_curve=[(i, round(v, 3)) for i, v in stage2.selection_curve_])
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
@@ -342,6 +347,9 @@ def main(argv=None) -> int:
                    help="both stages check each shape's heading with their trained network "
                         "(half turns about the up axis; label-free)")
     p.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"))
+    p.add_argument("--select-every", type=int, default=None,
+                   help="stage 2 keeps the weights with the lowest label-free cycle error, "
+                        "measured every this many steps")
     p.add_argument("--n-input-descr", type=int, default=16,
                    help="HKS/WKS input channels (--input hks/wks)")
     p.add_argument("--max-train-pairs", type=int, default=None)

@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 from sklearn.base import clone
 from sklearn.model_selection import GridSearchCV, KFold
 from sklearn.pipeline import Pipeline
+from sklearn.utils._param_validation import InvalidParameterError
 
 from ncpkit.datasets import make_creatures
 from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher
@@ -264,3 +265,25 @@ def test_heading_check_reads_a_backwards_shape_turned(creatures, tmp_path):
     assert clone(m).get_params()["heading_check"] is True
     with pytest.raises(ValueError, match="heading_check=True .* rotate=None"):
         UnsupervisedFMapMatcher(heading_check=True, rotate="up", **kw).fit(backwards)
+
+
+def test_select_every_keeps_the_most_cycle_consistent_weights(creatures, tmp_path):
+    from ncpkit.io import load_model, save_model
+
+    maps = noisy_maps(creatures[:4], 0.3)
+    kw = dict(n_iter=21, lr=3e-3, augment=False, n_samples=200, **TINY)
+    sel = NCPRefiner(select_every=5, check_pairs=3, **kw).fit(creatures[:4], maps)
+    steps = [s for s, _ in sel.selection_curve_]
+    values = [v for _, v in sel.selection_curve_]
+    assert steps == [0, 5, 10, 15, 20]
+    assert sel.selected_step_ == steps[int(np.argmin(values))]
+    # the kept weights are the ones that gave the lowest value
+    again = sel._selection_monitor(sel._prepare_training(creatures[:4],
+                                                         np.random.RandomState(0)))
+    assert again(0) == pytest.approx(min(values), rel=1e-4)
+    last = NCPRefiner(**kw).fit(creatures[:4], maps)
+    assert last.selected_step_ is None and last.selection_curve_ == []
+    back = load_model(save_model(sel, tmp_path / "sel.ncp"))
+    assert back.selected_step_ == sel.selected_step_
+    with pytest.raises(InvalidParameterError, match="select_every"):
+        NCPRefiner(select_every=0, **kw).fit(creatures[:4], maps)

@@ -348,17 +348,20 @@ class NetworkMatcher(BaseMatcher):
         return self.network_(x, tensors)
 
     # ---------------------------------------------------------------- training
-    def _train(self, step: Callable[[int], Any], desc: str) -> None:
+    def _train(self, step: Callable[[int], Any], desc: str,
+               monitor: Optional[Callable[[int], float]] = None, monitor_every: int = 1) -> Any:
         """Run the shared training loop; sets ``loss_curve_``, ``n_iter_``, ``fit_time_``."""
         from ..nn import fit_network
 
         result = fit_network(self.network_, step, n_iter=self.n_iter, lr=self.lr,
+                             monitor=monitor, monitor_every=monitor_every,
                              lr_schedule=self.lr_schedule, max_time=self.max_time, clip_grad=self.clip_grad,
                              n_threads=self.n_threads, verbose=bool(self.verbose), desc=desc)
         self.loss_curve_ = result.losses
         self.n_iter_ = len(result.losses)
         self.fit_time_ = result.seconds
         self.diverged_ = result.diverged_at is not None
+        return result
 
     # ---------------------------------------------------------------- headings
     def _both_headings(self, tensors: Sequence[Any]) -> list[tuple[np.ndarray, np.ndarray]]:

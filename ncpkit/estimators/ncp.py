@@ -20,7 +20,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
 
-from ..fmaps import p2p_to_fmap
+from ..fmaps import features_to_p2p, p2p_to_fmap
 from ..maps import MatchedShapes
 from ..metrics import cycle_error
 from ..shape import Shape
@@ -34,6 +34,33 @@ __all__ = ["CycleConsistencyWarning", "NCPRefiner", "make_ncp_pipeline"]
 
 class CycleConsistencyWarning(UserWarning):
     """A fitted NCPRefiner's maps are less cycle-consistent than its supervision."""
+
+
+class _CycleMonitor:
+    """``select_every``'s monitor: the mean cycle error x100 of the network's
+    nearest-neighbour maps on ``pairs`` of training shapes, both ways."""
+
+    def __init__(self, refiner: "NCPRefiner", train: list, pairs: list) -> None:
+        self.refiner, self.train, self.pairs, self.steps = refiner, train, pairs, []
+
+    def __call__(self, it: int) -> float:
+        import torch
+
+        net = self.refiner.network_
+        was_training = net.training
+        net.eval()
+        used = sorted({i for p in self.pairs for i in p})
+        with torch.no_grad():
+            feats = {i: self.refiner._features(self.train[i].tensors).cpu().numpy()
+                     for i in used}
+        net.train(was_training)
+        errs = []
+        for s, t in self.pairs:
+            st, ts = features_to_p2p(feats[t], feats[s]), features_to_p2p(feats[s], feats[t])
+            errs += [cycle_error(st, ts, self.train[s].shape),
+                     cycle_error(ts, st, self.train[t].shape)]
+        self.steps.append(it)
+        return float(np.mean(errs))
 
 
 @dataclass(eq=False, repr=False, kw_only=True)
@@ -64,6 +91,14 @@ class NCPRefiner(NetworkMatcher):
         the supervision's on up to this many training pairs given in both directions
         (evenly spread); a fitted model less cycle-consistent than its input warns
         (:class:`CycleConsistencyWarning`). ``0`` skips the check.
+    select_every : int, optional
+        Label-free checkpoint selection: every this many steps, the cycle error of the
+        network's own maps between ``check_pairs`` pairs of training shapes (evenly
+        spread over all pairs, both ways, nearest neighbours at the training resolution)
+        is measured, and ``fit`` keeps the weights that gave the lowest
+        (``selected_step_``, ``selection_curve_``). Trained too long, stage 2 starts to
+        fit its supervision's errors (SMAL_r: 5000 steps 4.64 against 2500 steps 4.20).
+        ``None`` (default): the last weights.
 
     Other Parameters
     ----------------
@@ -93,6 +128,10 @@ class NCPRefiner(NetworkMatcher):
     supervision_cycle_error_, cycle_error_ : float or None
         Mean cycle error (x100) of the supervision maps and of the fitted maps on the
         checked pairs (``None`` when no pair was given in both directions).
+    selected_step_ : int or None
+        With ``select_every``: the step whose weights were kept (None otherwise).
+    selection_curve_ : list of (int, float)
+        With ``select_every``: (step, cycle error x100) at each measurement.
 
     Examples
     --------
@@ -110,6 +149,7 @@ class NCPRefiner(NetworkMatcher):
     tau: float = 0.07
     max_train_pairs: Optional[int] = None
     check_pairs: int = 10
+    select_every: Optional[int] = None
 
     _parameter_constraints: ClassVar[dict] = {
         **NetworkMatcher._parameter_constraints,
@@ -118,13 +158,16 @@ class NCPRefiner(NetworkMatcher):
         "tau": [Interval(Real, 0, None, closed="neither")],
         "max_train_pairs": [Interval(Integral, 1, None, closed="left"), None],
         "check_pairs": [Interval(Integral, 0, None, closed="left")],
+        "select_every": [Interval(Integral, 1, None, closed="left"), None],
     }
 
     def _uses_fmap(self) -> bool:
         return self.loss == "fmap" or self.map_method == "fmap"
 
     def _extra_fitted_state(self) -> dict:
-        return {"n_train_pairs_": int(self.n_train_pairs_),
+        return {"selected_step_": self.selected_step_,
+                "selection_curve_": [list(x) for x in self.selection_curve_],
+                "n_train_pairs_": int(self.n_train_pairs_),
                 "train_pairs_": [list(p) for p in self.train_pairs_],
                 "supervision_cycle_error_": self.supervision_cycle_error_,
                 "cycle_error_": self.cycle_error_}
@@ -186,10 +229,23 @@ class NCPRefiner(NetworkMatcher):
                             C_ts=None if fmaps is None else fmaps[j], n_fmap=self.n_fmap,
                             lam=self.lam, mask=self.mask)
 
-        self._train(step, "stage 2")
+        monitor = self._selection_monitor(train) if self.select_every else None
+        result = self._train(step, "stage 2", monitor=monitor,
+                             monitor_every=self.select_every or 1)
+        self.selected_step_ = result.best_step if monitor is not None else None
+        self.selection_curve_ = ([] if monitor is None else
+                                 [(int(i), float(v)) for i, v in zip(monitor.steps,
+                                                                     result.monitored)])
         self._fit_headings(train, shapes, seed)
         self._check_cycle_consistency(shapes, maps)
         return self
+
+    def _selection_monitor(self, train: list) -> "_CycleMonitor":
+        n = len(train)
+        every = [(s, t) for s in range(n) for t in range(s + 1, n)]
+        k = max(1, min(self.check_pairs or 10, len(every)))
+        keep = np.unique(np.linspace(0, len(every) - 1, k).round().astype(int))
+        return _CycleMonitor(self, train, [every[i] for i in keep])
 
     def _check_cycle_consistency(self, shapes: list[Shape], maps: dict) -> None:
         """Warn when the fitted maps are less cycle-consistent than their supervision."""

@@ -91,7 +91,7 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
                 verbose: bool = False, desc: str = "training",
                 monitor: Optional[Callable[[int], float]] = None,
                 patience: Optional[int] = None, baseline: float = float("inf"),
-                lr_schedule: str = "constant") -> TrainingResult:
+                lr_schedule: str = "constant", monitor_every: int = 1) -> TrainingResult:
     """Adam over ``network`` for ``n_iter`` steps or ``max_time`` seconds.
 
     With a ``monitor`` the loop does early stopping: ``monitor(it)`` is evaluated at each
@@ -128,6 +128,9 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
     baseline : float, default=inf
         The value to beat: with a finite baseline, a run whose ``monitor`` never goes
         below it keeps its last finite weights and reports ``best_step=None``.
+    monitor_every : int, default=1
+        Evaluate ``monitor`` only every this many steps (and at the last step), for a
+        monitor that costs more than a step.
     lr_schedule : {"constant", "cosine"}, default="constant"
         ``"cosine"``: the learning rate decays from ``lr`` to 0 along half a cosine over
         the ``n_iter`` steps (SGDR without restarts); a loop stopped early by
@@ -149,6 +152,8 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
     >>> len(res.losses), res.best_step
     (4, 0)
     """
+    if int(monitor_every) < 1:
+        raise ValueError(f"monitor_every must be >= 1, got {monitor_every}")
     if lr_schedule not in ("constant", "cosine"):
         raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {lr_schedule!r}")
     opt = torch.optim.Adam(network.parameters(), lr=lr)
@@ -169,7 +174,7 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
                 result.diverged_at = it
                 break
             good, good_step = _snapshot(network), it
-            if monitor is not None:
+            if monitor is not None and (it % monitor_every == 0 or it == n_iter - 1):
                 with torch.no_grad():
                     watched = float(monitor(it))
                 result.monitored.append(watched)
