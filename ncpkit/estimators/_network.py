@@ -146,6 +146,20 @@ n_threads : int, optional
     (``benchmarks/results/training_speed.json``)."""
 
 
+#: numpydoc text of the heading check's fitted attributes, shown in place of
+#: ``{heading_attributes}`` in each subclass's docstring.
+HEADING_ATTRIBUTES_DOC = """\
+heading_angles_ : ndarray of shape (n_shapes,) or None
+    With ``heading_check=True``: the turn (0 or pi about ``up_axis``) each fitted
+    shape is read with; ``None`` otherwise.
+heading_scores_ : ndarray of shape (n_shapes, 2)
+    The check's median cycle errors (x100) as read and turned.
+heading_references_ : list of Shape
+    The training-resolution shapes (in their heading) new shapes are checked against.
+heading_by_content_ : dict
+    Content hash of each fitted shape -> its angle."""
+
+
 @dataclass
 class TrainShape:
     """One shape as the training loop sees it (possibly simplified)."""
@@ -244,11 +258,12 @@ class NetworkMatcher(BaseMatcher):
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        if cls.__doc__ and "{shared_parameters}" in cls.__doc__:
-            indent = " " * 4
-            text = "\n".join(indent + line if line else line
-                             for line in SHARED_PARAMETERS_DOC.splitlines())
-            cls.__doc__ = cls.__doc__.replace(indent + "{shared_parameters}", text)
+        indent = " " * 4
+        for key, doc in (("{shared_parameters}", SHARED_PARAMETERS_DOC),
+                         ("{heading_attributes}", HEADING_ATTRIBUTES_DOC)):
+            if cls.__doc__ and key in cls.__doc__:
+                text = "\n".join(indent + line if line else line for line in doc.splitlines())
+                cls.__doc__ = cls.__doc__.replace(indent + key, text)
 
     @classmethod
     def shared_parameter_names(cls) -> list[str]:

@@ -112,15 +112,7 @@ class NCPRefiner(NetworkMatcher):
     fit_time_ : float
     diverged_ : bool
         Whether training stopped at a non-finite loss (see ``TrainingDivergedWarning``).
-    heading_angles_ : ndarray of shape (n_shapes,) or None
-        With ``heading_check=True``: the turn (0 or pi about ``up_axis``) each fitted
-        shape is read with; ``None`` otherwise.
-    heading_scores_ : ndarray of shape (n_shapes, 2)
-        The check's median cycle errors (x100) as read and turned.
-    heading_references_ : list of Shape
-        The training-resolution shapes (in their heading) new shapes are checked against.
-    heading_by_content_ : dict
-        Content hash of each fitted shape -> its angle.
+    {heading_attributes}
     n_train_pairs_ : int
     train_pairs_ : list of (int, int)
         The pairs of ``maps`` it was trained on (after ``max_train_pairs``): compare stage 2

@@ -90,15 +90,7 @@ class UnsupervisedFMapMatcher(NetworkMatcher):
     diverged_ : bool
         Whether training stopped at a non-finite loss (a ``TrainingDivergedWarning`` said
         so; the weights are the last finite ones).
-    heading_angles_ : ndarray of shape (n_shapes,) or None
-        With ``heading_check=True``: the turn (0 or pi about ``up_axis``) each fitted
-        shape is read with; ``None`` otherwise.
-    heading_scores_ : ndarray of shape (n_shapes, 2)
-        The check's median cycle errors (x100) as read and turned.
-    heading_references_ : list of Shape
-        The training-resolution shapes (in their heading) new shapes are checked against.
-    heading_by_content_ : dict
-        Content hash of each fitted shape -> its angle.
+    {heading_attributes}
 
     Examples
     --------
