@@ -203,7 +203,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
                     clip_grad=a.clip_grad1 or None),
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
-                    max_train_pairs=a.max_train_pairs, select_every=a.select_every))
+                    max_train_pairs=a.max_train_pairs, select_every=a.select_every,
+                    validation_fraction=a.validation_fraction))
     t0 = time.perf_counter()
     if a.stage1 == "deep":
         stage1 = pipe["stage1"].fit(train)
@@ -350,6 +351,9 @@ def main(argv=None) -> int:
     p.add_argument("--select-every", type=int, default=None,
                    help="stage 2 keeps the weights with the lowest label-free cycle error, "
                         "measured every this many steps")
+    p.add_argument("--validation-fraction", type=float, default=0.0,
+                   help="with --select-every: measure it on this share of the training "
+                        "shapes, held out of stage 2's training")
     p.add_argument("--n-input-descr", type=int, default=16,
                    help="HKS/WKS input channels (--input hks/wks)")
     p.add_argument("--max-train-pairs", type=int, default=None)

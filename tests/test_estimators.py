@@ -287,3 +287,11 @@ def test_select_every_keeps_the_most_cycle_consistent_weights(creatures, tmp_pat
     assert back.selected_step_ == sel.selected_step_
     with pytest.raises(InvalidParameterError, match="select_every"):
         NCPRefiner(select_every=0, **kw).fit(creatures[:4], maps)
+    # held-out shapes: never learned from, the selection measured between them
+    val = NCPRefiner(select_every=5, validation_fraction=0.3, **kw).fit(creatures, noisy_maps(
+        creatures, 0.3))
+    held = set(val.validation_shapes_.tolist())
+    assert len(held) == 2 and not held & {i for p in val.train_pairs_ for i in p}
+    assert len(val.selection_curve_) == 5
+    with pytest.raises(ValueError, match="at least 2 must be left"):
+        NCPRefiner(select_every=5, validation_fraction=0.9, **kw).fit(creatures, maps)

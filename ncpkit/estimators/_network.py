@@ -571,6 +571,8 @@ class NetworkMatcher(BaseMatcher):
                                name=r["name"]) for r in value]
             elif name in ("heading_angles_", "heading_scores_"):
                 value = np.asarray(value, dtype=float)
+            elif name == "validation_shapes_":
+                value = np.asarray(value, dtype=np.int64)
             setattr(self, name, value)
 
     def __getstate__(self) -> dict:

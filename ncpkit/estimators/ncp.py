@@ -99,6 +99,12 @@ class NCPRefiner(NetworkMatcher):
         (``selected_step_``, ``selection_curve_``). Trained too long, stage 2 starts to
         fit its supervision's errors (SMAL_r: 5000 steps 4.64 against 2500 steps 4.20).
         ``None`` (default): the last weights.
+    validation_fraction : float, default=0.0
+        With ``select_every``: hold this share of the shapes out of training (at least 2;
+        the maps touching them are not learned from) and measure the selection's cycle
+        error between them instead, on shapes stage 2 has not seen (as scikit-learn's
+        ``MLPClassifier(early_stopping=True, validation_fraction=...)`` does with labels).
+        ``0``: measure it on training shapes.
 
     Other Parameters
     ----------------
@@ -124,6 +130,8 @@ class NCPRefiner(NetworkMatcher):
         With ``select_every``: the step whose weights were kept (None otherwise).
     selection_curve_ : list of (int, float)
         With ``select_every``: (step, cycle error x100) at each measurement.
+    validation_shapes_ : ndarray of int
+        The shapes held out by ``validation_fraction`` (empty otherwise).
 
     Examples
     --------
@@ -142,6 +150,7 @@ class NCPRefiner(NetworkMatcher):
     max_train_pairs: Optional[int] = None
     check_pairs: int = 10
     select_every: Optional[int] = None
+    validation_fraction: float = 0.0
 
     _parameter_constraints: ClassVar[dict] = {
         **NetworkMatcher._parameter_constraints,
@@ -151,6 +160,7 @@ class NCPRefiner(NetworkMatcher):
         "max_train_pairs": [Interval(Integral, 1, None, closed="left"), None],
         "check_pairs": [Interval(Integral, 0, None, closed="left")],
         "select_every": [Interval(Integral, 1, None, closed="left"), None],
+        "validation_fraction": [Interval(Real, 0, 1, closed="left")],
     }
 
     def _uses_fmap(self) -> bool:
@@ -158,6 +168,7 @@ class NCPRefiner(NetworkMatcher):
 
     def _extra_fitted_state(self) -> dict:
         return {"selected_step_": self.selected_step_,
+                "validation_shapes_": [int(i) for i in self.validation_shapes_],
                 "selection_curve_": [list(x) for x in self.selection_curve_],
                 "n_train_pairs_": int(self.n_train_pairs_),
                 "train_pairs_": [list(p) for p in self.train_pairs_],
@@ -204,6 +215,14 @@ class NCPRefiner(NetworkMatcher):
         gen = torch_generator(seed)
         train = self._prepare_training(shapes, rng)
         supervision = self._supervision(train, maps)
+        self.validation_shapes_ = self._validation_shapes(len(train), seed)
+        if len(self.validation_shapes_):  # held out: stage 2 never sees their maps
+            held = set(self.validation_shapes_.tolist())
+            supervision = [x for x in supervision if x[0] not in held and x[1] not in held]
+            if not supervision:
+                raise ValueError(f"validation_fraction={self.validation_fraction} holds out "
+                                 "shapes that every given map touches: no map is left to "
+                                 "train on")
         if not (self.warm_start and hasattr(self, "network_")):
             self.network_ = self._make_network(seed)
         self.n_train_pairs_ = len(supervision)
@@ -232,9 +251,20 @@ class NCPRefiner(NetworkMatcher):
         self._check_cycle_consistency(shapes, maps)
         return self
 
+    def _validation_shapes(self, n: int, seed: int) -> np.ndarray:
+        """Indices of the shapes ``select_every`` holds out (``validation_fraction``)."""
+        if not (self.select_every and self.validation_fraction):
+            return np.zeros(0, dtype=np.int64)
+        k = max(2, int(round(self.validation_fraction * n)))
+        if k > n - 2:
+            raise ValueError(f"validation_fraction={self.validation_fraction} holds out {k} of "
+                             f"{n} shapes; at least 2 must be left to train on")
+        return np.sort(np.random.RandomState(seed).choice(n, k, replace=False))
+
     def _selection_monitor(self, train: list) -> "_CycleMonitor":
-        n = len(train)
-        every = [(s, t) for s in range(n) for t in range(s + 1, n)]
+        members = (self.validation_shapes_ if len(getattr(self, "validation_shapes_", []))
+                   else np.arange(len(train)))
+        every = [(int(s), int(t)) for i, s in enumerate(members) for t in members[i + 1:]]
         k = max(1, min(self.check_pairs or 10, len(every)))
         keep = np.unique(np.linspace(0, len(every) - 1, k).round().astype(int))
         return _CycleMonitor(self, train, [every[i] for i in keep])
