@@ -20,6 +20,7 @@ MODULES = [
     "ncpkit.fmaps",
     "ncpkit.nn",
     "ncpkit.estimators",
+    "ncpkit.estimators.headings",
     "ncpkit.metrics",
     "ncpkit.datasets",
     "ncpkit.io",
