@@ -370,8 +370,9 @@ class NetworkMatcher(BaseMatcher):
 
         result = fit_network(self.network_, step, n_iter=self.n_iter, lr=self.lr,
                              monitor=monitor, monitor_every=monitor_every,
-                             lr_schedule=self.lr_schedule, max_time=self.max_time, clip_grad=self.clip_grad,
-                             n_threads=self.n_threads, verbose=bool(self.verbose), desc=desc)
+                             lr_schedule=self.lr_schedule, max_time=self.max_time,
+                             clip_grad=self.clip_grad, n_threads=self.n_threads,
+                             verbose=bool(self.verbose), desc=desc)
         self.loss_curve_ = result.losses
         self.n_iter_ = len(result.losses)
         self.fit_time_ = result.seconds
@@ -415,8 +416,7 @@ class NetworkMatcher(BaseMatcher):
         for _ in range(2):
             ref_feats = [feats[r][int(angles[r] != 0)] for r in refs]
             skip = [[j for j, r in enumerate(refs) if r == i] for i in range(n)]
-            scores = half_turn_scores(feats, verts, ref_feats, skip=skip,
-                                      random_state=seed % 2**31)
+            scores = half_turn_scores(feats, verts, ref_feats, skip=skip, random_state=seed)
             angles = half_turn_angles(scores)
             chosen = scores[np.arange(n), (angles != 0).astype(int)]
             refs = pick_references(chosen, min(HEADING_REFERENCES, n), rng)
@@ -440,17 +440,12 @@ class NetworkMatcher(BaseMatcher):
             return np.zeros(len(shapes))
         known = [self.heading_by_content_.get(s.content_hash()) for s in shapes]
         todo = [i for i, k in enumerate(known) if k is None]
-        if todo:
-            small = []
-            for i in todo:
-                s = shapes[i]
-                if self.train_vertices is not None and s.is_mesh and \
-                        s.n_vertices > self.train_vertices:
-                    s = simplify(s, self.train_vertices, random_state=0)[0]
-                small.append(s)
-            feats = self._both_headings(self._tensors(small))
+        if todo:  # at the training resolution, prepared as fit prepares its shapes
+            small = self._prepare_training([shapes[i] for i in todo], np.random.RandomState(0))
+            feats = self._both_headings([t.tensors for t in small])
             refs = [f for f, _ in self._both_headings(self._tensors(self.heading_references_))]
-            angles = half_turn_angles(half_turn_scores(feats, [s.vertices for s in small], refs))
+            angles = half_turn_angles(half_turn_scores(feats, [t.shape.vertices for t in small],
+                                                       refs))
             for i, a in zip(todo, angles):
                 known[i] = float(a)
         return np.array(known, dtype=float)
@@ -571,8 +566,6 @@ class NetworkMatcher(BaseMatcher):
                                name=r["name"]) for r in value]
             elif name in ("heading_angles_", "heading_scores_"):
                 value = np.asarray(value, dtype=float)
-            elif name == "validation_shapes_":
-                value = np.asarray(value, dtype=np.int64)
             setattr(self, name, value)
 
     def __getstate__(self) -> dict:

@@ -41,7 +41,7 @@ class _CycleMonitor:
     nearest-neighbour maps on ``pairs`` of training shapes, both ways."""
 
     def __init__(self, refiner: "NCPRefiner", train: list, pairs: list) -> None:
-        self.refiner, self.train, self.pairs, self.steps = refiner, train, pairs, []
+        self.refiner, self.train, self.pairs = refiner, train, pairs
 
     def __call__(self, it: int) -> float:
         import torch
@@ -59,7 +59,6 @@ class _CycleMonitor:
             st, ts = features_to_p2p(feats[t], feats[s]), features_to_p2p(feats[s], feats[t])
             errs += [cycle_error(st, ts, self.train[s].shape),
                      cycle_error(ts, st, self.train[t].shape)]
-        self.steps.append(it)
         return float(np.mean(errs))
 
 
@@ -244,9 +243,8 @@ class NCPRefiner(NetworkMatcher):
         result = self._train(step, "stage 2", monitor=monitor,
                              monitor_every=self.select_every or 1)
         self.selected_step_ = result.best_step if monitor is not None else None
-        self.selection_curve_ = ([] if monitor is None else
-                                 [(int(i), float(v)) for i, v in zip(monitor.steps,
-                                                                     result.monitored)])
+        self.selection_curve_ = [(int(i), float(v)) for i, v in
+                                 zip(result.monitored_steps, result.monitored)]
         self._fit_headings(train, shapes, seed)
         self._check_cycle_consistency(shapes, maps)
         return self
@@ -262,12 +260,17 @@ class NCPRefiner(NetworkMatcher):
         return np.sort(np.random.RandomState(seed).choice(n, k, replace=False))
 
     def _selection_monitor(self, train: list) -> "_CycleMonitor":
-        members = (self.validation_shapes_ if len(getattr(self, "validation_shapes_", []))
+        members = (self.validation_shapes_ if len(self.validation_shapes_)
                    else np.arange(len(train)))
         every = [(int(s), int(t)) for i, s in enumerate(members) for t in members[i + 1:]]
         k = max(1, min(self.check_pairs or 10, len(every)))
         keep = np.unique(np.linspace(0, len(every) - 1, k).round().astype(int))
         return _CycleMonitor(self, train, [every[i] for i in keep])
+
+    def set_fitted_state(self, state: dict) -> None:
+        super().set_fitted_state(state)
+        if hasattr(self, "validation_shapes_"):  # plain list in the state
+            self.validation_shapes_ = np.asarray(self.validation_shapes_, dtype=np.int64)
 
     def _check_cycle_consistency(self, shapes: list[Shape], maps: dict) -> None:
         """Warn when the fitted maps are less cycle-consistent than their supervision."""

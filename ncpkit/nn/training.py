@@ -41,6 +41,8 @@ class TrainingResult:
     monitored : list of float
         With a ``monitor`` (early stopping): its value at each step, on the weights that
         gave that step's loss (before its update); empty otherwise.
+    monitored_steps : list of int
+        The steps ``monitored`` was measured at (every step, or every ``monitor_every``).
     best_step : int or None
         With a ``monitor``: the step whose weights had the lowest monitored value (they are
         the network's weights on return), or None when no step beat ``baseline``.
@@ -50,6 +52,7 @@ class TrainingResult:
     seconds: float = 0.0
     diverged_at: Optional[int] = None
     monitored: list = field(default_factory=list)
+    monitored_steps: list = field(default_factory=list)
     best_step: Optional[int] = None
 
 
@@ -178,6 +181,7 @@ def fit_network(network: torch.nn.Module, step: Callable[[int], torch.Tensor], *
                 with torch.no_grad():
                     watched = float(monitor(it))
                 result.monitored.append(watched)
+                result.monitored_steps.append(it)
                 if watched < best_value:  # NaN never improves
                     best, best_value, result.best_step = good, watched, it
                 last = -1 if result.best_step is None else result.best_step
