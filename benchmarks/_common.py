@@ -177,3 +177,51 @@ def axis_aligner(solver: str = "orient", axis: str = "y", seed: int = 0):
                "orient": DescriptorMatcher("wks", n_fmap=30, solver="energy", lam_orient=1.0),
                }[solver]
     return AxisAligner(matcher=matcher, axis=axis, random_state=seed)
+
+
+def save_maps(path: Path, maps: Mapping[tuple[str, str], tuple[list, Mapping]],
+              features: Optional[Mapping[tuple[str, str], tuple[list, Mapping]]] = None
+              ) -> Path:
+    """Write scored maps to ``path`` (.npz): ``{(dataset, method): (shape names, {pair:
+    p2p})}``, each group's maps concatenated with their pairs and lengths (no pickles);
+    ``features``: ``{(dataset, method): (shape names, {shape index: (n, d) array})}``."""
+    import numpy as np
+
+    arrays: dict[str, Any] = {}
+    index = []
+    feature_index = []
+    for g, ((dataset, method), (names, group)) in enumerate((features or {}).items()):
+        feature_index.append({"dataset": dataset, "method": method, "names": list(names),
+                              "shapes": [int(i) for i in group]})
+        for i, f in group.items():
+            arrays[f"features_{g}_{int(i)}"] = f
+    for g, ((dataset, method), (names, group)) in enumerate(maps.items()):
+        pairs = list(group)
+        index.append({"dataset": dataset, "method": method, "names": list(names)})
+        arrays[f"pairs_{g}"] = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        arrays[f"lengths_{g}"] = np.array([len(group[p]) for p in pairs], dtype=np.int64)
+        arrays[f"maps_{g}"] = (np.concatenate([np.asarray(group[p], np.int64) for p in pairs])
+                               if pairs else np.zeros(0, np.int64))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, index=np.array(json.dumps(index)),
+                        feature_index=np.array(json.dumps(feature_index)), **arrays)
+    return path
+
+
+def load_maps(path: Path) -> tuple[dict, dict]:
+    """Read what :func:`save_maps` wrote: ``(maps, features)``, as it took them."""
+    import numpy as np
+
+    with np.load(path) as z:
+        feats = {}
+        for g, entry in enumerate(json.loads(str(z["feature_index"]))):
+            feats[(entry["dataset"], entry["method"])] = (
+                entry["names"], {i: z[f"features_{g}_{i}"] for i in entry["shapes"]})
+        out = {}
+        for g, entry in enumerate(json.loads(str(z["index"]))):
+            pairs, lengths = z[f"pairs_{g}"], z[f"lengths_{g}"]
+            chunks = np.split(z[f"maps_{g}"], np.cumsum(lengths)[:-1]) if len(pairs) else []
+            out[(entry["dataset"], entry["method"])] = (
+                entry["names"], {(int(s), int(t)): m for (s, t), m in zip(pairs, chunks)})
+    return out, feats

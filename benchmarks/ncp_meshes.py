@@ -37,8 +37,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (DEFAULT_DATA, axis_aligner, print_table, start_run,  # noqa: E402
-                     write_results)
+from _common import (DEFAULT_DATA, axis_aligner, print_table, save_maps,  # noqa: E402
+                     start_run, write_results)
 
 PAPER = {
     ("FAUST_r", "DiffusionNet rand. init + NN"): "17.8 +- 0.1",
@@ -90,6 +90,10 @@ class Runner:
         self.args = args
         self.rows: list[dict] = []
         self.cache = GeodesicCache(max_bytes=4 * 2**30, disk=True)
+        #: (dataset, method) -> (shape names, {pair: map}), kept for --save-maps
+        self.maps: dict = {}
+        #: (dataset, method) -> (shape names, per-shape features), kept for --save-maps
+        self.features: dict = {}
 
     def evaluate(self, dataset: str, method: str, matcher, shapes, seconds_fit: float,
                  pairs=None, **extra) -> float:
@@ -101,8 +105,11 @@ class Runner:
                 pairs = pairs[:: max(1, len(pairs) // self.args.max_pairs)][: self.args.max_pairs]
         t0 = time.perf_counter()
         # per-point errors: their means are metrics.pair_errors, all of them the curve
-        points = point_errors(matcher.match(shapes, pairs), shapes, pairs=pairs,
-                              cache=self.cache)
+        maps = matcher.match(shapes, pairs)
+        if self.args.save_maps:
+            self.maps[(dataset, method)] = ([sh.name for sh in shapes],
+                                            {p: maps[p] for p in pairs})
+        points = point_errors(maps, shapes, pairs=pairs, cache=self.cache)
         errs = {p: float(100.0 * e.mean()) for p, e in points.items()}
         thr, frac = princeton_curve(np.concatenate(list(points.values())), PRINCETON_THRESHOLDS)
         seconds = seconds_fit + time.perf_counter() - t0
@@ -126,6 +133,13 @@ class Runner:
         self.rows.append(row)
         print(f"  {dataset:<30} {method:<34} {err:7.2f}  ({seconds:.0f} s)", flush=True)
         return err
+
+
+def _features_of(matcher, shapes, indices) -> dict:
+    """``{index: features}`` (float16) of ``shapes[index]``, as the matcher reads them."""
+    indices = list(indices)
+    feats = matcher.predict([shapes[i] for i in indices])
+    return {i: np.asarray(f, dtype=np.float16) for i, f in zip(indices, feats)}
 
 
 class _Fixed:
@@ -260,6 +274,10 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         run.evaluate(train_label, "supervision (stage 1 maps)", _Fixed(supervision.maps),
                      collection, t_stage1, pairs=used, heading_deg=headings)
         run.evaluate(train_label, "stage 2 (NN)", stage2, collection, t_stage2, pairs=used)
+        if a.save_maps:  # features of the shapes of the scored pairs, for refinements
+            run.features[(train_label, "stage 2")] = (
+                [sh.name for sh in collection],
+                _features_of(stage2, collection, sorted({i for p in used for i in p})))
     for name, shapes in tests.items():
         run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
                      n_iter=stage2.n_iter_, supervision=("stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
@@ -267,6 +285,9 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
                      n_train_pairs=stage2.n_train_pairs_, stage2_on=a.stage2_on,
                      selected_step=stage2.selected_step_,
                      selection_curve=[(i, round(v, 3)) for i, v in stage2.selection_curve_])
+        if a.save_maps:
+            run.features[(name, "stage 2")] = ([sh.name for sh in shapes],
+                                               _features_of(stage2, shapes, range(len(shapes))))
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
@@ -373,6 +394,9 @@ def main(argv=None) -> int:
     p.add_argument("--repeat-stage2", action="store_true",
                    help="train a second stage 2 on the first one's maps (paper: optional)")
     p.add_argument("--name", default=None, help="results file stem (default ncp_<experiment>)")
+    p.add_argument("--save-maps", type=Path, default=None,
+                   help="also write every scored map to this .npz (for "
+                        "benchmarks/refine_maps.py: refinements screened without retraining)")
     args = p.parse_args(argv)
 
     if not start_run(args):
@@ -435,6 +459,8 @@ def main(argv=None) -> int:
     print_table([{k: v for k, v in r.items() if k not in ("pair_errors", "worst_shapes")}
                  for r in run.rows])
     print(write_results(name, run.rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
+    if args.save_maps:
+        print(f"maps: {save_maps(args.save_maps, run.maps, run.features)}")
     return 0
 
 

@@ -80,6 +80,17 @@ CONFIGS = {
     "paper_reg_aligned_heading_pairs400": ({"mask": "squared_difference", "lam": 1e-3,
                                             "heading_check": True}, {},
                                            {"max_train_pairs": 400}, "orient"),
+    # stage-1 levers (session 9): ULRSSM's coupling between the fmap and the features'
+    # soft map, and DiffusionNet's reference dropout, on the current recipe
+    "paper_reg_aligned_heading_couple1": ({"mask": "squared_difference", "lam": 1e-3,
+                                           "heading_check": True}, {"w_couple": 1.0}, {},
+                                          "orient"),
+    "paper_reg_aligned_heading_couple01": ({"mask": "squared_difference", "lam": 1e-3,
+                                            "heading_check": True}, {"w_couple": 0.1}, {},
+                                           "orient"),
+    "paper_reg_aligned_heading_dropout": ({"mask": "squared_difference", "lam": 1e-3,
+                                           "heading_check": True, "dropout": 0.5}, {}, {},
+                                          "orient"),
 }
 
 

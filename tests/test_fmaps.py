@@ -102,6 +102,44 @@ def test_zoomout_subsampled_and_history(pair):
     assert np.mean(p2p_r == p["perm"]) > 0.9
 
 
+def test_zoomout_descriptors_steer_the_conversions(pair):
+    p = pair
+    rng = np.random.default_rng(2)
+    bad = rng.integers(0, len(p["P1"]), len(p["P2"]))  # a map with no information
+    _, plain = zoomout(bad, p["P1"], p["P2"], k_init=10, k_final=K, mass2=p["M2"])
+    # descriptors that agree across the pair (shape 1's positions, carried by the truth)
+    X1 = p["s1"].vertices
+    D1, D2 = 10 * X1, 10 * X1[p["perm"]]
+    _, steered = zoomout(bad, p["P1"], p["P2"], k_init=10, k_final=K, mass2=p["M2"],
+                         descr1=D1, descr2=D2)
+    assert np.mean(steered == p["perm"]) > 0.98 > 0.5 > np.mean(plain == p["perm"])
+    _, sub = zoomout(bad, p["P1"], p["P2"], k_init=10, k_final=K, n_subsample=300,
+                     points1=p["s1"].vertices, points2=p["s2"].vertices, random_state=0,
+                     descr1=D1, descr2=D2)
+    assert np.mean(sub == p["perm"]) > 0.95
+    with pytest.raises(ValueError, match="both descr1 and descr2"):
+        zoomout(bad, p["P1"], p["P2"], k_final=20, descr1=D1)
+    with pytest.raises(ValueError, match="descr1"):
+        zoomout(bad, p["P1"], p["P2"], k_final=20, descr1=D1[:10], descr2=D2)
+
+
+def test_zoomout_refine_features(pair):
+    from ncpkit.fmaps import zoomout_refine
+
+    p = pair
+    s1, s2 = p["s1"], p["s2"]
+    inv = np.argsort(p["perm"])  # p2p_12: vertex j of shape 1 is vertex inv[j] of shape 2
+    bad = np.random.default_rng(3).integers(0, s2.n_vertices, s1.n_vertices)
+    X1 = s1.vertices
+    out = zoomout_refine(s1, s2, bad, k_init=10, k_final=K, k=K,
+                         features=(X1, X1[p["perm"]]), feature_weight=30.0)
+    assert np.mean(out == inv) > 0.98
+    with pytest.raises(ValueError, match="feat_t"):
+        zoomout_refine(s1, s2, bad, k_final=20, k=K, features=(X1, X1[:5]))
+    with pytest.raises(ValueError, match="channels"):
+        zoomout_refine(s1, s2, bad, k_final=20, k=K, features=(X1, X1[p["perm"], :2]))
+
+
 def test_zoomout_bad_input(pair):
     p = pair
     with pytest.raises(ValueError, match="k_final"):

@@ -17,7 +17,7 @@ from ..geometry.operators import compute_operators
 from ..geometry.simplify import farthest_point_sampling, subsample_shape
 from ..shape import Shape
 from ..validation import check_p2p
-from .convert import fmap_to_p2p, p2p_to_fmap
+from .convert import fmap_to_p2p, nearest_neighbors, p2p_to_fmap
 
 __all__ = ["zoomout", "zoomout_refine"]
 
@@ -40,7 +40,8 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
             subsample: str = "fps", points1: Optional[np.ndarray] = None,
             points2: Optional[np.ndarray] = None,
             random_state: Union[None, int, np.random.Generator] = None,
-            return_history: bool = False, n_jobs: int = 1):
+            return_history: bool = False, n_jobs: int = 1,
+            descr1: Optional[np.ndarray] = None, descr2: Optional[np.ndarray] = None):
     """Refine a map by ZoomOut; returns ``(C_12, p2p_21)``.
 
     Parameters
@@ -77,6 +78,12 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         Also return the list of intermediate ``C_12``.
     n_jobs : int, default=1
         Passed to the nearest-neighbour searches.
+    descr1, descr2 : ndarray of shape (n1, d) and (n2, d), optional
+        Per-vertex descriptors (e.g. learned features, already weighted) appended to the
+        spectral embeddings of every conversion: ``p2p_21[y] = argmin_x ||[Phi2[y],
+        descr2[y]] - [(Phi1 C_12^T)[x], descr1[x]]||``. The spectral block's norm grows
+        like ``sqrt(k)`` on unit-area shapes, so fixed descriptors steer the coarse
+        iterations most. ``None``: plain ZoomOut.
 
     Returns
     -------
@@ -122,21 +129,43 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         E1, E2, m2 = evecs1[sub1], evecs2[sub2], None  # subsampled basis: least squares
     else:
         E1, E2, m2 = evecs1, evecs2, mass2
+        sub1 = sub2 = None
+    if (descr1 is None) != (descr2 is None):
+        raise ValueError("give both descr1 and descr2, or neither")
+    if descr1 is not None:
+        descr1, descr2 = np.asarray(descr1, dtype=float), np.asarray(descr2, dtype=float)
+        if (descr1.shape[0] != len(evecs1) or descr2.shape[0] != len(evecs2)
+                or descr1.ndim != 2 or descr1.shape[1:] != descr2.shape[1:]):
+            raise ValueError(f"descr1 {descr1.shape} and descr2 {descr2.shape} must be (n1, d) "
+                             f"and (n2, d) with n1={len(evecs1)}, n2={len(evecs2)}")
+        D1, D2 = (descr1, descr2) if sub1 is None else (descr1[sub1], descr2[sub2])
+    else:
+        D1 = D2 = None
+
+    def convert(C, E1, E2, D1, D2):
+        if D1 is None:
+            return fmap_to_p2p(C, E1, E2, n_jobs=n_jobs)
+        k2, k1 = C.shape
+        return nearest_neighbors(np.hstack([E1[:, :k1] @ C.T, D1]),
+                                 np.hstack([E2[:, :k2], D2]), n_jobs=n_jobs)
+
     history = [C]
     while k < k_final:
         new_k = min(k + step, k_final)
-        p2p = fmap_to_p2p(C, E1[:, :k], E2[:, :k], n_jobs=n_jobs)
+        p2p = convert(C, E1[:, :k], E2[:, :k], D1, D2)
         C = p2p_to_fmap(p2p, E1[:, :new_k], E2[:, :new_k], mass2=m2)
         k = new_k
         if return_history:
             history.append(C)
-    p2p_21 = fmap_to_p2p(C, evecs1, evecs2, n_jobs=n_jobs)
+    p2p_21 = convert(C, evecs1, evecs2, descr1, descr2)
     return (C, p2p_21, history) if return_history else (C, p2p_21)
 
 
 def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int = 20,
                    k_final: int = 100, step: int = 1, n_subsample: Optional[int] = None,
-                   random_state: Any = 0, k: Optional[int] = None) -> np.ndarray:
+                   random_state: Any = 0, k: Optional[int] = None,
+                   features: Optional[tuple[np.ndarray, np.ndarray]] = None,
+                   feature_weight: float = 1.0) -> np.ndarray:
     """Refine a map from ``shape_s`` to ``shape_t`` with ZoomOut.
 
     Parameters
@@ -158,10 +187,25 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
     k : int, optional
         Eigenpairs to compute (default ``k_final``; a larger ``k`` reuses operators that
         another estimator cached with that ``k``).
+    features : pair of ndarray, optional
+        Per-vertex features ``(feat_s, feat_t)`` (e.g. a network's): every conversion then
+        matches spectral embeddings and features together (``descr1``/``descr2`` of
+        :func:`zoomout`), which keeps the features' say where the spectrum is ambiguous.
+    feature_weight : float, default=1.0
+        Scale of the features in that search: both are divided by their joint RMS row norm,
+        then multiplied by this (the spectral rows' RMS norm is about ``sqrt(k)``).
 
     Returns
     -------
     p2p_st : ndarray of shape (n_s,), int64
+
+    Examples
+    --------
+    >>> from ncpkit.datasets import make_creatures
+    >>> a, b = make_creatures(2, 400, random_state=0)
+    >>> start = np.arange(a.n_vertices) % b.n_vertices     # a poor map
+    >>> zoomout_refine(a, b, start, k_final=30, k=40).shape
+    (400,)
     """
     p2p = check_p2p(p2p_st, shape_s.n_vertices, shape_t.n_vertices,
                     name=f"map {shape_s.name!r} -> {shape_t.name!r}")
@@ -178,9 +222,22 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
     if n_subsample is not None and isinstance(random_state, (int, np.integer)):
         n_subsample = (subsample_shape(shape_t, n_subsample, random_state),
                        subsample_shape(shape_s, n_subsample, random_state))
+    descr = {}
+    if features is not None:
+        feat_s, feat_t = (np.asarray(f, dtype=float) for f in features)
+        for name, f, sh in (("feat_s", feat_s, shape_s), ("feat_t", feat_t, shape_t)):
+            if f.ndim != 2 or len(f) != sh.n_vertices:
+                raise ValueError(f"features: {name} must be ({sh.n_vertices}, d) for shape "
+                                 f"{sh.name!r}, got {f.shape}")
+        if feat_s.shape[1] != feat_t.shape[1]:
+            raise ValueError(f"features: feat_s has {feat_s.shape[1]} channels, feat_t "
+                             f"{feat_t.shape[1]}")
+        rms = np.sqrt(np.mean(np.concatenate([(feat_s ** 2).sum(1), (feat_t ** 2).sum(1)])))
+        scale = float(feature_weight) / max(float(rms), 1e-12)
+        descr = {"descr1": feat_t * scale, "descr2": feat_s * scale}
     # p2p_st plays p2p_21 with 1 = t, 2 = s
     _, out = zoomout(p2p, ops_t.evecs, ops_s.evecs, k_init=int(k_init), k_final=int(k_final),
                      step=int(step), mass2=ops_s.mass, n_subsample=n_subsample,
                      points1=shape_t.vertices, points2=shape_s.vertices,
-                     random_state=random_state)
+                     random_state=random_state, **descr)
     return out

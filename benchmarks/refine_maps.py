@@ -1,0 +1,131 @@
+"""Refinements of saved maps, screened without retraining (ZoomOut sizes, feature-aware ZoomOut).
+
+``benchmarks/ncp_meshes.py --save-maps F.npz`` writes every map it scores and stage 2's
+features of the scored shapes. This script reloads the shapes by name, refines the maps of
+one method (``--source``, default ``stage 2 (NN)``) with each refinement of ``--methods``
+and scores them (mean geodesic error x100, heat geodesics, the disk cache all benchmarks
+share). Choose a refinement on the group of the stage-2 *training* pairs (``... (stage-2
+training pairs)``: shapes of the training split), then read the test rows.
+
+Refinements (``--methods``, comma-separated):
+
+* ``none``: the source maps as saved;
+* ``zoomout:K``: ZoomOut from 20 to ``K`` basis functions (2000 farthest-point samples per
+  shape, then one dense conversion: what the estimators' ``zoomout=K`` does);
+* ``zoomout:K:W``: the same, each conversion matching spectral embeddings and stage 2's
+  features together, the features at RMS row norm ``W`` (:func:`ncpkit.fmaps.zoomout_refine`
+  ``features=``, ``feature_weight=W``; the spectral rows' RMS norm is about ``sqrt(k)``).
+
+Usage::
+
+    python benchmarks/refine_maps.py --maps ~/.cache/ncpkit/maps/ncp_faust_steps_tv2000.npz \
+        --methods none,zoomout:60,zoomout:100,zoomout:60:3 --threads 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import DEFAULT_DATA, load_maps, print_table, start_run, write_results  # noqa: E402
+
+LOADERS = {"FAUST_r": "load_faust_r", "SMAL_r": "load_smal_r", "SCAPE_r": "load_scape_r"}
+
+
+def dataset_key(label: str) -> str:
+    """The staged dataset a group's label (``"FAUST_r (stage-2 training pairs)"``) names."""
+    key = next((k for k in LOADERS if label.startswith(k)), None)
+    if key is None:
+        raise SystemExit(f"no loader for the maps of {label!r} (known: {sorted(LOADERS)})")
+    return key
+
+
+def load_by_name(data: Path, key: str) -> dict:
+    """``{name: Shape}`` of both splits of a staged dataset."""
+    import ncpkit.datasets as ds
+
+    loader = getattr(ds, LOADERS[key])
+    return {sh.name: sh for split in ("train", "test")
+            for sh in loader(data / key, split=split).shapes}
+
+
+def refine(method: str, shapes, maps, feats):
+    """The refined maps of one ``--methods`` entry."""
+    from ncpkit.fmaps import zoomout_refine
+
+    if method == "none":
+        return dict(maps)
+    parts = method.split(":")
+    if parts[0] != "zoomout" or len(parts) not in (2, 3):
+        raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K or zoomout:K:W")
+    k_final = int(parts[1])
+    extra = {}
+    out = {}
+    for (s, t), p2p in maps.items():
+        if len(parts) == 3:
+            extra = {"features": (feats[s], feats[t]), "feature_weight": float(parts[2])}
+        out[(s, t)] = zoomout_refine(shapes[s], shapes[t], p2p, k_final=k_final, k=128,
+                                     n_subsample=2000, **extra)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--maps", type=Path, required=True, help=".npz of ncp_meshes.py --save-maps")
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    p.add_argument("--source", default="stage 2 (NN)", help="the saved method to refine")
+    p.add_argument("--features", default="stage 2", help="the saved features to use")
+    p.add_argument("--methods", default="none,zoomout:60,zoomout:100")
+    p.add_argument("--groups", default=None,
+                   help="comma-separated dataset labels to refine (default: all saved)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--name", default=None)
+    args = p.parse_args(argv)
+    if not start_run(args):
+        return 2
+    from ncpkit.metrics import GeodesicCache, pair_errors
+
+    saved, features = load_maps(args.maps)
+    cache = GeodesicCache(max_bytes=4 * 2**30, disk=True)
+    groups = [d for d, m in saved if m == args.source]
+    if args.groups:
+        groups = [g for g in groups if g in args.groups.split(",")]
+    rows = []
+    by_name: dict = {}
+    for dataset in groups:
+        names, maps = saved[(dataset, args.source)]
+        key = dataset_key(dataset)
+        if key not in by_name:
+            by_name[key] = load_by_name(args.data, key)
+        shapes = [by_name[key][n] for n in names]
+        feats = {i: f.astype(np.float64) for i, f in
+                 features.get((dataset, args.features), (None, {}))[1].items()}
+        for method in args.methods.split(","):
+            if method.count(":") == 2 and not feats:
+                print(f"  {dataset}: no saved features, skipping {method}")
+                continue
+            t0 = time.perf_counter()
+            refined = refine(method, shapes, maps, feats)
+            seconds = time.perf_counter() - t0
+            errs = np.array(list(pair_errors(refined, shapes, pairs=list(refined),
+                                             cache=cache).values()))
+            rows.append({"dataset": dataset, "method": f"{args.source} + {method}",
+                         "metric": "geodesic_error_x100", "value": round(float(errs.mean()), 3),
+                         "seconds": round(seconds, 1), "n_pairs": len(errs),
+                         "median": round(float(np.median(errs)), 3), "geodesics": "heat",
+                         "maps": args.maps.name})
+            print(f"  {dataset:<34} {method:<16} {errs.mean():7.3f}  ({seconds:.0f} s)",
+                  flush=True)
+    print_table(rows)
+    name = args.name or f"refine_{args.maps.stem}"
+    print(write_results(name, rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
