@@ -22,6 +22,13 @@ Methods:
   aligners share one memo of their WKS maps (same seed: same pairs). Each
   aligner also gets a row scoring headings: the share of within-dataset test pairs
   facing within 20 degrees (ground truth only for scoring), as loaded and after.
+* ``--clusterwise``: NCP-UN per kind of shape, ``ClusterwiseMatcher(n_clusters=
+  --n-clusters)`` over ``AxisAligner()`` -> stage 1 -> stage 2: the training shapes are
+  clustered by their spectra (label-free), each cluster gets its own pipeline, each test
+  shape the nearest cluster's.
+
+  ``--heading-check``: both stages also check each shape's heading after training
+  (``heading_check=True``: half turns about +y, label-free).
 
 Usage::
 
@@ -88,22 +95,75 @@ def axiomatic(bench: Bench, test) -> None:
 
 
 def ncp(bench: Bench, train, test, aligner: str, t_align: float) -> None:
-    from ncpkit.estimators import make_ncp_pipeline
-
     a = bench.args
     budget = {"n_iter": a.n_iter, "train_vertices": a.train_vertices,
-              "n_train_shapes": len(train), "aligner": aligner}
-    pipe = make_ncp_pipeline(k=128, train_vertices=a.train_vertices, random_state=a.seed,
-                             n_iter=a.n_iter, stage2=dict(max_train_pairs=a.max_train_pairs))
+              "n_train_shapes": len(train), "aligner": aligner,
+              "heading_check": a.heading_check}
+    pipe = make_pipe(a)
     t0 = time.perf_counter()
     stage1 = pipe["stage1"].fit(train)
     t1 = time.perf_counter() - t0 + t_align
+    if a.heading_check:
+        print(f"  heading check ({aligner}) turned training shapes "
+              f"{[sh.name for sh, g in zip(train, stage1.heading_angles_) if g]} and test "
+              f"shapes {[sh.name for sh, g in zip(test, stage1.headings(test)) if g]}",
+              flush=True)
     bench.evaluate("stage 1", stage1, test, t1, **budget, steps=stage1.n_iter_)
     t0 = time.perf_counter()
     stage2 = pipe["stage2"].fit(stage1.transform(train))
     t2 = time.perf_counter() - t0
     bench.evaluate("stage 2 (NN)", stage2, test, t1 + t2, **budget, steps=stage2.n_iter_,
                    n_train_pairs=stage2.n_train_pairs_)
+
+
+def ncp_clusterwise(bench: Bench, train, test) -> None:
+    """NCP-UN per kind of shape: ``ClusterwiseMatcher`` over ``AxisAligner`` -> stage 1 ->
+    stage 2, one pipeline per cluster of the training shapes' spectra."""
+    import copy
+
+    from sklearn.pipeline import Pipeline
+
+    from ncpkit.estimators import AxisAligner, ClusterwiseMatcher, DescriptorMatcher
+
+    a = bench.args
+    pipe = make_pipe(a)
+    aligner = AxisAligner(matcher=MemoMatcher(DescriptorMatcher(
+        "wks", n_fmap=30, solver="energy", lam_orient=1.0)), n_partners=a.n_partners,
+        n_references=a.n_references, random_state=a.seed)
+    full = Pipeline([("align", aligner), ("stage1", pipe["stage1"]),
+                     ("stage2", pipe["stage2"])])
+    n_clusters = a.n_clusters if a.n_clusters == "auto" else int(a.n_clusters)
+    t0 = time.perf_counter()
+    cw = ClusterwiseMatcher(full, n_clusters=n_clusters).fit(train)
+    seconds = time.perf_counter() - t0
+    src = np.array(bench.test.source)
+    test_clusters = cw.assign(test)
+    info = {"n_iter": a.n_iter, "train_vertices": a.train_vertices,
+            "n_train_shapes": len(train), "aligner": "clusterwise (check)",
+            "heading_check": a.heading_check, "n_clusters": cw.n_clusters_,
+            "silhouettes": cw.silhouettes_, "train_clusters": cw.clusters_.tolist(),
+            "test_clusters": test_clusters.tolist(),
+            "steps": [[int(p["stage1"].n_iter_), int(p["stage2"].n_iter_)]
+                      for p in cw.estimators_]}
+    print(f"  clusterwise: {cw.n_clusters_} clusters, train {cw.clusters_.tolist()} "
+          f"(sources {np.array(train_sources(bench)).tolist()}), test "
+          f"{test_clusters.tolist()} (sources {src.tolist()}); {seconds:.0f} s", flush=True)
+    stage1 = copy.copy(cw)
+    stage1.estimators_ = [p[:-1] for p in cw.estimators_]  # aligner -> stage 1
+    bench.evaluate("stage 1", stage1, test, seconds, **info)
+    bench.evaluate("stage 2 (NN)", cw, test, seconds, **info)
+
+
+def train_sources(bench: Bench) -> list:
+    return bench.train_source
+
+
+def make_pipe(a):
+    from ncpkit.estimators import make_ncp_pipeline
+
+    return make_ncp_pipeline(k=128, train_vertices=a.train_vertices, random_state=a.seed,
+                             n_iter=a.n_iter, heading_check=a.heading_check,
+                             stage2=dict(max_train_pairs=a.max_train_pairs))
 
 
 def main(argv=None) -> int:
@@ -122,6 +182,12 @@ def main(argv=None) -> int:
     p.add_argument("--n-partners", type=int, default=4, help="AxisAligner n_partners")
     p.add_argument("--n-references", type=int, default=4, help="AxisAligner n_references")
     p.add_argument("--no-axiomatic", dest="axiomatic", action="store_false")
+    p.add_argument("--clusterwise", action="store_true",
+                   help="also NCP-UN per kind of shape (ClusterwiseMatcher: one aligner + "
+                        "stage 1 + stage 2 per cluster of the spectra)")
+    p.add_argument("--n-clusters", default="2", help="ClusterwiseMatcher n_clusters (or auto)")
+    p.add_argument("--heading-check", action="store_true",
+                   help="both stages check each shape's heading (half turns about +y)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--name", default=None)
@@ -142,6 +208,7 @@ def main(argv=None) -> int:
           f"{np.round(np.degrees(train.angles)).tolist()} test "
           f"{np.round(np.degrees(test.angles)).tolist()}", flush=True)
     bench = Bench(args, test)
+    bench.train_source = train.source
     if args.axiomatic:
         axiomatic(bench, test.shapes)
     as_loaded = heading_share(test.shapes, test.pairs)
@@ -177,6 +244,8 @@ def main(argv=None) -> int:
                             "'none'"} for r in plain if r["method"] in ("stage 1", "stage 2 (NN)")]
             continue
         ncp(bench, tr, te, name, t_align)
+    if args.clusterwise:
+        ncp_clusterwise(bench, train.shapes, test.shapes)
     total = time.perf_counter() - t_start
     for r in bench.rows:
         r.setdefault("total_wall_minutes", round(total / 60, 1))

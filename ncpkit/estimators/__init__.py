@@ -11,6 +11,7 @@
 ``RotationAligner``            turn shapes into one frame by full 3-D rotations (no labels)
 ``FewShotKeypointDetector``    FSKD: keypoints of a few labelled shapes carried by maps
 ``LabelTransfer``              per-vertex part labels carried by maps (one source or a vote)
+``ClusterwiseMatcher``         one model per kind of shape (clusters of spectra, no labels)
 =============================  ======================================================
 
 One meaning per verb: matchers ``predict`` per-vertex features, ``match`` maps (lazy
@@ -23,6 +24,7 @@ from ._base import BaseMapRefiner, BaseMatcher, unit_area
 from ._network import NetworkMatcher
 from .align import AxisAligner
 from .baselines import DescriptorMatcher
+from .clusterwise import ClusterwiseMatcher
 from .denoise import PairDenoiser
 from .ncp import CycleConsistencyWarning, NCPRefiner, make_ncp_pipeline
 from .refine import ZoomOutRefiner
@@ -30,7 +32,8 @@ from .rotation_align import RotationAligner
 from .stage1 import UnsupervisedFMapMatcher
 from .transfer import FewShotKeypointDetector, LabelTransfer, default_transfer_matcher
 
-__all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "CycleConsistencyWarning",
+__all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "ClusterwiseMatcher",
+           "CycleConsistencyWarning",
            "DescriptorMatcher", "FewShotKeypointDetector", "LabelTransfer", "NCPRefiner",
            "NetworkMatcher", "PairDenoiser", "RotationAligner", "UnsupervisedFMapMatcher",
            "ZoomOutRefiner",

@@ -17,7 +17,7 @@ from .alignment import (
     synchronize_rotations,
     vote_angle,
 )
-from .descriptors import hks, hks_times, wks, wks_energies
+from .descriptors import hks, hks_times, shape_dna, wks, wks_energies
 from .geodesics import (GEODESIC_METHODS, GeodesicCache, GeodesicSolver, geodesic_distances,
                         paired_distances)
 from .gradients import gradient_operators, tangent_frames, vertex_normals
@@ -54,6 +54,7 @@ __all__ = [
     "wks",
     "hks_times",
     "wks_energies",
+    "shape_dna",
     "GeodesicSolver",
     "GeodesicCache",
     "paired_distances",

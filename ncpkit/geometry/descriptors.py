@@ -27,7 +27,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-__all__ = ["hks", "wks", "hks_times", "wks_energies"]
+__all__ = ["hks", "wks", "hks_times", "wks_energies", "shape_dna"]
 
 
 def _nonzero_spectrum(evals, evecs) -> Tuple[np.ndarray, np.ndarray]:
@@ -145,3 +145,42 @@ def wks(
     if scaled:
         out /= coefs.sum(axis=1)[None, :]
     return out
+
+
+def shape_dna(evals: np.ndarray, n_eigenvalues: int = 30, area: float = 1.0) -> np.ndarray:
+    """A shape's global spectral signature: the logs of its first non-zero eigenvalues.
+
+    ShapeDNA (Reuter, Wolter & Peinecke 2006): the Laplace-Beltrami spectrum is an
+    isometry invariant, and ``lambda_i * area`` a scale invariant. Its logs separate
+    kinds of shapes (humans from quadrupeds) whatever their pose, which is what
+    :class:`ncpkit.estimators.ClusterwiseMatcher` clusters by.
+
+    Parameters
+    ----------
+    evals : ndarray of shape (k,)
+        Eigenvalues of ``L phi = lambda M phi``, ascending (zero ones are skipped).
+    n_eigenvalues : int, default=30
+        How many non-zero eigenvalues to keep.
+    area : float, default=1.0
+        The shape's area: eigenvalues scale as ``1 / area``.
+
+    Returns
+    -------
+    ndarray of shape (n_eigenvalues,)
+        ``log(lambda_i * area)``, ``i = 1 .. n_eigenvalues``.
+
+    Examples
+    --------
+    >>> ev = np.array([0.0, 2.0, 5.0, 9.0])
+    >>> np.round(shape_dna(ev, n_eigenvalues=2, area=2.0), 3)
+    array([1.386, 2.303])
+    """
+    if n_eigenvalues < 1:
+        raise ValueError(f"n_eigenvalues must be >= 1, got {n_eigenvalues}")
+    if not area > 0:
+        raise ValueError(f"area must be positive, got {area}")
+    ev, _ = _nonzero_spectrum(evals, np.zeros((1, np.asarray(evals).size)))
+    if ev.size < n_eigenvalues:
+        raise ValueError(f"shape_dna needs {n_eigenvalues} non-zero eigenvalues, got "
+                         f"{ev.size}")
+    return np.log(ev[:n_eigenvalues] * float(area))
