@@ -21,6 +21,7 @@ MODULES = [
     "ncpkit.nn",
     "ncpkit.estimators",
     "ncpkit.estimators.headings",
+    "ncpkit.estimators.clusterwise",
     "ncpkit.metrics",
     "ncpkit.datasets",
     "ncpkit.io",

@@ -24,7 +24,7 @@ ESTIMATORS = [estimators.UnsupervisedFMapMatcher, estimators.NCPRefiner,
               estimators.DescriptorMatcher, estimators.ZoomOutRefiner, estimators.AxisAligner,
               estimators.RotationAligner, estimators.PairDenoiser,
               estimators.FewShotKeypointDetector,
-              estimators.LabelTransfer]
+              estimators.LabelTransfer, estimators.ClusterwiseMatcher]
 MATCHERS = [cls for cls in ESTIMATORS
             if issubclass(cls, (estimators.BaseMatcher, estimators.BaseMapRefiner))]
 
