@@ -215,7 +215,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         n_input_descr=a.n_input_descr, dropout=a.dropout, n_fmap=a.n_fmap, lam=a.lam,
         mask=a.mask, heading_check=a.heading_check, lr_schedule=a.lr_schedule,
         stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
-                    clip_grad=a.clip_grad1 or None),
+                    clip_grad=a.clip_grad1 or None, w_couple=a.w_couple1),
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
                     max_train_pairs=a.max_train_pairs, select_every=a.select_every,
                     validation_fraction=a.validation_fraction))
@@ -330,6 +330,8 @@ def main(argv=None) -> int:
     p.add_argument("--lr1", type=float, default=1e-3, help="stage 1 learning rate")
     p.add_argument("--clip-grad1", type=float, default=1.0,
                    help="stage 1 gradient-norm clipping (0: none)")
+    p.add_argument("--w-couple1", type=float, default=0.0,
+                   help="stage 1 coupling loss weight (ULRSSM's fmap / soft-map coupling)")
     p.add_argument("--stage1", choices=("deep", "wks"), default="deep",
                    help="deep: UnsupervisedFMapMatcher; wks: WKS + fmap (DescriptorMatcher)")
     p.add_argument("--supervision-zoomout", type=int, default=None,
