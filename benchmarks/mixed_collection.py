@@ -213,7 +213,7 @@ def main(argv=None) -> int:
         axiomatic(bench, test.shapes)
     as_loaded = heading_share(test.shapes, test.pairs)
     plain = None
-    for name in args.aligners.split(","):
+    for name in filter(None, args.aligners.split(",")):
         if name == "none":
             ncp(bench, train.shapes, test.shapes, "none", 0.0)
             plain = [r for r in bench.rows if r.get("aligner") == "none"]

@@ -14,7 +14,9 @@ Refinements (``--methods``, comma-separated):
   shape, then one dense conversion: what the estimators' ``zoomout=K`` does);
 * ``zoomout:K:W``: the same, each conversion matching spectral embeddings and stage 2's
   features together, the features at RMS row norm ``W`` (:func:`ncpkit.fmaps.zoomout_refine`
-  ``features=``, ``feature_weight=W``; the spectral rows' RMS norm is about ``sqrt(k)``).
+  ``features=``, ``feature_weight=W``; the spectral rows' RMS norm is about ``sqrt(k)``);
+* a suffix ``@N`` iterates on ``N`` samples per shape instead of 2000, ``@dense`` on all
+  vertices (about 20 s a pair at 5k vertices).
 
 Usage::
 
@@ -60,6 +62,8 @@ def refine(method: str, shapes, maps, feats):
 
     if method == "none":
         return dict(maps)
+    method, _, sub = method.partition("@")
+    n_subsample = None if sub == "dense" else int(sub or 2000)
     parts = method.split(":")
     if parts[0] != "zoomout" or len(parts) not in (2, 3):
         raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K or zoomout:K:W")
@@ -69,8 +73,9 @@ def refine(method: str, shapes, maps, feats):
     for (s, t), p2p in maps.items():
         if len(parts) == 3:
             extra = {"features": (feats[s], feats[t]), "feature_weight": float(parts[2])}
-        out[(s, t)] = zoomout_refine(shapes[s], shapes[t], p2p, k_final=k_final, k=128,
-                                     n_subsample=2000, **extra)
+        out[(s, t)] = zoomout_refine(shapes[s], shapes[t], p2p, k_final=k_final,
+                                     k=max(128, k_final),
+                                     n_subsample=n_subsample, **extra)
     return out
 
 
@@ -106,7 +111,7 @@ def main(argv=None) -> int:
         feats = {i: f.astype(np.float64) for i, f in
                  features.get((dataset, args.features), (None, {}))[1].items()}
         for method in args.methods.split(","):
-            if method.count(":") == 2 and not feats:
+            if method.partition("@")[0].count(":") == 2 and not feats:
                 print(f"  {dataset}: no saved features, skipping {method}")
                 continue
             t0 = time.perf_counter()
