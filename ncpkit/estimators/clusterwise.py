@@ -141,8 +141,8 @@ class ClusterwiseMatcher(BaseEstimator):
         else one cluster). The rule is a heuristic with a thin margin on the staged data:
         a humans + quadrupeds collection (FAUST_r, SCAPE_r, SMAL_r, 8 each) scores 0.544
         with two clusters (exactly the humans and the animals), FAUST_r alone 0.495 (2 of
-        its 8 training subjects against the other 6), SCAPE_r 0.13, SMAL_r none (its 2-split leaves 4 hippos). Give the
-        number of kinds where it is known.
+        its 8 training subjects against the other 6), SCAPE_r 0.13, SMAL_r none (its
+        2-split leaves 4 hippos). Give the number of kinds where it is known.
     n_eigenvalues : int, default=30
         Length of the signatures.
     max_clusters : int, default=4
