@@ -127,7 +127,10 @@ mask : {"squared_difference", "resolvent"}, default="squared_difference"
     and ``doc/functional_maps.md``). The paper's is the default since issue 11: it wins on
     every real benchmark measured (FAUST_r validation, SMAL_r), not on the generated demo.
 zoomout : int, optional
-    Refine every predicted map with ZoomOut up to this spectral size (``<= k``).
+    Refine every predicted map with ZoomOut up to this spectral size (``<= k``). On
+    FAUST_r's stage-2 maps (2.10), 60 is a fixed point (2.10), ``k`` (128) gives 1.80 and,
+    dense (``zoomout_subsample=None``), 1.74; on SMAL_r (non-isometric) ZoomOut makes
+    the maps worse (``doc/functional_maps.md``).
 zoomout_init : int, default=20
     Spectral size ZoomOut starts from.
 zoomout_subsample : int or None, default=2000
