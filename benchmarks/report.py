@@ -50,12 +50,15 @@ _WKS = ("WKS input (128 energies, intrinsic: SCAPE_r's shapes carry axis permuta
         "tilts an up-axis aligner cannot undo), no aligner, the paper's regulariser, stage 2 "
         "NCE; " + _COMMON + "; 10 test shapes of each set (45 pairs)")
 _F_ON_S = "; SCAPE_r test shapes turned through their maps to the aligned FAUST_r shapes"
+_COUPLE = "; stage 1 `w_couple=1` (ULRSSM's fmap / soft-map coupling loss)"
 _HEADING = ("; `heading_check=True` (the trained networks turn shapes that face backwards "
             "half a turn, label-free)")
 HEADLINES: list[dict] = [
     {"benchmark": "SMAL_r (staged 32/17 split, easier than the paper's)", "paper": "7.8 / 6.0",
      "faithful": [("ncp_smal_steps_faithful", "SMAL_r", _FAITHFUL)],
      "best": [("ncp_smal_steps_heading_seed0", "SMAL_r", _BEST + _HEADING + "; seed 0"),
+              ("ncp_smal_steps_heading_couple1", "SMAL_r",
+               _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
               ("ncp_smal_steps_paper_reg_nce", "SMAL_r", _BEST + "; seed 0"),
               ("ncp_smal_steps_best_seed1", "SMAL_r", _BEST + "; seed 1"),
@@ -69,7 +72,17 @@ HEADLINES: list[dict] = [
     {"benchmark": "FAUST_r (190 pairs)", "paper": "3.8 / 3.0",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
      "best": [("ncp_faust_steps_best", "FAUST_r", _BEST),
+              ("ncp_faust_steps_tv2000", "FAUST_r",
+               _BEST.replace("train_vertices=1000", "train_vertices=2000")),
+              ("ncp_faust_steps_couple1", "FAUST_r", _BEST + _COUPLE),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)]},
+    {"benchmark": "FAUST_r + ZoomOut 128 (2000 samples)", "paper": "1.9 / 1.9 (ZoomOut)",
+     "method": "stage 2 + ZoomOut", "stage1_method": "stage 1 + ZoomOut",
+     "faithful": [],
+     "best": [("ncp_faust_steps_couple1", "FAUST_r", _BEST + _COUPLE)],
+     "note": "ZoomOut's size chosen on stage 2's training pairs (60: 2.19, 100: 1.88, 128: "
+             "1.73; `refine_faust_tv2000_trainpairs*.json`); dense ZoomOut 128 on the maps "
+             "of `ncp_faust_steps_tv2000` gives 1.74 (`refine_faust_tv2000_test_dense`)"},
     {"benchmark": "FAUST_r + ZoomOut 60", "paper": "1.9 / 1.9", "method": "stage 2 + ZoomOut",
      "stage1_method": "stage 1 + ZoomOut",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
