@@ -27,8 +27,8 @@ Methods:
   clustered by their spectra (label-free), each cluster gets its own pipeline, each test
   shape the nearest cluster's.
 
-  ``--heading-check``: both stages also check each shape's heading after training
-  (``heading_check=True``: half turns about +y, label-free).
+``--heading-check``: both stages of every NCP-UN row also check each shape's heading after
+training (``heading_check=True``: half turns about +y, label-free).
 
 Usage::
 
@@ -116,9 +116,10 @@ def ncp(bench: Bench, train, test, aligner: str, t_align: float) -> None:
                    n_train_pairs=stage2.n_train_pairs_)
 
 
-def ncp_clusterwise(bench: Bench, train, test) -> None:
+def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
     """NCP-UN per kind of shape: ``ClusterwiseMatcher`` over ``AxisAligner`` -> stage 1 ->
-    stage 2, one pipeline per cluster of the training shapes' spectra."""
+    stage 2, one pipeline per cluster of the training shapes' spectra (both rows report
+    the seconds of the whole fit)."""
     import copy
 
     from sklearn.pipeline import Pipeline
@@ -146,16 +147,12 @@ def ncp_clusterwise(bench: Bench, train, test) -> None:
             "steps": [[int(p["stage1"].n_iter_), int(p["stage2"].n_iter_)]
                       for p in cw.estimators_]}
     print(f"  clusterwise: {cw.n_clusters_} clusters, train {cw.clusters_.tolist()} "
-          f"(sources {np.array(train_sources(bench)).tolist()}), test "
+          f"(sources {list(train_source)}), test "
           f"{test_clusters.tolist()} (sources {src.tolist()}); {seconds:.0f} s", flush=True)
     stage1 = copy.copy(cw)
     stage1.estimators_ = [p[:-1] for p in cw.estimators_]  # aligner -> stage 1
     bench.evaluate("stage 1", stage1, test, seconds, **info)
     bench.evaluate("stage 2 (NN)", cw, test, seconds, **info)
-
-
-def train_sources(bench: Bench) -> list:
-    return bench.train_source
 
 
 def make_pipe(a):
@@ -208,7 +205,6 @@ def main(argv=None) -> int:
           f"{np.round(np.degrees(train.angles)).tolist()} test "
           f"{np.round(np.degrees(test.angles)).tolist()}", flush=True)
     bench = Bench(args, test)
-    bench.train_source = train.source
     if args.axiomatic:
         axiomatic(bench, test.shapes)
     as_loaded = heading_share(test.shapes, test.pairs)
@@ -245,7 +241,7 @@ def main(argv=None) -> int:
             continue
         ncp(bench, tr, te, name, t_align)
     if args.clusterwise:
-        ncp_clusterwise(bench, train.shapes, test.shapes)
+        ncp_clusterwise(bench, train.shapes, test.shapes, train.source)
     total = time.perf_counter() - t_start
     for r in bench.rows:
         r.setdefault("total_wall_minutes", round(total / 60, 1))
