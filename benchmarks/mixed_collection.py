@@ -28,7 +28,8 @@ Methods:
   shape the nearest cluster's.
 
 ``--heading-check``: both stages of every NCP-UN row also check each shape's heading after
-training (``heading_check=True``: half turns about +y, label-free).
+training (``heading_check=True``: half turns about +y, label-free);
+``--no-stage2-heading-check``: stage 1 only. ``--datasets``: which sources to mix.
 
 Usage::
 
@@ -160,7 +161,8 @@ def make_pipe(a):
 
     return make_ncp_pipeline(k=128, train_vertices=a.train_vertices, random_state=a.seed,
                              n_iter=a.n_iter, heading_check=a.heading_check,
-                             stage2=dict(max_train_pairs=a.max_train_pairs))
+                             stage2=dict(max_train_pairs=a.max_train_pairs,
+                                         heading_check=a.heading_check and a.stage2_heading))
 
 
 def main(argv=None) -> int:
@@ -185,6 +187,10 @@ def main(argv=None) -> int:
     p.add_argument("--n-clusters", default="2", help="ClusterwiseMatcher n_clusters (or auto)")
     p.add_argument("--heading-check", action="store_true",
                    help="both stages check each shape's heading (half turns about +y)")
+    p.add_argument("--no-stage2-heading-check", dest="stage2_heading", action="store_false",
+                   help="with --heading-check: stage 1 only")
+    p.add_argument("--datasets", default="FAUST_r,SCAPE_r,SMAL_r",
+                   help="the source datasets of the collection (load_mixed datasets=)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--name", default=None)
@@ -197,10 +203,11 @@ def main(argv=None) -> int:
     from ncpkit.estimators import AxisAligner, DescriptorMatcher
 
     t_start = time.perf_counter()
+    datasets = args.datasets.split(",")
     train = load_mixed(args.data, "train", n_per_dataset=args.n_train, turn=args.turn,
-                       random_state=args.seed)
+                       random_state=args.seed, datasets=datasets)
     test = load_mixed(args.data, "test", n_per_dataset=args.n_test, turn=args.turn,
-                      random_state=args.seed + 1)
+                      random_state=args.seed + 1, datasets=datasets)
     print(f"train {train.names}\ntest {test.names}\nturned (deg) train "
           f"{np.round(np.degrees(train.angles)).tolist()} test "
           f"{np.round(np.degrees(test.angles)).tolist()}", flush=True)
