@@ -114,14 +114,13 @@ def cluster_signatures(signatures: np.ndarray, n_clusters: Any = "auto", *,
 class _ClusterwiseCompute:
     """``(s, t) -> p2p_st`` through the maps of the source's cluster (picklable)."""
 
-    def __init__(self, groups: dict) -> None:
+    def __init__(self, labels: np.ndarray, groups: dict) -> None:
+        self.labels = labels  # the cluster of each shape
         self.groups = groups  # cluster -> (global -> local index, that cluster's PairMaps)
 
     def __call__(self, s: int, t: int) -> np.ndarray:
-        for local, maps in self.groups.values():
-            if s in local and (local[s], local.get(t)) in maps:
-                return maps[(local[s], local[t])]
-        raise KeyError((s, t))
+        local, maps = self.groups[int(self.labels[s])]
+        return maps[(local[s], local[t])]
 
 
 class ClusterwiseMatcher(BaseEstimator):
@@ -269,4 +268,4 @@ class ClusterwiseMatcher(BaseEstimator):
             maps = match_maps(self.estimators_[c], [shape_list[i] for i in members],
                               [(local[s], local[t]) for s, t in mine])
             groups[int(c)] = (local, maps)
-        return PairMaps(shape_list, pairs, compute=_ClusterwiseCompute(groups))
+        return PairMaps(shape_list, pairs, compute=_ClusterwiseCompute(labels, groups))

@@ -97,7 +97,8 @@ def nearest_neighbors(X: np.ndarray, Y: np.ndarray, *, method: str = "auto",
 
 
 def fmap_to_p2p(C_12: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
-                method: str = "auto", n_jobs: int = 1) -> np.ndarray:
+                method: str = "auto", n_jobs: int = 1, descr1: Optional[np.ndarray] = None,
+                descr2: Optional[np.ndarray] = None) -> np.ndarray:
     """Point-to-point map ``p2p_21`` from a functional map ``C_12`` (supplement eq. p2p_fmap).
 
     ``p2p_21[y] = argmin_x || Phi2[y] - (Phi1 C_12^T)[x] ||``: each vertex of shape 2 is
@@ -112,6 +113,9 @@ def fmap_to_p2p(C_12: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
     evecs2 : ndarray of shape (n2, >= k2)
     method, n_jobs
         See :func:`nearest_neighbors`.
+    descr1, descr2 : ndarray of shape (n1, d) and (n2, d), optional
+        Per-vertex descriptors appended to the embeddings, already weighted:
+        ``argmin_x ||[Phi2[y], descr2[y]] - [(Phi1 C_12^T)[x], descr1[x]]||``.
 
     Returns
     -------
@@ -126,7 +130,17 @@ def fmap_to_p2p(C_12: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         raise ValueError(f"C_12 is ({k2}, {k1}) but evecs1 has {evecs1.shape[1]} and evecs2 "
                          f"{evecs2.shape[1]} columns")
     emb1 = evecs1[:, :k1] @ C.T  # (n1, k2)
-    return nearest_neighbors(emb1, evecs2[:, :k2], method=method, n_jobs=n_jobs)
+    emb2 = evecs2[:, :k2]
+    if (descr1 is None) != (descr2 is None):
+        raise ValueError("give both descr1 and descr2, or neither")
+    if descr1 is not None:
+        descr1, descr2 = np.asarray(descr1), np.asarray(descr2)
+        if (descr1.ndim != 2 or descr2.ndim != 2 or len(descr1) != len(emb1)
+                or len(descr2) != len(emb2) or descr1.shape[1] != descr2.shape[1]):
+            raise ValueError(f"descr1 {descr1.shape} and descr2 {descr2.shape} must be "
+                             f"(n1, d) and (n2, d) with n1={len(emb1)}, n2={len(emb2)}")
+        emb1, emb2 = np.hstack([emb1, descr1]), np.hstack([emb2, descr2])
+    return nearest_neighbors(emb1, emb2, method=method, n_jobs=n_jobs)
 
 
 def p2p_to_fmap(p2p_21: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray,

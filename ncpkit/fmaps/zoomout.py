@@ -17,7 +17,7 @@ from ..geometry.operators import compute_operators
 from ..geometry.simplify import farthest_point_sampling, subsample_shape
 from ..shape import Shape
 from ..validation import check_p2p
-from .convert import fmap_to_p2p, nearest_neighbors, p2p_to_fmap
+from .convert import fmap_to_p2p, p2p_to_fmap
 
 __all__ = ["zoomout", "zoomout_refine"]
 
@@ -141,23 +141,15 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         D1, D2 = (descr1, descr2) if sub1 is None else (descr1[sub1], descr2[sub2])
     else:
         D1 = D2 = None
-
-    def convert(C, E1, E2, D1, D2):
-        if D1 is None:
-            return fmap_to_p2p(C, E1, E2, n_jobs=n_jobs)
-        k2, k1 = C.shape
-        return nearest_neighbors(np.hstack([E1[:, :k1] @ C.T, D1]),
-                                 np.hstack([E2[:, :k2], D2]), n_jobs=n_jobs)
-
     history = [C]
     while k < k_final:
         new_k = min(k + step, k_final)
-        p2p = convert(C, E1[:, :k], E2[:, :k], D1, D2)
+        p2p = fmap_to_p2p(C, E1[:, :k], E2[:, :k], n_jobs=n_jobs, descr1=D1, descr2=D2)
         C = p2p_to_fmap(p2p, E1[:, :new_k], E2[:, :new_k], mass2=m2)
         k = new_k
         if return_history:
             history.append(C)
-    p2p_21 = convert(C, evecs1, evecs2, descr1, descr2)
+    p2p_21 = fmap_to_p2p(C, evecs1, evecs2, n_jobs=n_jobs, descr1=descr1, descr2=descr2)
     return (C, p2p_21, history) if return_history else (C, p2p_21)
 
 

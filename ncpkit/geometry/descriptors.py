@@ -30,12 +30,8 @@ import numpy as np
 __all__ = ["hks", "wks", "hks_times", "wks_energies", "shape_dna"]
 
 
-def _nonzero_spectrum(evals, evecs) -> Tuple[np.ndarray, np.ndarray]:
-    evals = np.asarray(evals, dtype=np.float64).ravel()
-    evecs = np.asarray(evecs, dtype=np.float64)
-    if evecs.ndim != 2 or evecs.shape[1] != evals.shape[0]:
-        raise ValueError(f"evecs must have shape (n, {evals.shape[0]}) to match evals, "
-                         f"got {evecs.shape}")
+def _nonzero_mask(evals: np.ndarray) -> np.ndarray:
+    """Which of the (finite, float64, 1-d) ``evals`` count as non-zero."""
     if not np.all(np.isfinite(evals)):
         raise ValueError("evals must be finite")
     if evals.size == 0 or evals.max() <= 0:
@@ -43,6 +39,16 @@ def _nonzero_spectrum(evals, evecs) -> Tuple[np.ndarray, np.ndarray]:
     keep = evals > 1e-8 * evals.max()
     if keep.sum() < 1:
         raise ValueError("need at least one non-zero eigenvalue")
+    return keep
+
+
+def _nonzero_spectrum(evals, evecs) -> Tuple[np.ndarray, np.ndarray]:
+    evals = np.asarray(evals, dtype=np.float64).ravel()
+    evecs = np.asarray(evecs, dtype=np.float64)
+    if evecs.ndim != 2 or evecs.shape[1] != evals.shape[0]:
+        raise ValueError(f"evecs must have shape (n, {evals.shape[0]}) to match evals, "
+                         f"got {evecs.shape}")
+    keep = _nonzero_mask(evals)
     return evals[keep], evecs[:, keep]
 
 
@@ -179,7 +185,8 @@ def shape_dna(evals: np.ndarray, n_eigenvalues: int = 30, area: float = 1.0) -> 
         raise ValueError(f"n_eigenvalues must be >= 1, got {n_eigenvalues}")
     if not area > 0:
         raise ValueError(f"area must be positive, got {area}")
-    ev, _ = _nonzero_spectrum(evals, np.zeros((1, np.asarray(evals).size)))
+    ev = np.asarray(evals, dtype=np.float64).ravel()
+    ev = ev[_nonzero_mask(ev)]
     if ev.size < n_eigenvalues:
         raise ValueError(f"shape_dna needs {n_eigenvalues} non-zero eigenvalues, got "
                          f"{ev.size}")
