@@ -322,3 +322,18 @@ def test_augment():
         augment(torch.zeros(4, 2))
     with pytest.raises(ValueError, match="scale"):
         augment(x, scale=(1.1, 0.9))
+
+
+def test_networks_built_at_once_in_threads_get_their_seeds_weights():
+    # joblib's threading backend builds one network per pair at once; torch's layers draw
+    # their initial weights from the one global generator of the process.
+    from concurrent.futures import ThreadPoolExecutor
+
+    def weights(seed):
+        net = DiffusionNet(in_channels=3, out_channels=4, width=32, n_blocks=2, random_state=seed)
+        return torch.cat([p.detach().flatten() for p in net.parameters()])
+
+    reference = {seed: weights(seed) for seed in (0, 1)}
+    with ThreadPoolExecutor(2) as pool:
+        built = list(pool.map(weights, [0, 1] * 40))
+    assert all(torch.equal(w, reference[i % 2]) for i, w in enumerate(built))

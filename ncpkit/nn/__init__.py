@@ -20,7 +20,8 @@ from .point_nets import (DGCNN, POINTMLP_AUTHORS_CONFIG, PointMLP, PointNet2, Re
                          ball_group, farthest_point_sample, interpolate_features, knn)
 from .objectives import (INPUT_FEATURES, NCP_LOSSES, input_channels, ncp_loss, network_input,
                          unsupervised_fmap_loss)
-from .tensors import ShapeBatch, ShapeTensors, SparseOperator, as_seed, sparse_mm, torch_generator
+from .tensors import (ShapeBatch, ShapeTensors, SparseOperator, as_seed, seeded_global_rng,
+                      sparse_mm, torch_generator)
 from .training import (TrainingDivergedWarning, TrainingResult, fit_network, resolve_device,
                        torch_threads)
 
@@ -31,6 +32,7 @@ __all__ = [
     "farthest_point_sample", "knn", "ball_group", "interpolate_features",
     "BACKBONES", "POINT_BACKBONES", "build_network",
     "ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "as_seed", "torch_generator",
+    "seeded_global_rng",
     "augment", "random_rotation",
     "solve_fmap_torch", "laplacian_mask_torch", "soft_p2p_torch",
     "bijectivity_loss", "orthogonality_loss", "laplacian_commutativity_loss",

@@ -29,7 +29,7 @@ from typing import Any, Callable, Optional, Sequence, Union
 import torch
 import torch.nn as nn
 
-from .tensors import ShapeBatch, ShapeTensors, as_seed, sparse_mm
+from .tensors import ShapeBatch, ShapeTensors, as_seed, seeded_global_rng, sparse_mm
 
 __all__ = [
     "LearnedTimeDiffusion",
@@ -230,7 +230,7 @@ class DiffusionNet(nn.Module):
         Initial diffusion time of every channel.
     random_state : None, int, numpy or torch generator
         Seeds the weight initialisation without touching the global torch random state
-        (the initialisation runs under :func:`torch.random.fork_rng`). Two networks built
+        (the initialisation runs under :func:`seeded_global_rng`, also across threads). Two networks built
         with the same integer have identical weights.
 
     Examples
@@ -262,15 +262,9 @@ class DiffusionNet(nn.Module):
         self.n_blocks = int(n_blocks)
         self.outputs_at = outputs_at
         self.last_activation = last_activation
-        seed = as_seed(random_state)
-        if seed is None:
+        with seeded_global_rng(as_seed(random_state)):
             self._build(dropout, with_gradient_features, with_gradient_rotations,
                         mlp_hidden, init_time)
-        else:
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(seed)
-                self._build(dropout, with_gradient_features, with_gradient_rotations,
-                            mlp_hidden, init_time)
 
     def _build(self, dropout, with_gradient_features, with_gradient_rotations, mlp_hidden,
                init_time) -> None:

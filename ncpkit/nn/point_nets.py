@@ -30,7 +30,7 @@ from typing import Any, Optional, Sequence, Union
 import torch
 import torch.nn as nn
 
-from .tensors import ShapeTensors, as_seed
+from .tensors import ShapeTensors, as_seed, seeded_global_rng
 
 __all__ = [
     "farthest_point_sample",
@@ -291,7 +291,7 @@ class PointBackbone(nn.Module):
     """Common part of the point backbones: input checks, seeding, the call signature.
 
     Subclasses build their layers in ``_build`` (called under a seeded
-    :func:`torch.random.fork_rng` when ``random_state`` is given) and implement
+    :func:`~ncpkit.nn.tensors.seeded_global_rng` when ``random_state`` is given) and implement
     ``_forward(x, xyz)``.
     """
 
@@ -310,12 +310,8 @@ class PointBackbone(nn.Module):
         self._seed = as_seed(random_state)
 
     def _init_layers(self, **kw: Any) -> None:
-        if self._seed is None:
+        with seeded_global_rng(self._seed):
             self._build(**kw)
-        else:
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(self._seed)
-                self._build(**kw)
 
     def _build(self, **kw: Any) -> None:  # pragma: no cover - abstract
         raise NotImplementedError

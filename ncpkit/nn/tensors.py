@@ -13,9 +13,11 @@ the transposed CSR matrix next to the matrix: the backward pass is then a CSR pr
 
 from __future__ import annotations
 
+import threading
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
-from typing import Any, Optional, Sequence
+from typing import Any, Iterator, Optional, Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -25,7 +27,7 @@ from ..geometry import compute_operators
 from ..shape import Shape
 
 __all__ = ["ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "as_seed",
-           "torch_generator"]
+           "torch_generator", "seeded_global_rng"]
 
 
 # ---------------------------------------------------------------------- seeds
@@ -75,6 +77,38 @@ def torch_generator(random_state: Any, device: "str | torch.device" = "cpu"
     g = torch.Generator(device=device)
     g.manual_seed(seed)
     return g
+
+
+# torch's layer constructors draw from the one global generator of the process; threads of
+# joblib's threading backend that seed and build at once would draw from each other's seeds.
+_GLOBAL_RNG_LOCK = threading.Lock()
+
+
+@contextmanager
+def seeded_global_rng(seed: Optional[int]) -> Iterator[None]:
+    """Run a block (a network's construction) on torch's global generator seeded with
+    ``seed``, then give the generator its state back; ``None``: leave it alone.
+
+    Blocks run one at a time across threads, so networks built at once in several threads
+    get the weights their seeds give. (Code outside such a block that draws from the global
+    generator meanwhile, such as a dropout layer training in another thread, still shares it.)
+
+    Examples
+    --------
+    >>> import torch
+    >>> with seeded_global_rng(0):
+    ...     a = torch.nn.Linear(3, 2).weight
+    >>> with seeded_global_rng(0):
+    ...     b = torch.nn.Linear(3, 2).weight
+    >>> bool(torch.equal(a, b))
+    True
+    """
+    if seed is None:
+        yield
+        return
+    with _GLOBAL_RNG_LOCK, torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield
 
 
 # ---------------------------------------------------------------------- sparse
