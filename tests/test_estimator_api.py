@@ -206,3 +206,35 @@ def test_stage2_worse_than_its_supervision_warns(small):
     assert m.cycle_error_ < m.supervision_cycle_error_
     quiet = estimators.NCPRefiner(n_iter=2, check_pairs=0, **TINY).fit(small[:3], consistent)
     assert quiet.cycle_error_ is None
+
+
+def test_stage2_less_consistent_than_its_input_on_new_shapes_warns(small):
+    # the same check as in fit, on shapes stage 2 never saw: in a Pipeline its match gets
+    # the previous stage's MatchedShapes, and says when its maps are the worse ones there
+    from ncpkit.estimators import CycleConsistencyWarning
+    from ncpkit.maps import MatchedShapes, PairMaps
+
+    rng = np.random.default_rng(1)
+    n = small[0].n_vertices
+    new = small[2:]
+    fitted = estimators.NCPRefiner(n_iter=2, **TINY).fit(
+        small[:2], {(0, 1): rng.integers(0, n, n), (1, 0): rng.integers(0, n, n)})
+    perm = rng.permutation(n)
+    consistent = PairMaps.from_dict(new, {(0, 1): perm, (1, 0): np.argsort(perm)})
+    feats = [np.zeros((s.n_vertices, 1)) for s in new]
+    given = MatchedShapes(new, feats, consistent, source="exact")
+    with pytest.warns(CycleConsistencyWarning, match="on these shapes.*exact"):
+        maps = fitted.match(given, [(0, 1)])
+    assert maps[(0, 1)].shape == (n,)
+    own, inp, k = fitted.compare_with_input(given)
+    assert inp == 0 < own and k == 1
+    noisy = PairMaps.from_dict(new, {(0, 1): rng.integers(0, n, n),
+                                     (1, 0): rng.integers(0, n, n)})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CycleConsistencyWarning)
+        fitted.match(MatchedShapes(new, feats, noisy), [(0, 1)])
+        fitted.match(list(new), [(0, 1)])  # plain shapes: nothing to compare with
+        estimators.NCPRefiner(n_iter=2, check_pairs=0, **TINY).fit(
+            small[:2], {(0, 1): perm}).match(given, [(0, 1)])
+    with pytest.raises(TypeError, match="MatchedShapes"):
+        fitted.compare_with_input(list(new))

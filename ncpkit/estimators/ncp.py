@@ -19,12 +19,13 @@ from sklearn.base import _fit_context
 from sklearn.pipeline import Pipeline
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import check_is_fitted
 
 from ..fmaps import features_to_p2p, p2p_to_fmap
-from ..maps import MatchedShapes
+from ..maps import MatchedShapes, PairMaps
 from ..metrics import cycle_error
 from ..shape import Shape
-from ..validation import check_maps, check_shapes
+from ..validation import check_maps, check_pairs, check_shapes
 from ._base import unit_area
 from ._network import NetworkMatcher
 from .stage1 import UnsupervisedFMapMatcher
@@ -89,7 +90,12 @@ class NCPRefiner(NetworkMatcher):
         After training, compare the cycle error (no labels needed) of the fitted maps with
         the supervision's on up to this many training pairs given in both directions
         (evenly spread); a fitted model less cycle-consistent than its input warns
-        (:class:`CycleConsistencyWarning`). ``0`` skips the check.
+        (:class:`CycleConsistencyWarning`). The same check runs on new shapes: when
+        :meth:`match` is given the :class:`~ncpkit.maps.MatchedShapes` of the previous
+        stage (as in a ``Pipeline``), up to this many of the asked pairs (evenly spread,
+        both ways) compare the fitted maps with the input's, and a warning says where
+        stage 2 is less cycle-consistent than its input on those shapes. ``0`` skips both
+        checks.
     select_every : int, optional
         Label-free checkpoint selection: every this many steps, the cycle error of the
         network's own maps between ``check_pairs`` pairs of training shapes (evenly
@@ -293,6 +299,80 @@ class NCPRefiner(NetworkMatcher):
                 f"{self.supervision_cycle_error_:.2f} on {len(pairs)} training pairs): stage 2 "
                 "may be worse than its input (train longer, or check the supervision)",
                 CycleConsistencyWarning, stacklevel=3)
+
+    # ---------------------------------------------------------------- maps
+    def match(self, shapes: Sequence[Shape], pairs: Optional[Any] = None) -> PairMaps:
+        """Maps between shapes from the fitted features (lazy, as for every matcher).
+
+        Given the :class:`~ncpkit.maps.MatchedShapes` of the previous stage (a
+        ``Pipeline``'s stage 1), the maps are also checked against the input maps on up to
+        ``check_pairs`` of the asked pairs (label-free, see ``check_pairs``).
+        """
+        maps = super().match(shapes, pairs)
+        if isinstance(shapes, MatchedShapes) and self.check_pairs:
+            self._compare_with_input(shapes, maps.pairs, maps, warn=True)
+        return maps
+
+    def compare_with_input(self, shapes: MatchedShapes, pairs: Optional[Any] = None, *,
+                           warn: bool = False) -> Optional[tuple[float, float, int]]:
+        """Cycle errors (x100, no labels) of the fitted maps and of the input maps on new
+        shapes.
+
+        Parameters
+        ----------
+        shapes : MatchedShapes
+            The previous stage's output (shapes with their maps).
+        pairs : iterable of (s, t), optional
+            The pairs to draw from (all pairs by default); up to ``check_pairs`` of them
+            (evenly spread, at least 1) are read both ways, from both sets of maps.
+        warn : bool, default=False
+            Warn (:class:`CycleConsistencyWarning`) when the fitted maps are less
+            cycle-consistent than the input's.
+
+        Returns
+        -------
+        (float, float, int) or None
+            The fitted maps' mean cycle error, the input maps' and the number of pairs;
+            ``None`` when the input holds no pair both ways.
+        """
+        return self._compare_with_input(shapes, pairs, None, warn=warn)
+
+    def _compare_with_input(self, shapes: MatchedShapes, pairs: Optional[Any],
+                            computed: Optional[PairMaps], *, warn: bool
+                            ) -> Optional[tuple[float, float, int]]:
+        """:meth:`compare_with_input`, reading the fitted maps from ``computed`` (the maps
+        :meth:`match` returns) where it holds them."""
+        check_is_fitted(self, "network_")
+        if not isinstance(shapes, MatchedShapes):
+            raise TypeError("compare_with_input needs the MatchedShapes of the previous stage "
+                            f"(its transform output), got {type(shapes).__name__}")
+        pairs = check_pairs(pairs, len(shapes))
+        both = sorted({(min(p), max(p)) for p in pairs
+                       if (p[0], p[1]) in shapes.maps and (p[1], p[0]) in shapes.maps})
+        if not both:
+            return None
+        k = max(1, min(self.check_pairs, len(both)))
+        chosen = [both[i] for i in np.unique(np.linspace(0, len(both) - 1, k).round()
+                                             .astype(int))]
+        ordered = chosen + [(t, s) for s, t in chosen]
+        extra = [p for p in ordered if computed is None or p not in computed]
+        fresh = super().match(shapes, extra) if extra else {}
+        own = {p: (fresh if p in fresh else computed)[p] for p in ordered}
+        plain = list(shapes)
+
+        def mean_cycle(maps: Any) -> float:
+            return float(np.mean([cycle_error(maps[(s, t)], maps[(t, s)], plain[s])
+                                  for s, t in chosen]))
+
+        result = mean_cycle(own), mean_cycle(shapes.maps), len(chosen)
+        if warn and result[0] > result[1]:
+            warnings.warn(
+                f"NCPRefiner: on these shapes the maps are less cycle-consistent than the "
+                f"input maps ({shapes.source or 'the previous stage'}; cycle error x100 "
+                f"{result[0]:.2f} against {result[1]:.2f} on {result[2]} pairs): stage 2 may "
+                "be worse than its input here; compare with the previous stage's maps",
+                CycleConsistencyWarning, stacklevel=3)
+        return result
 
     @staticmethod
     def _supervision(train, maps) -> list[tuple[int, int, Any]]:
