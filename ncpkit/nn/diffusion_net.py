@@ -230,8 +230,9 @@ class DiffusionNet(nn.Module):
         Initial diffusion time of every channel.
     random_state : None, int, numpy or torch generator
         Seeds the weight initialisation without touching the global torch random state
-        (the initialisation runs under :func:`seeded_global_rng`, also across threads). Two networks built
-        with the same integer have identical weights.
+        (the initialisation runs under :func:`~ncpkit.nn.tensors.seeded_global_rng`, one
+        at a time across threads). Two networks built with the same integer have
+        identical weights.
 
     Examples
     --------
