@@ -98,8 +98,9 @@ class NCPRefiner(NetworkMatcher):
         checks.
     select_every : int, optional
         Label-free checkpoint selection: every this many steps, the cycle error of the
-        network's own maps between ``check_pairs`` pairs of training shapes (evenly
-        spread over all pairs, both ways, nearest neighbours at the training resolution)
+        network's own maps between ``check_pairs`` pairs of training shapes (10 when
+        ``check_pairs=0``; evenly spread over all pairs, both ways, nearest neighbours at
+        the training resolution)
         is measured, and ``fit`` keeps the weights that gave the lowest
         (``selected_step_``, ``selection_curve_``). Trained too long, stage 2 starts to
         fit its supervision's errors (SMAL_r: 5000 steps 4.64 against 2500 steps 4.20).
