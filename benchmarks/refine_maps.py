@@ -15,6 +15,8 @@ Refinements (``--methods``, comma-separated):
 * ``zoomout:K:W``: the same, each conversion matching spectral embeddings and stage 2's
   features together, the features at RMS row norm ``W`` (:func:`ncpkit.fmaps.zoomout_refine`
   ``features=``, ``feature_weight=W``; the spectral rows' RMS norm is about ``sqrt(k)``);
+* ``bzoomout:K``: bijective ZoomOut, both directions refined together
+  (:func:`ncpkit.fmaps.zoomout` ``bijective=True``; about twice the cost);
 * a suffix ``@N`` iterates on ``N`` samples per shape instead of 2000, ``@dense`` on all
   vertices (about 20 s a pair at 5k vertices).
 
@@ -65,10 +67,12 @@ def refine(method: str, shapes, maps, feats):
     method, _, sub = method.partition("@")
     n_subsample = None if sub == "dense" else int(sub or 2000)
     parts = method.split(":")
-    if parts[0] != "zoomout" or len(parts) not in (2, 3):
-        raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K or zoomout:K:W")
+    bijective = parts[0] == "bzoomout" and len(parts) == 2
+    if not bijective and (parts[0] != "zoomout" or len(parts) not in (2, 3)):
+        raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K, zoomout:K:W or "
+                         "bzoomout:K")
     k_final = int(parts[1])
-    extra = {}
+    extra = {"bijective": True} if bijective else {}
     out = {}
     for (s, t), p2p in maps.items():
         if len(parts) == 3:

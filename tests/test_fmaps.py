@@ -468,3 +468,22 @@ def test_numpy_mask_refuses_tensors_and_matches_torch_mask():
         np.testing.assert_allclose(laplacian_mask_torch(torch.tensor(e), torch.tensor(2 * e),
                                                         kind).numpy(),
                                    laplacian_mask(e, 2 * e, kind), rtol=1e-12)
+
+
+def test_bijective_zoomout_repairs_a_noisy_start_both_ways(pair):
+    p = pair
+    rng = np.random.default_rng(1)
+    noisy = p["perm"].copy()
+    bad = rng.random(len(noisy)) < 0.5
+    noisy[bad] = rng.integers(0, len(p["P1"]), bad.sum())
+    C, p2p = zoomout(noisy, p["P1"], p["P2"], k_init=10, k_final=K, mass2=p["M2"],
+                     mass1=p["M1"], bijective=True)
+    assert C.shape == (K, K)
+    assert np.mean(p2p == p["perm"]) > 0.98 > 0.6 > np.mean(noisy == p["perm"])
+    _, sub = zoomout(noisy, p["P1"], p["P2"], k_init=10, k_final=K, n_subsample=300,
+                     points1=p["s1"].vertices, points2=p["s2"].vertices, random_state=0,
+                     bijective=True)
+    assert np.mean(sub == p["perm"]) > 0.95
+    with pytest.raises(ValueError, match="bijective"):
+        zoomout(noisy, p["P1"], p["P2"], k_final=20, bijective=True,
+                descr1=p["s1"].vertices, descr2=p["s1"].vertices[p["perm"]])

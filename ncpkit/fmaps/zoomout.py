@@ -41,7 +41,8 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
             points2: Optional[np.ndarray] = None,
             random_state: Union[None, int, np.random.Generator] = None,
             return_history: bool = False, n_jobs: int = 1,
-            descr1: Optional[np.ndarray] = None, descr2: Optional[np.ndarray] = None):
+            descr1: Optional[np.ndarray] = None, descr2: Optional[np.ndarray] = None,
+            bijective: bool = False, mass1: Optional[np.ndarray] = None):
     """Refine a map by ZoomOut; returns ``(C_12, p2p_21)``.
 
     Parameters
@@ -84,6 +85,16 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         descr2[y]] - [(Phi1 C_12^T)[x], descr1[x]]||``. The spectral block's norm grows
         like ``sqrt(k)`` on unit-area shapes, so fixed descriptors steer the coarse
         iterations most. ``None``: plain ZoomOut.
+    bijective : bool, default=False
+        Refine both directions together: a second map ``C_21`` (fitted from ``p2p_12``,
+        started as ``C_12^T``) and every conversion of either direction pulls back through
+        the mean of its map and the other's adjoint, ``(Phi1 (C_12^T + C_21) / 2)[x]``
+        against ``Phi2[y]`` (the bijectivity term of Ren et al. 2021, *Discrete
+        optimization for shape matching*, in ZoomOut's iteration: ``p2p_21`` and
+        ``p2p_12`` are pushed towards inverses of each other). About twice the cost.
+        Not with ``descr1``/``descr2``.
+    mass1 : ndarray of shape (n1,), optional
+        Vertex areas of shape 1, for the dense projections of ``C_21`` (``bijective``).
 
     Returns
     -------
@@ -141,6 +152,11 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         D1, D2 = (descr1, descr2) if sub1 is None else (descr1[sub1], descr2[sub2])
     else:
         D1 = D2 = None
+    if bijective:
+        if descr1 is not None:
+            raise ValueError("bijective=True does not take descr1/descr2")
+        return _zoomout_bijective(C, k, k_final, step, E1, E2, evecs1, evecs2, m2,
+                                  None if sub1 is not None else mass1, n_jobs, return_history)
     history = [C]
     while k < k_final:
         new_k = min(k + step, k_final)
@@ -153,11 +169,36 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
     return (C, p2p_21, history) if return_history else (C, p2p_21)
 
 
+def _zoomout_bijective(C_12, k, k_final, step, E1, E2, evecs1, evecs2, m2, m1, n_jobs,
+                       return_history):
+    """:func:`zoomout` with ``bijective=True`` (both directions, each pulled back through
+    the mean of its map and the other's adjoint)."""
+    C_21 = C_12.T.copy()
+    history = [C_12]
+
+    def both(C_12, C_21, k, A1, A2):
+        mean_12 = (C_12 + C_21.T) / 2  # (k2, k1): pull-back of shape 1 onto shape 2
+        p2p_21 = fmap_to_p2p(mean_12, A1[:, :k], A2[:, :k], n_jobs=n_jobs)
+        p2p_12 = fmap_to_p2p(mean_12.T, A2[:, :k], A1[:, :k], n_jobs=n_jobs)
+        return p2p_21, p2p_12
+
+    while k < k_final:
+        new_k = min(k + step, k_final)
+        p2p_21, p2p_12 = both(C_12, C_21, k, E1, E2)
+        C_12 = p2p_to_fmap(p2p_21, E1[:, :new_k], E2[:, :new_k], mass2=m2)
+        C_21 = p2p_to_fmap(p2p_12, E2[:, :new_k], E1[:, :new_k], mass2=m1)
+        k = new_k
+        if return_history:
+            history.append(C_12)
+    p2p_21, _ = both(C_12, C_21, k, evecs1, evecs2)
+    return (C_12, p2p_21, history) if return_history else (C_12, p2p_21)
+
+
 def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int = 20,
                    k_final: int = 100, step: int = 1, n_subsample: Optional[int] = None,
                    random_state: Any = 0, k: Optional[int] = None,
                    features: Optional[tuple[np.ndarray, np.ndarray]] = None,
-                   feature_weight: float = 1.0) -> np.ndarray:
+                   feature_weight: float = 1.0, bijective: bool = False) -> np.ndarray:
     """Refine a map from ``shape_s`` to ``shape_t`` with ZoomOut.
 
     Parameters
@@ -186,6 +227,8 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
     feature_weight : float, default=1.0
         Scale of the features in that search: both are divided by their joint RMS row norm,
         then multiplied by this (the spectral rows' RMS norm is about ``sqrt(k)``).
+    bijective : bool, default=False
+        Refine both directions together (:func:`zoomout`'s ``bijective``).
 
     Returns
     -------
@@ -231,5 +274,6 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
     _, out = zoomout(p2p, ops_t.evecs, ops_s.evecs, k_init=int(k_init), k_final=int(k_final),
                      step=int(step), mass2=ops_s.mass, n_subsample=n_subsample,
                      points1=shape_t.vertices, points2=shape_s.vertices,
-                     random_state=random_state, **descr)
+                     random_state=random_state, bijective=bijective, mass1=ops_t.mass,
+                     **descr)
     return out
