@@ -92,6 +92,11 @@ HEADLINES: list[dict] = [
      "faithful": [("ncp_faust_steps_faithful", "SCAPE_r (trained on FAUST_r)", _FAITHFUL)],
      "best": [("ncp_faust_steps_nce", "SCAPE_r (trained on FAUST_r)",
                _BEST_RESOLVENT + _F_ON_S)]},
+    {"benchmark": "F on SCAPE_a (anisotropic remeshing, shapes facing different ways)",
+     "paper": "none (4.8 / 4.2 on SCAPE_r)", "faithful": [],
+     "best": [("ncp_faust_scape_a_joint", "SCAPE_a (trained on FAUST_r)",
+               _BEST + _HEADING + "; the SCAPE_a test set aligned among itself first, then "
+               "turned as a whole (`AxisAligner(joint_transform=True)`); all 190 pairs")]},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
      "faithful": [], "best": [("ncp_scape_steps_wks", "SCAPE_r", _WKS)]},
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
