@@ -51,6 +51,8 @@ _WKS = ("WKS input (128 energies, intrinsic: SCAPE_r's shapes carry axis permuta
         "NCE; " + _COMMON + "; 10 test shapes of each set (45 pairs)")
 _F_ON_S = "; SCAPE_r test shapes turned through their maps to the aligned FAUST_r shapes"
 _COUPLE = "; stage 1 `w_couple=1` (ULRSSM's fmap / soft-map coupling loss)"
+_JOINT = ("; each test set aligned among itself first, then turned as a whole "
+          "(`AxisAligner(joint_transform=True)`)")
 _HEADING = ("; `heading_check=True` (the trained networks turn shapes that face backwards "
             "half a turn, label-free)")
 HEADLINES: list[dict] = [
@@ -75,11 +77,13 @@ HEADLINES: list[dict] = [
               ("ncp_faust_steps_tv2000", "FAUST_r",
                _BEST.replace("train_vertices=1000", "train_vertices=2000")),
               ("ncp_faust_steps_couple1", "FAUST_r", _BEST + _COUPLE),
+              ("ncp_faust_scape_a_joint", "FAUST_r", _BEST + _HEADING + _JOINT),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)]},
     {"benchmark": "FAUST_r + ZoomOut 128 (2000 samples)", "paper": "1.9 / 1.9 (ZoomOut)",
      "method": "stage 2 + ZoomOut", "stage1_method": "stage 1 + ZoomOut",
      "faithful": [],
-     "best": [("ncp_faust_steps_couple1", "FAUST_r", _BEST + _COUPLE)],
+     "best": [("ncp_faust_steps_couple1", "FAUST_r", _BEST + _COUPLE),
+              ("ncp_faust_scape_a_joint", "FAUST_r", _BEST + _HEADING + _JOINT)],
      "note": "ZoomOut's size chosen on stage 2's training pairs (60: 2.19, 100: 1.88, 128: "
              "1.73; `refine_faust_tv2000_trainpairs*.json`); dense ZoomOut 128 on the maps "
              "of `ncp_faust_steps_tv2000` gives 1.74 (`refine_faust_tv2000_test_dense`)"},
@@ -95,8 +99,7 @@ HEADLINES: list[dict] = [
     {"benchmark": "F on SCAPE_a (anisotropic remeshing, shapes facing different ways)",
      "paper": "none (4.8 / 4.2 on SCAPE_r)", "faithful": [],
      "best": [("ncp_faust_scape_a_joint", "SCAPE_a (trained on FAUST_r)",
-               _BEST + _HEADING + "; the SCAPE_a test set aligned among itself first, then "
-               "turned as a whole (`AxisAligner(joint_transform=True)`); all 190 pairs")]},
+               _BEST + _HEADING + _JOINT + "; all 190 pairs")]},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
      "faithful": [], "best": [("ncp_scape_steps_wks", "SCAPE_r", _WKS)]},
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
