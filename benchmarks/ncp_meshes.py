@@ -213,8 +213,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         k=128, train_vertices=a.train_vertices, random_state=a.seed, verbose=a.verbose,
         augment=a.augment, rotate=a.rotate, up_axis=a.up_axis, input_features=a.input,
         n_input_descr=a.n_input_descr, dropout=a.dropout, n_fmap=a.n_fmap, lam=a.lam,
-        mask=a.mask, heading_check="joint" if a.heading_joint else a.heading_check,
-        lr_schedule=a.lr_schedule,
+        mask=a.mask, heading_check=a.heading_check, lr_schedule=a.lr_schedule,
         stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
                     clip_grad=a.clip_grad1 or None, w_couple=a.w_couple1),
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
@@ -242,7 +241,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     for name, shapes in tests.items():
         run.evaluate(name, "stage 1", stage1, shapes, t_stage1, **ref, n_iter=steps,
                      stage1=a.stage1)
-        if extra_rows and a.zoomout:
+        if extra_rows:
             stage1.set_params(zoomout=a.zoomout)
             run.evaluate(name, "stage 1 + ZoomOut", stage1, shapes, t_stage1, **ref)
             stage1.set_params(zoomout=None)
@@ -292,7 +291,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
-        if extra_rows and a.zoomout:
+        if extra_rows:
             stage2.set_params(zoomout=a.zoomout)
             run.evaluate(name, "stage 2 + ZoomOut", stage2, shapes, t_stage2, **ref)
             stage2.set_params(zoomout=None)
@@ -357,7 +356,7 @@ def main(argv=None) -> int:
     p.add_argument("--align-joint", action="store_true",
                    help="align each test set among itself first, then turn it as a whole "
                         "(AxisAligner(joint_transform=True); for SCAPE_a)")
-    p.add_argument("--zoomout", type=int, default=100, help="0: no ZoomOut rows")
+    p.add_argument("--zoomout", type=int, default=100)
     p.add_argument("--supervision-pairs", type=int, default=20,
                    help="score the stage-1 maps stage 2 was trained on, and stage 2, on this "
                         "many of its training pairs (evenly spread; 0: skip)")
@@ -371,8 +370,6 @@ def main(argv=None) -> int:
     p.add_argument("--heading-check", action="store_true",
                    help="both stages check each shape's heading with their trained network "
                         "(half turns about the up axis; label-free)")
-    p.add_argument("--heading-joint", action="store_true",
-                   help="heading_check='joint': each test set is also checked among itself")
     p.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"))
     p.add_argument("--select-every", type=int, default=None,
                    help="stage 2 keeps the weights with the lowest label-free cycle error, "

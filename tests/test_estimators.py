@@ -265,17 +265,6 @@ def test_heading_check_reads_a_backwards_shape_turned(creatures, tmp_path):
     assert clone(m).get_params()["heading_check"] is True
     with pytest.raises(ValueError, match="heading_check=True .* rotate=None"):
         UnsupervisedFMapMatcher(heading_check=True, rotate="up", **kw).fit(backwards)
-    # "joint": new shapes given together are also checked among themselves
-    others = make_creatures(12, 400, random_state=0)[8:]
-    others[1] = rotate_about_axis(others[1], np.pi, "z", center="area")
-    alone = m.headings(others)
-    np.testing.assert_array_equal(alone != 0, np.arange(4) == 1)
-    joint = clone(m).set_params(heading_check="joint")
-    joint.__dict__.update({k: v for k, v in m.__dict__.items() if k.endswith("_")})
-    np.testing.assert_array_equal(joint.headings(others), alone)
-    assert np.allclose(joint.headings(others[:2]), alone[:2])  # fewer than 3: as alone
-    with pytest.raises(ValueError, match="heading_check"):
-        UnsupervisedFMapMatcher(heading_check="bogus", **kw).fit(backwards)
 
 
 def test_select_every_keeps_the_most_cycle_consistent_weights(creatures, tmp_path):

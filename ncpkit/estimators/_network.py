@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from numbers import Integral, Real
-from typing import Any, Callable, ClassVar, Optional, Sequence, Union
+from typing import Any, Callable, ClassVar, Optional, Sequence
 
 import numpy as np
 from sklearn.utils._param_validation import Interval, StrOptions
@@ -101,7 +101,7 @@ rotate : {None, "up", "so3"}, default=None
 up_axis : {"x", "y", "z"}, default="y"
     The vertical axis for ``rotate="up"`` and ``heading_check`` ("y" for FAUST_r, "z"
     for :func:`~ncpkit.datasets.make_creatures`).
-heading_check : bool or "joint", default=False
+heading_check : bool, default=False
     After training, check each shape's heading with the trained network
     (:mod:`ncpkit.estimators.headings`): a network reading xyz learns the heading of
     most of its collection, and a shape left facing backwards (``AxisAligner`` leaves
@@ -112,12 +112,6 @@ heading_check : bool or "joint", default=False
     copy (maps are vertex indices, unchanged) and ``transform`` returns the turned
     copies, so that the next stage trains on them. New shapes are checked at the
     training resolution. Needs ``input_features="xyz"`` and ``rotate=None``.
-    ``"joint"``: new shapes given together (three or more) are also checked among
-    themselves, a second round against references drawn from the better-agreeing half
-    of them as the first round reads them (as ``fit`` checks the training shapes), so a
-    test set unlike the training set decides by its own majority; a new shape's heading
-    then depends on the shapes it comes with (as with ``AxisAligner(joint_transform=
-    True)``).
 warm_start : bool, default=False
     Continue training the fitted network on a new ``fit`` (a fresh optimiser each time)
     instead of starting from a new one.
@@ -212,7 +206,7 @@ class NetworkMatcher(BaseMatcher):
     jitter: float = 0.01
     rotate: Optional[str] = None
     up_axis: str = "y"
-    heading_check: Union[bool, str] = False
+    heading_check: bool = False
     warm_start: bool = False
     map_method: str = "nn"
     n_fmap: int = 30
@@ -249,7 +243,7 @@ class NetworkMatcher(BaseMatcher):
         "jitter": [Interval(Real, 0, None, closed="left")],
         "rotate": [StrOptions({"up", "so3"}), None],
         "up_axis": [StrOptions({"x", "y", "z"})],
-        "heading_check": ["boolean", StrOptions({"joint"})],
+        "heading_check": ["boolean"],
         "warm_start": ["boolean"],
         "map_method": [StrOptions({"nn", "fmap"})],
         "n_fmap": _positive_int,
@@ -452,19 +446,9 @@ class NetworkMatcher(BaseMatcher):
         if todo:  # at the training resolution, prepared as fit prepares its shapes
             small = self._prepare_training([shapes[i] for i in todo], np.random.RandomState(0))
             feats = self._both_headings([t.tensors for t in small])
-            verts = [t.shape.vertices for t in small]
             refs = [f for f, _ in self._both_headings(self._tensors(self.heading_references_))]
-            scores = half_turn_scores(feats, verts, refs)
-            angles = half_turn_angles(scores)
-            if self.heading_check == "joint" and len(todo) >= 3:
-                # a second round among the new shapes themselves, references drawn from
-                # their better-agreeing half as the first round reads them (as fit does)
-                chosen = scores[np.arange(len(todo)), (angles != 0).astype(int)]
-                picked = pick_references(chosen, min(HEADING_REFERENCES, len(todo) - 1),
-                                         np.random.RandomState(0))
-                skip = [[j for j, r in enumerate(picked) if r == i] for i in range(len(todo))]
-                angles = half_turn_angles(half_turn_scores(
-                    feats, verts, [feats[r][int(angles[r] != 0)] for r in picked], skip=skip))
+            angles = half_turn_angles(half_turn_scores(feats, [t.shape.vertices for t in small],
+                                                       refs))
             for i, a in zip(todo, angles):
                 known[i] = float(a)
         return np.array(known, dtype=float)
