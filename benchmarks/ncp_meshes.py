@@ -241,7 +241,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     for name, shapes in tests.items():
         run.evaluate(name, "stage 1", stage1, shapes, t_stage1, **ref, n_iter=steps,
                      stage1=a.stage1)
-        if extra_rows:
+        if extra_rows and a.zoomout:
             stage1.set_params(zoomout=a.zoomout)
             run.evaluate(name, "stage 1 + ZoomOut", stage1, shapes, t_stage1, **ref)
             stage1.set_params(zoomout=None)
@@ -291,7 +291,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
-        if extra_rows:
+        if extra_rows and a.zoomout:
             stage2.set_params(zoomout=a.zoomout)
             run.evaluate(name, "stage 2 + ZoomOut", stage2, shapes, t_stage2, **ref)
             stage2.set_params(zoomout=None)
@@ -356,7 +356,7 @@ def main(argv=None) -> int:
     p.add_argument("--align-joint", action="store_true",
                    help="align each test set among itself first, then turn it as a whole "
                         "(AxisAligner(joint_transform=True); for SCAPE_a)")
-    p.add_argument("--zoomout", type=int, default=100)
+    p.add_argument("--zoomout", type=int, default=100, help="0: no ZoomOut rows")
     p.add_argument("--supervision-pairs", type=int, default=20,
                    help="score the stage-1 maps stage 2 was trained on, and stage 2, on this "
                         "many of its training pairs (evenly spread; 0: skip)")
