@@ -76,12 +76,18 @@ def test_permuted_copy_recovered_exactly_by_fmap_and_zoomout(pair):
     np.testing.assert_allclose(C_z.T @ C_z, np.eye(K), atol=1e-6)
 
 
+def noisy_start(p, share, seed=1):
+    """The true ``p2p_21`` of the pair with ``share`` of its entries drawn at random."""
+    rng = np.random.default_rng(seed)
+    noisy = p["perm"].copy()
+    bad = rng.random(len(noisy)) < share
+    noisy[bad] = rng.integers(0, len(p["P1"]), bad.sum())
+    return noisy
+
+
 def test_zoomout_repairs_a_noisy_p2p_start(pair):
     p = pair
-    rng = np.random.default_rng(1)
-    noisy = p["perm"].copy()
-    bad = rng.random(len(noisy)) < 0.3
-    noisy[bad] = rng.integers(0, len(p["P1"]), bad.sum())
+    noisy = noisy_start(p, 0.3)
     _, p2p = zoomout(noisy, p["P1"], p["P2"], k_init=10, k_final=K, mass2=p["M2"])
     assert np.mean(p2p == p["perm"]) > 0.98 > np.mean(noisy == p["perm"])
 
@@ -472,10 +478,7 @@ def test_numpy_mask_refuses_tensors_and_matches_torch_mask():
 
 def test_bijective_zoomout_repairs_a_noisy_start_both_ways(pair):
     p = pair
-    rng = np.random.default_rng(1)
-    noisy = p["perm"].copy()
-    bad = rng.random(len(noisy)) < 0.5
-    noisy[bad] = rng.integers(0, len(p["P1"]), bad.sum())
+    noisy = noisy_start(p, 0.5)
     C, p2p = zoomout(noisy, p["P1"], p["P2"], k_init=10, k_final=K, mass2=p["M2"],
                      mass1=p["M1"], bijective=True)
     assert C.shape == (K, K)
