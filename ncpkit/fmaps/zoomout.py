@@ -190,7 +190,7 @@ def _zoomout_bijective(C_12, k, k_final, step, E1, E2, evecs1, evecs2, m2, m1, n
         k = new_k
         if return_history:
             history.append(C_12)
-    p2p_21, _ = both(C_12, C_21, k, evecs1, evecs2)
+    p2p_21 = fmap_to_p2p((C_12 + C_21.T) / 2, evecs1[:, :k], evecs2[:, :k], n_jobs=n_jobs)
     return (C_12, p2p_21, history) if return_history else (C_12, p2p_21)
 
 
