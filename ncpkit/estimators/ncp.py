@@ -37,6 +37,18 @@ class CycleConsistencyWarning(UserWarning):
     """A fitted NCPRefiner's maps are less cycle-consistent than its supervision."""
 
 
+def _evenly_spread(items: list, k: int) -> list:
+    """At most ``k`` of ``items``, evenly spread over the list (all of them when ``k`` is
+    at least their number)."""
+    return [items[i] for i in np.unique(np.linspace(0, len(items) - 1, k).round().astype(int))]
+
+
+def _mean_cycle_error(maps: Any, shapes: Sequence[Shape], pairs: list) -> float:
+    """Mean cycle error x100 of ``maps`` over ``pairs`` (each read both ways)."""
+    return float(np.mean([cycle_error(maps[(s, t)], maps[(t, s)], shapes[s])
+                          for s, t in pairs]))
+
+
 class _CycleMonitor:
     """``select_every``'s monitor: the mean cycle error x100 of the network's
     nearest-neighbour maps on ``pairs`` of training shapes, both ways."""
@@ -270,9 +282,7 @@ class NCPRefiner(NetworkMatcher):
         members = (self.validation_shapes_ if len(self.validation_shapes_)
                    else np.arange(len(train)))
         every = [(int(s), int(t)) for i, s in enumerate(members) for t in members[i + 1:]]
-        k = max(1, min(self.check_pairs or 10, len(every)))
-        keep = np.unique(np.linspace(0, len(every) - 1, k).round().astype(int))
-        return _CycleMonitor(self, train, [every[i] for i in keep])
+        return _CycleMonitor(self, train, _evenly_spread(every, max(1, self.check_pairs or 10)))
 
     def set_fitted_state(self, state: dict) -> None:
         super().set_fitted_state(state)
@@ -285,14 +295,10 @@ class NCPRefiner(NetworkMatcher):
         self.supervision_cycle_error_ = self.cycle_error_ = None
         if not both or not self.check_pairs:
             return
-        keep = np.unique(np.linspace(0, len(both) - 1, self.check_pairs).round().astype(int))
-        pairs = [both[i] for i in keep]
-        ordered = pairs + [(t, s) for s, t in pairs]
-        own = self.match(shapes, ordered)
-        self.supervision_cycle_error_ = float(np.mean(
-            [cycle_error(maps[(s, t)], maps[(t, s)], shapes[s]) for s, t in pairs]))
-        self.cycle_error_ = float(np.mean(
-            [cycle_error(own[(s, t)], own[(t, s)], shapes[s]) for s, t in pairs]))
+        pairs = _evenly_spread(both, self.check_pairs)
+        own = self.match(shapes, pairs + [(t, s) for s, t in pairs])
+        self.supervision_cycle_error_ = _mean_cycle_error(maps, shapes, pairs)
+        self.cycle_error_ = _mean_cycle_error(own, shapes, pairs)
         if self.cycle_error_ > self.supervision_cycle_error_:
             warnings.warn(
                 f"NCPRefiner: the fitted maps are less cycle-consistent than the maps it was "
@@ -352,20 +358,14 @@ class NCPRefiner(NetworkMatcher):
                        if (p[0], p[1]) in shapes.maps and (p[1], p[0]) in shapes.maps})
         if not both:
             return None
-        k = max(1, min(self.check_pairs, len(both)))
-        chosen = [both[i] for i in np.unique(np.linspace(0, len(both) - 1, k).round()
-                                             .astype(int))]
+        chosen = _evenly_spread(both, max(1, self.check_pairs))
         ordered = chosen + [(t, s) for s, t in chosen]
         extra = [p for p in ordered if computed is None or p not in computed]
         fresh = super().match(shapes, extra) if extra else {}
         own = {p: (fresh if p in fresh else computed)[p] for p in ordered}
         plain = list(shapes)
-
-        def mean_cycle(maps: Any) -> float:
-            return float(np.mean([cycle_error(maps[(s, t)], maps[(t, s)], plain[s])
-                                  for s, t in chosen]))
-
-        result = mean_cycle(own), mean_cycle(shapes.maps), len(chosen)
+        result = (_mean_cycle_error(own, plain, chosen),
+                  _mean_cycle_error(shapes.maps, plain, chosen), len(chosen))
         if warn and result[0] > result[1]:
             warnings.warn(
                 f"NCPRefiner: on these shapes the maps are less cycle-consistent than the "
