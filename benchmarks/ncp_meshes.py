@@ -135,6 +135,13 @@ class Runner:
         return err
 
 
+def _heading_limit(matcher) -> dict:
+    """The heading check's limit for new shapes, for the rows (empty when it is off)."""
+    if getattr(matcher, "heading_angles_", None) is None:
+        return {}
+    return {"heading_limit": round(float(matcher.heading_limit_), 3)}
+
+
 def _features_of(matcher, shapes, indices) -> dict:
     """``{index: features}`` (float16) of ``shapes[index]``, as the matcher reads them."""
     indices = list(indices)
@@ -228,19 +235,26 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
                                    zoomout_subsample=2000).fit(train)
         steps = 0
     t_stage1 = time.perf_counter() - t0
+    if a.save_stage1:
+        import joblib
+
+        a.save_stage1.parent.mkdir(parents=True, exist_ok=True)
+        joblib.dump({"stage1": stage1, "train": train, "tests": tests}, a.save_stage1)
+        print(f"stage 1 and test shapes: {a.save_stage1}", flush=True)
     # the paper's figures are for its deep stage 1; with another stage 1 they don't apply
     ref = {} if a.stage1 == "deep" else {"paper": None}
     print(f"stage 1 ({a.stage1}) trained: {steps} steps in {t_stage1:.0f} s", flush=True)
     turned = getattr(stage1, "heading_angles_", None)
     if turned is not None:
         names = [sh.name for sh, ang in zip(train, turned) if ang]
-        print(f"heading check turned {len(names)} training shapes: {names}", flush=True)
+        print(f"heading check turned {len(names)} training shapes: {names} (limit for new "
+              f"shapes {stage1.heading_limit_:.2f})", flush=True)
         for shapes in tests.values():
             names = [sh.name for sh, ang in zip(shapes, stage1.headings(shapes)) if ang]
             print(f"  and {len(names)} test shapes: {names}", flush=True)
     for name, shapes in tests.items():
         run.evaluate(name, "stage 1", stage1, shapes, t_stage1, **ref, n_iter=steps,
-                     stage1=a.stage1)
+                     stage1=a.stage1, **_heading_limit(stage1))
         if extra_rows and a.zoomout:
             stage1.set_params(zoomout=a.zoomout)
             run.evaluate(name, "stage 1 + ZoomOut", stage1, shapes, t_stage1, **ref)
@@ -258,6 +272,11 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     t_stage2 = time.perf_counter() - t0
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
           f"{t_stage2:.0f} s", flush=True)
+    if getattr(stage2, "heading_angles_", None) is not None:
+        for name, shapes in tests.items():
+            names = [sh.name for sh, ang in zip(shapes, stage2.headings(shapes)) if ang]
+            print(f"  stage 2's heading check turns {len(names)} {name} shapes: {names}",
+                  flush=True)
     if stage2.selected_step_ is not None:
         print(f"  kept the weights of step {stage2.selected_step_}; cycle errors: "
               f"{[(i, round(v, 2)) for i, v in stage2.selection_curve_]}", flush=True)
@@ -278,11 +297,13 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             run.features[(train_label, "stage 2")] = (
                 [sh.name for sh in collection],
                 _features_of(stage2, collection, sorted({i for p in used for i in p})))
+    supervised_by = "stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
+                                 if a.supervision_zoomout else "")
     for name, shapes in tests.items():
         run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
-                     n_iter=stage2.n_iter_, supervision=("stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
-                                               if a.supervision_zoomout else "")),
+                     n_iter=stage2.n_iter_, supervision=supervised_by,
                      n_train_pairs=stage2.n_train_pairs_, stage2_on=a.stage2_on,
+                     **_heading_limit(stage2),
                      selected_step=stage2.selected_step_,
                      selection_curve=[(i, round(v, 3)) for i, v in stage2.selection_curve_])
         if a.save_maps:
@@ -399,6 +420,9 @@ def main(argv=None) -> int:
     p.add_argument("--save-maps", type=Path, default=None,
                    help="also write every scored map to this .npz (for "
                         "benchmarks/refine_maps.py: refinements screened without retraining)")
+    p.add_argument("--save-stage1", type=Path, default=None,
+                   help="also joblib-dump the fitted stage 1 and the (aligned) shapes "
+                        "here (for benchmarks/heading_study.py)")
     args = p.parse_args(argv)
 
     if not start_run(args):

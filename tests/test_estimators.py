@@ -253,6 +253,13 @@ def test_heading_check_reads_a_backwards_shape_turned(creatures, tmp_path):
                                atol=1e-4)
     new = rotate_about_axis(shapes[5], np.pi, "z", center="area")  # new, facing backwards
     assert np.allclose(m.headings([new, shapes[5]]), [np.pi, 0.0])
+    # a new shape is turned only into a reading as consistent as the training shapes'
+    chosen = m.heading_scores_[np.arange(8), (m.heading_angles_ != 0).astype(int)]
+    assert m.heading_limit_ == pytest.approx(chosen.max())
+    strict = clone(m)
+    strict.__dict__.update({k: v for k, v in m.__dict__.items() if k.endswith("_")})
+    strict.heading_limit_ = 0.0
+    assert not strict.headings([new]).any()
     passed_on = m.transform(backwards)
     np.testing.assert_allclose(passed_on[2].vertices, shapes[2].vertices, atol=1e-9)
     assert passed_on[3] is backwards[3]
@@ -261,6 +268,7 @@ def test_heading_check_reads_a_backwards_shape_turned(creatures, tmp_path):
     assert off.heading_angles_ is None and not off.headings([new]).any()
     back = load_model(save_model(m, tmp_path / "h.ncp"))
     np.testing.assert_array_equal(back.heading_angles_, m.heading_angles_)
+    assert back.heading_limit_ == m.heading_limit_
     assert np.allclose(back.headings([new]), [np.pi])
     assert clone(m).get_params()["heading_check"] is True
     with pytest.raises(ValueError, match="heading_check=True .* rotate=None"):

@@ -157,6 +157,10 @@ heading_angles_ : ndarray of shape (n_shapes,) or None
     shape is read with; ``None`` otherwise.
 heading_scores_ : ndarray of shape (n_shapes, 2)
     The check's median cycle errors (x100) as read and turned.
+heading_limit_ : float
+    The largest median cycle error among the fitted shapes' chosen readings: a new shape
+    is turned only when its turned reading is at most this (as consistent as a training
+    shape's), since on a shape unlike the training set both readings can be poor.
 heading_references_ : list of Shape
     The training-resolution shapes (in their heading) new shapes are checked against.
 heading_by_content_ : dict
@@ -385,11 +389,17 @@ class NetworkMatcher(BaseMatcher):
     # ---------------------------------------------------------------- headings
     def _both_headings(self, tensors: Sequence[Any]) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per shape, the features as read and of its half turn about ``up_axis``."""
+        return [tuple(f) for f in self._turned_features(tensors, (0.0, np.pi))]
+
+    def _turned_features(self, tensors: Sequence[Any], angles: Sequence[float]
+                         ) -> list[list[np.ndarray]]:
+        """Per shape, the network's features of the shape turned by each of ``angles``
+        (radians about ``up_axis``, about the area-weighted centroid)."""
         import torch
 
         from ..nn import torch_threads
 
-        R = torch.as_tensor(axis_rotation(np.pi, self.up_axis))
+        rotations = [torch.as_tensor(axis_rotation(a, self.up_axis)) for a in angles]
         out = []
         self.network_.eval()
         with torch.no_grad(), torch_threads(self.n_threads):
@@ -397,10 +407,15 @@ class NetworkMatcher(BaseMatcher):
                 x = self._input(t)
                 # about the area-weighted centroid, as _headed turns (and unit_area centres)
                 c = (t.mass[:, None] * x).sum(0, keepdim=True) / t.mass.sum()
-                turned = (x - c) @ R.to(x).T + c
-                t_turned = t.with_xyz(turned) if self._reads_positions() else t
-                out.append((self.network_(x, t).cpu().numpy(),
-                            self.network_(turned, t_turned).cpu().numpy()))
+                feats = []
+                for a, R in zip(angles, rotations):
+                    if a == 0:
+                        feats.append(self.network_(x, t).cpu().numpy())
+                        continue
+                    turned = (x - c) @ R.to(x).T + c
+                    t_turned = t.with_xyz(turned) if self._reads_positions() else t
+                    feats.append(self.network_(turned, t_turned).cpu().numpy())
+                out.append(feats)
         return out
 
     def _fit_headings(self, train: Sequence[TrainShape], shapes: Sequence[Shape],
@@ -423,6 +438,8 @@ class NetworkMatcher(BaseMatcher):
             angles = half_turn_angles(scores)
             chosen = scores[np.arange(n), (angles != 0).astype(int)]
             refs = pick_references(chosen, min(HEADING_REFERENCES, n), rng)
+        # new shapes are turned only into a reading as consistent as these (headings())
+        self.heading_limit_ = float(np.nanmax(chosen))
         self.heading_angles_ = angles
         self.heading_scores_ = scores
         self.heading_references_ = [rotate_about_axis(train[r].shape, angles[r], self.up_axis,
@@ -448,7 +465,8 @@ class NetworkMatcher(BaseMatcher):
             feats = self._both_headings([t.tensors for t in small])
             refs = [f for f, _ in self._both_headings(self._tensors(self.heading_references_))]
             angles = half_turn_angles(half_turn_scores(feats, [t.shape.vertices for t in small],
-                                                       refs))
+                                                       refs),
+                                      limit=getattr(self, "heading_limit_", None))
             for i, a in zip(todo, angles):
                 known[i] = float(a)
         return np.array(known, dtype=float)
@@ -534,6 +552,7 @@ class NetworkMatcher(BaseMatcher):
             attributes.update({
                 "heading_angles_": [float(a) for a in self.heading_angles_],
                 "heading_scores_": np.asarray(self.heading_scores_).tolist(),
+                "heading_limit_": float(self.heading_limit_),
                 "heading_by_content_": dict(self.heading_by_content_),
                 "heading_references_": [{"name": r.name, "vertices": r.vertices.tolist(),
                                          "faces": None if r.faces is None else

@@ -7,6 +7,13 @@ shapes that are far from bijective; read turned by half a turn about the up axis
 maps as good as any. The round-trip (cycle) error of the maps to a few reference shapes
 tells the two apart without labels: :func:`half_turn_scores` computes it for both
 readings, :func:`half_turn_angles` decides.
+
+On a new shape unlike the training set both readings can be poor, and which one is less
+poor says little about the heading: a network trained on FAUST_r reads SCAPE_a's
+``mesh071`` with a median cycle error of 17.7 as it is and 8.4 turned, against at most
+3.3 for its training shapes, and the turned reading is the wrong one. So a new shape is
+turned only into a reading as consistent as the training shapes' (``limit``: the largest
+median cycle error among their chosen readings).
 """
 
 from __future__ import annotations
@@ -82,14 +89,19 @@ def half_turn_scores(features: Sequence[tuple[np.ndarray, np.ndarray]],
     return out
 
 
-def half_turn_angles(scores: np.ndarray, ratio: float = HALF_TURN_RATIO) -> np.ndarray:
-    """``pi`` where the turned reading wins clearly (``scores[:, 1] < ratio * scores[:, 0]``),
-    else 0 (also where a score is missing).
+def half_turn_angles(scores: np.ndarray, ratio: float = HALF_TURN_RATIO,
+                     limit: Optional[float] = None) -> np.ndarray:
+    """``pi`` where the turned reading wins clearly (``scores[:, 1] < ratio * scores[:, 0]``)
+    and, with ``limit``, is itself at most ``limit``; else 0 (also where a score is missing).
 
-    >>> half_turn_angles(np.array([[2.0, 6.0], [5.0, 3.0], [2.0, 1.9]]))
-    array([0.        , 3.14159265, 0.        ])
+    >>> half_turn_angles(np.array([[2.0, 6.0], [5.0, 3.0], [2.0, 1.9], [17.7, 8.4]]))
+    array([0.        , 3.14159265, 0.        , 3.14159265])
+    >>> half_turn_angles(np.array([[5.0, 3.0], [17.7, 8.4]]), limit=3.3)
+    array([3.14159265, 0.        ])
     """
     scores = np.asarray(scores, dtype=float)
-    turn = np.nan_to_num(scores[:, 1], nan=np.inf) < ratio * np.nan_to_num(scores[:, 0],
-                                                                           nan=-np.inf)
+    turned = np.nan_to_num(scores[:, 1], nan=np.inf)
+    turn = turned < ratio * np.nan_to_num(scores[:, 0], nan=-np.inf)
+    if limit is not None:
+        turn &= turned <= limit
     return np.where(turn, np.pi, 0.0)

@@ -1,0 +1,200 @@
+"""How a trained network's heading check decides new shapes, scored against ground truth.
+
+Reads a stage 1 fitted and saved by ``ncp_meshes.py --save-stage1 F`` (with the aligned
+training and test shapes), and studies, for every test shape, the label-free heading
+decision of :mod:`ncpkit.estimators.headings` under several rules:
+
+- ``aligner``: the shapes as the aligner left them (no check);
+- ``half turn r=R``: the shipped check (as read or turned half a turn about the up axis,
+  turned when the half turn's median cycle error to the references is below ``R`` times
+  its own; the default ``R`` is ``HALF_TURN_RATIO``);
+- ``half turn r=R, limit``: the same, and the turned reading's cycle error at most the
+  worst of the training shapes' chosen readings (a new shape is turned only into a reading
+  as consistent as the training shapes');
+- ``search r=R``: the same cycle error at every ``--step`` degrees, the shape read at the
+  best angle when that is below ``R`` times its own.
+
+The references are drawn from the training shapes as ``fit`` draws them (two rounds).
+Each test shape's ground-truth heading is its 2-D Procrustes rotation to the others of its
+collection through their template rows, centred on the collection's consensus
+(``vote_angle``): the ground truth only scores. ``--evaluate`` also scores every distinct
+set of headings by the mean geodesic error of the network's maps over all test pairs.
+
+Usage::
+
+    python benchmarks/heading_study.py --model ~/.cache/ncpkit/models/F.joblib
+        [--step 30] [--ratios 0.9,0.8,0.7] [--evaluate]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import joblib
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import print_table, write_results  # noqa: E402
+
+
+def _deg(a):
+    return np.degrees((np.asarray(a) + np.pi) % (2 * np.pi) - np.pi)
+
+
+def consensus_headings(shapes, axis: str) -> np.ndarray:
+    """Each shape's ground-truth heading (radians; turning the shape by it puts it on the
+    collection's consensus heading)."""
+    from ncpkit.geometry.alignment import estimate_axis_rotation, vote_angle
+
+    ref = shapes[0]
+    head = np.array([estimate_axis_rotation(s.vertices[s.correspondence],
+                                            ref.vertices[ref.correspondence], axis)
+                     for s in shapes])
+    return np.radians(_deg(head - vote_angle(head)))
+
+
+def references(model, train, seed: int):
+    """The reference features ``fit``'s heading check would use (its two rounds)."""
+    from ncpkit.estimators._base import unit_area
+    from ncpkit.estimators.headings import half_turn_angles, half_turn_scores
+    from ncpkit.estimators.align import pick_references
+    from ncpkit.estimators._network import HEADING_REFERENCES
+
+    shapes = unit_area(list(train))
+    rng = np.random.RandomState(seed)
+    small = model._prepare_training(shapes, np.random.RandomState(seed))
+    feats = model._both_headings([t.tensors for t in small])
+    n = len(small)
+    refs = np.sort(rng.choice(n, min(HEADING_REFERENCES, n), replace=False))
+    angles = np.zeros(n)
+    for _ in range(2):
+        ref_feats = [feats[r][int(angles[r] != 0)] for r in refs]
+        skip = [[j for j, r in enumerate(refs) if r == i] for i in range(n)]
+        scores = half_turn_scores(feats, [t.shape.vertices for t in small], ref_feats,
+                                  skip=skip, random_state=seed)
+        angles = half_turn_angles(scores)
+        chosen = scores[np.arange(n), (angles != 0).astype(int)]
+        refs = pick_references(chosen, min(HEADING_REFERENCES, n), rng)
+    return [feats[r][int(angles[r] != 0)] for r in refs], angles, chosen
+
+
+def angle_scores(model, shapes, ref_feats, angles) -> np.ndarray:
+    """(n_shapes, n_angles) median cycle errors to the references, per reading."""
+    from ncpkit.estimators._base import unit_area
+    from ncpkit.estimators.headings import half_turn_scores
+
+    small = model._prepare_training(unit_area(list(shapes)), np.random.RandomState(0))
+    feats = model._turned_features([t.tensors for t in small], angles)
+    verts = [t.shape.vertices for t in small]
+    cols = [half_turn_scores([(f[0], f[j]) for f in feats], verts, ref_feats)[:, 1]
+            for j in range(len(angles))]
+    return np.stack(cols, axis=1)
+
+
+def decide(scores: np.ndarray, angles: np.ndarray, ratio: float, allowed,
+           limit: float = np.inf) -> np.ndarray:
+    """Per shape, the angle among ``allowed`` columns with the lowest score, when it is
+    below ``ratio`` times the as-read score and at most ``limit``; else 0."""
+    sub = scores[:, allowed]
+    best = np.argmin(sub, axis=1)
+    low = sub[np.arange(len(sub)), best]
+    win = (low < ratio * scores[:, 0]) & (low <= limit)
+    return np.where(win, angles[allowed][best], 0.0)
+
+
+def evaluate(model, shapes, turns, cache) -> float:
+    from ncpkit.geometry.alignment import rotate_about_axis
+    from ncpkit.metrics import pair_errors
+
+    headed = [rotate_about_axis(s, a, model.up_axis, center="area") if a else s
+              for s, a in zip(shapes, turns)]
+    pairs = [(s, t) for s in range(len(shapes)) for t in range(s + 1, len(shapes))]
+    maps = model.match(headed, pairs)
+    return float(np.mean(list(pair_errors(maps, headed, pairs=pairs,
+                                                cache=cache).values())))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--step", type=float, default=30.0, help="search step, degrees")
+    p.add_argument("--ratios", default="0.9,0.8,0.7")
+    p.add_argument("--seed", type=int, default=0, help="the fit's random_state")
+    p.add_argument("--evaluate", action="store_true")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--name", default="heading_study")
+    args = p.parse_args(argv)
+    if not args.model.is_file():
+        print(f"{args.model} not found (write it with ncp_meshes.py --save-stage1)")
+        return 2
+    import torch
+    from sklearn.utils import check_random_state
+
+    from ncpkit.metrics import GeodesicCache
+
+    saved = joblib.load(args.model)
+    model, train, tests = saved["stage1"], saved["train"], saved["tests"]
+    model.set_params(n_threads=args.threads)
+    torch.set_num_threads(args.threads)
+    seed = int(check_random_state(args.seed).randint(0, 2**31 - 1))
+    t0 = time.perf_counter()
+    ref_feats, train_turns, train_chosen = references(model, train, seed)
+    limit = float(np.max(train_chosen))
+    print(f"references ready ({time.perf_counter() - t0:.0f} s); training shapes turned: "
+          f"{int(np.sum(train_turns != 0))}; limit (worst chosen training score) {limit:.2f}",
+          flush=True)
+    angles = np.radians(np.arange(0.0, 360.0, args.step))
+    half = [0, int(np.argmin(np.abs(angles - np.pi)))]
+    ratios = [float(r) for r in args.ratios.split(",")]
+    cache = GeodesicCache(max_bytes=4 * 2**30, disk=True)
+    rows = []
+    for dataset, shapes in tests.items():
+        t0 = time.perf_counter()
+        truth = consensus_headings(shapes, model.up_axis)
+        scores = angle_scores(model, shapes, ref_feats, angles)
+        seconds = time.perf_counter() - t0
+        rules = {"aligner": np.zeros(len(shapes))}
+        for r in ratios:
+            rules[f"half turn r={r:g}"] = decide(scores, angles, r, half)
+        for r in ratios:
+            rules[f"half turn r={r:g}, limit"] = decide(scores, angles, r, half, limit)
+        for r in ratios:
+            rules[f"search r={r:g}"] = decide(scores, angles, r, np.arange(len(angles)))
+        print(f"{dataset}: per shape, ground-truth residual and cycle error per angle "
+              f"({', '.join(f'{a:.0f}' for a in np.degrees(angles))})")
+        for s, h, sc in zip(shapes, truth, scores):
+            print(f"  {s.name:<14} {np.degrees(h):7.1f}  " + " ".join(f"{v:5.1f}" for v in sc))
+        scored: dict = {}
+        for rule, turns in rules.items():
+            err = np.abs(_deg(truth - turns))
+            key = tuple(np.round(turns, 6))
+            if args.evaluate and key not in scored:
+                scored[key] = evaluate(model, shapes, turns, cache)
+            rows.append({"dataset": dataset, "method": rule, "metric": "share within 20 degrees",
+                         "value": round(float(np.mean(err < 20)), 3),
+                         "seconds": round(seconds, 1), "n_shapes": len(shapes),
+                         "median_deg": round(float(np.median(err)), 1),
+                         "max_deg": round(float(err.max()), 1),
+                         "turned": [f"{s.name} ({np.degrees(a):.0f})"
+                                    for s, a in zip(shapes, turns) if a],
+                         "off": [f"{s.name} ({e:.0f})" for s, e in zip(shapes, err) if e >= 20],
+                         **({"geodesic_error_x100": round(scored[key], 3),
+                             "n_pairs": len(shapes) * (len(shapes) - 1) // 2}
+                            if args.evaluate else {})})
+        rows.append({"dataset": dataset, "method": "scores", "metric": "cycle error x100",
+                     "value": None, "seconds": round(seconds, 1),
+                     "angles_deg": [round(float(a), 1) for a in np.degrees(angles)],
+                     "truth_deg": [round(float(a), 1) for a in np.degrees(truth)],
+                     "scores": {s.name: [round(float(v), 2) for v in sc]
+                                for s, sc in zip(shapes, scores)}})
+    print_table([{k: v for k, v in r.items() if k not in ("scores", "angles_deg", "truth_deg")}
+                 for r in rows])
+    print(write_results(args.name, rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
