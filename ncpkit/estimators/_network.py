@@ -111,7 +111,10 @@ heading_check : bool, default=False
     (8) training shapes is read turned: ``predict`` computes its features on the turned
     copy (maps are vertex indices, unchanged) and ``transform`` returns the turned
     copies, so that the next stage trains on them. New shapes are checked at the
-    training resolution. Needs ``input_features="xyz"`` and ``rotate=None``.
+    training resolution, and turned only into a reading at most as inconsistent as the
+    worst fitted shape's (``heading_limit_``): on a shape unlike the training set both
+    readings are poor, and the less poor is often the wrong one. Needs
+    ``input_features="xyz"`` and ``rotate=None``.
 warm_start : bool, default=False
     Continue training the fitted network on a new ``fit`` (a fresh optimiser each time)
     instead of starting from a new one.
