@@ -5,18 +5,19 @@ training and test shapes), and studies, for every test shape, the label-free hea
 decision of :mod:`ncpkit.estimators.headings` under several rules:
 
 - ``aligner``: the shapes as the aligner left them (no check);
-- ``half turn r=R``: the shipped check (as read or turned half a turn about the up axis,
-  turned when the half turn's median cycle error to the references is below ``R`` times
-  its own; the default ``R`` is ``HALF_TURN_RATIO``);
+- ``half turn r=R``: the check as it was before ``heading_limit_`` (as read or turned
+  half a turn about the up axis, turned when the half turn's median cycle error to the
+  references is below ``R`` times its own; the default ``R`` is ``HALF_TURN_RATIO``);
 - ``half turn r=R, limit``: the same, and the turned reading's cycle error at most the
-  worst of the training shapes' chosen readings (a new shape is turned only into a reading
-  as consistent as the training shapes');
+  worst of the training shapes' chosen readings (``heading_limit_``; with ``R=0.9``, the
+  shipped check);
 - ``search r=R``: the same cycle error at every ``--step`` degrees, the shape read at the
   best angle when that is below ``R`` times its own.
 
-The references are drawn from the training shapes as ``fit`` draws them (two rounds).
-Each test shape's ground-truth heading is its 2-D Procrustes rotation to the others of its
-collection through their template rows, centred on the collection's consensus
+The references (and the limit) are those of ``fit``'s check on the training shapes, rerun
+with the same generator draws (the script reads the estimator's internals for it).
+Each test shape's ground-truth heading is its 2-D Procrustes rotation to the first shape of
+its collection through their template rows, less the collection's consensus
 (``vote_angle``): the ground truth only scores. ``--evaluate`` also scores every distinct
 set of headings by the mean geodesic error of the network's maps over all test pairs.
 
@@ -29,6 +30,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 import time
 from pathlib import Path
@@ -56,29 +58,22 @@ def consensus_headings(shapes, axis: str) -> np.ndarray:
     return np.radians(_deg(head - vote_angle(head)))
 
 
-def references(model, train, seed: int):
-    """The reference features ``fit``'s heading check would use (its two rounds)."""
+def references(model, train, random_state: int):
+    """Run the fitted network's heading check on its training shapes as ``fit`` runs it
+    (same generator draws): the reference features new shapes are scored against, the
+    training shapes' angles and the limit for new shapes."""
+    from sklearn.utils import check_random_state
+
     from ncpkit.estimators._base import unit_area
-    from ncpkit.estimators.headings import half_turn_angles, half_turn_scores
-    from ncpkit.estimators.align import pick_references
-    from ncpkit.estimators._network import HEADING_REFERENCES
 
     shapes = unit_area(list(train))
-    rng = np.random.RandomState(seed)
-    small = model._prepare_training(shapes, np.random.RandomState(seed))
-    feats = model._both_headings([t.tensors for t in small])
-    n = len(small)
-    refs = np.sort(rng.choice(n, min(HEADING_REFERENCES, n), replace=False))
-    angles = np.zeros(n)
-    for _ in range(2):
-        ref_feats = [feats[r][int(angles[r] != 0)] for r in refs]
-        skip = [[j for j, r in enumerate(refs) if r == i] for i in range(n)]
-        scores = half_turn_scores(feats, [t.shape.vertices for t in small], ref_feats,
-                                  skip=skip, random_state=seed)
-        angles = half_turn_angles(scores)
-        chosen = scores[np.arange(n), (angles != 0).astype(int)]
-        refs = pick_references(chosen, min(HEADING_REFERENCES, n), rng)
-    return [feats[r][int(angles[r] != 0)] for r in refs], angles, chosen
+    rng = check_random_state(random_state)
+    seed = int(rng.randint(0, 2**31 - 1))
+    # on a shallow copy: the model itself keeps reading every shape as it is (evaluate)
+    checker = copy.copy(model).set_params(heading_check=True)
+    checker._fit_headings(checker._prepare_training(shapes, rng), shapes, seed)
+    refs = [f for f, _ in checker._both_headings(checker._tensors(checker.heading_references_))]
+    return refs, checker.heading_angles_, checker.heading_limit_
 
 
 def angle_scores(model, shapes, ref_feats, angles) -> np.ndarray:
@@ -131,7 +126,6 @@ def main(argv=None) -> int:
         print(f"{args.model} not found (write it with ncp_meshes.py --save-stage1)")
         return 2
     import torch
-    from sklearn.utils import check_random_state
 
     from ncpkit.metrics import GeodesicCache
 
@@ -139,10 +133,11 @@ def main(argv=None) -> int:
     model, train, tests = saved["stage1"], saved["train"], saved["tests"]
     model.set_params(n_threads=args.threads)
     torch.set_num_threads(args.threads)
-    seed = int(check_random_state(args.seed).randint(0, 2**31 - 1))
     t0 = time.perf_counter()
-    ref_feats, train_turns, train_chosen = references(model, train, seed)
-    limit = float(np.max(train_chosen))
+    if getattr(model, "heading_angles_", None) is not None:
+        raise SystemExit(f"{args.model}: the saved stage 1 ran its own heading check; save "
+                         "one fitted without --heading-check")
+    ref_feats, train_turns, limit = references(model, train, args.seed)
     print(f"references ready ({time.perf_counter() - t0:.0f} s); training shapes turned: "
           f"{int(np.sum(train_turns != 0))}; limit (worst chosen training score) {limit:.2f}",
           flush=True)

@@ -99,7 +99,13 @@ HEADLINES: list[dict] = [
     {"benchmark": "F on SCAPE_a (anisotropic remeshing, shapes facing different ways)",
      "paper": "none (4.8 / 4.2 on SCAPE_r)", "faithful": [],
      "best": [("ncp_faust_scape_a_joint", "SCAPE_a (trained on FAUST_r)",
-               _BEST + _HEADING + _JOINT + "; all 190 pairs")]},
+               _BEST + _HEADING + _JOINT + "; all 190 pairs; before the limit for new "
+               "shapes (the check turned 5 test shapes the wrong way)"),
+              ("ncp_faust_scape_a_joint_limit", "SCAPE_a (trained on FAUST_r)",
+               _BEST + _HEADING + _JOINT + "; all 190 pairs; new shapes turned only into a "
+               "reading as consistent as the training shapes' (`heading_limit_`)")],
+     "note": "stage 1 with the test shapes left as the joint aligner had them (no heading "
+             "check): 8.91 (`ncp_faust_scape_a_joint_noheading_stage1`)"},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
      "faithful": [], "best": [("ncp_scape_steps_wks", "SCAPE_r", _WKS)]},
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
