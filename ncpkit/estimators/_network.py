@@ -555,7 +555,9 @@ class NetworkMatcher(BaseMatcher):
             attributes.update({
                 "heading_angles_": [float(a) for a in self.heading_angles_],
                 "heading_scores_": np.asarray(self.heading_scores_).tolist(),
-                "heading_limit_": float(self.heading_limit_),
+                # None for a model saved before the limit existed (no limit: as then)
+                "heading_limit_": (None if getattr(self, "heading_limit_", None) is None
+                                   else float(self.heading_limit_)),
                 "heading_by_content_": dict(self.heading_by_content_),
                 "heading_references_": [{"name": r.name, "vertices": r.vertices.tolist(),
                                          "faces": None if r.faces is None else
