@@ -309,6 +309,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         if a.save_maps:
             run.features[(name, "stage 2")] = ([sh.name for sh in shapes],
                                                _features_of(stage2, shapes, range(len(shapes))))
+        check_input(run, name, stage1, stage2, shapes)
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
@@ -324,6 +325,23 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         for name, shapes in tests.items():
             run.evaluate(name, "stage 2 repeated (NN)", again, shapes, t_again, **ref,
                          n_iter=again.n_iter_, supervision="stage 2 (NN)")
+
+
+def check_input(run: Runner, dataset: str, stage1, stage2, shapes) -> None:
+    """The label-free check a Pipeline runs: stage 2's maps against stage 1's on the new
+    shapes, by cycle error (``NCPRefiner.compare_with_input``; no ground truth)."""
+    t0 = time.perf_counter()
+    result = stage2.compare_with_input(stage1.transform(shapes))
+    if result is None:
+        return
+    own, given, n = result
+    run.rows.append({"dataset": dataset, "method": "label-free check: stage 2 vs stage 1",
+                     "metric": "cycle_error_x100", "value": round(own, 3),
+                     "input_value": round(given, 3), "n_pairs": n, "both_ways": True,
+                     "warns": bool(own > given),
+                     "seconds": round(time.perf_counter() - t0, 1)})
+    print(f"  {dataset:<30} cycle error stage 2 {own:.2f} / stage 1 {given:.2f} on {n} pairs "
+          f"both ways{' (a Pipeline warns)' if own > given else ''}", flush=True)
 
 
 def align(run: Runner, train, test_sets):
