@@ -135,6 +135,12 @@ class Runner:
         return err
 
 
+def _same_template(shape_s, shape_t) -> bool:
+    """Whether the two shapes' ground truth refers to one template (a scorable pair)."""
+    return (shape_s.correspondence is not None and shape_t.correspondence is not None
+            and len(shape_s.correspondence) == len(shape_t.correspondence))
+
+
 def _heading_limit(matcher) -> dict:
     """The heading check's limit for new shapes, for the rows (empty when it is off)."""
     if getattr(matcher, "heading_angles_", None) is None:
@@ -281,7 +287,10 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         print(f"  kept the weights of step {stage2.selected_step_}; cycle errors: "
               f"{[(i, round(v, 2)) for i, v in stage2.selection_curve_]}", flush=True)
     if a.supervision_pairs:  # stage 2 against the very maps it learned from
-        used = stage2.train_pairs_
+        # pairs with ground truth: with --stage2-on train+test stage 2 also learns from
+        # pairs across datasets, whose shapes share no template
+        used = [(s, t) for s, t in stage2.train_pairs_
+                if _same_template(collection[s], collection[t])]
         used = [used[i] for i in np.unique(np.linspace(0, len(used) - 1, a.supervision_pairs)
                                            .round().astype(int))]
         train_label = f"{a.train_name} (stage-2 training pairs)"
