@@ -104,8 +104,11 @@ HEADLINES: list[dict] = [
               ("ncp_faust_scape_a_joint_limit", "SCAPE_a (trained on FAUST_r)",
                _BEST + _HEADING + _JOINT + "; all 190 pairs; new shapes turned only into a "
                "reading as consistent as the training shapes' (`heading_limit_`)")],
-     "note": "stage 1 with the test shapes left as the joint aligner had them (no heading "
-             "check): 8.91 (`ncp_faust_scape_a_joint_noheading_stage1`)"},
+     "note": "seed 1 gives 12.17 / 23.03 (`ncp_faust_scape_a_joint_limit_seed1`): stage "
+             "2's limit is 4.07 there (one training shape read poorly; 2.13 with seed 0) and "
+             "its check turns 5 test shapes. Stage 1 with the test shapes left as the joint "
+             "aligner had them (no heading check): 8.91 "
+             "(`ncp_faust_scape_a_joint_noheading_stage1`)"},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
      "faithful": [], "best": [("ncp_scape_steps_wks", "SCAPE_r", _WKS)]},
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
