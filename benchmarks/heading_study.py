@@ -107,9 +107,8 @@ def evaluate(model, shapes, turns, cache) -> float:
     headed = [rotate_about_axis(s, a, model.up_axis, center="area") if a else s
               for s, a in zip(shapes, turns)]
     pairs = [(s, t) for s in range(len(shapes)) for t in range(s + 1, len(shapes))]
-    maps = model.match(headed, pairs)
-    return float(np.mean(list(pair_errors(maps, headed, pairs=pairs,
-                                                cache=cache).values())))
+    errors = pair_errors(model.match(headed, pairs), headed, pairs=pairs, cache=cache)
+    return float(np.mean(list(errors.values())))
 
 
 def main(argv=None) -> int:

@@ -150,7 +150,7 @@ def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
             # per cluster and stage: the heading check's limit for new shapes
             "heading_limit": [[round(float(getattr(p[s], "heading_limit_", np.nan)), 3)
                                for s in ("stage1", "stage2")]
-                                   for p in cw.estimators_]}
+                              for p in cw.estimators_]}
     print(f"  clusterwise: {cw.n_clusters_} clusters, train {cw.clusters_.tolist()} "
           f"(sources {list(train_source)}), test "
           f"{test_clusters.tolist()} (sources {src.tolist()}); {seconds:.0f} s", flush=True)

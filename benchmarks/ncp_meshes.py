@@ -286,11 +286,11 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     if stage2.selected_step_ is not None:
         print(f"  kept the weights of step {stage2.selected_step_}; cycle errors: "
               f"{[(i, round(v, 2)) for i, v in stage2.selection_curve_]}", flush=True)
-    if a.supervision_pairs:  # stage 2 against the very maps it learned from
-        # pairs with ground truth: with --stage2-on train+test stage 2 also learns from
-        # pairs across datasets, whose shapes share no template
-        used = [(s, t) for s, t in stage2.train_pairs_
-                if _same_template(collection[s], collection[t])]
+    # pairs with ground truth: with --stage2-on train+test stage 2 also learns from pairs
+    # across datasets, whose shapes share no template
+    used = [(s, t) for s, t in stage2.train_pairs_
+            if _same_template(collection[s], collection[t])]
+    if a.supervision_pairs and used:  # stage 2 against the very maps it learned from
         used = [used[i] for i in np.unique(np.linspace(0, len(used) - 1, a.supervision_pairs)
                                            .round().astype(int))]
         train_label = f"{a.train_name} (stage-2 training pairs)"
