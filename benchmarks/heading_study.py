@@ -9,8 +9,10 @@ decision of :mod:`ncpkit.estimators.headings` under several rules:
   half a turn about the up axis, turned when the half turn's median cycle error to the
   references is below ``R`` times its own; the default ``R`` is ``HALF_TURN_RATIO``);
 - ``half turn r=R, limit``: the same, and the turned reading's cycle error at most the
-  worst of the training shapes' chosen readings (``heading_limit_``; with ``R=0.9``, the
-  shipped check);
+  worst of the training shapes' chosen readings (``heading_limit_``);
+- ``half turn r=R, limit, separation``: the same, on new shapes only when the network's
+  two readings of its training shapes are at least ``HEADING_SEPARATION`` apart
+  (``heading_separation_``; with ``R=0.9``, the shipped check);
 - ``search r=R``: the same cycle error at every ``--step`` degrees, the shape read at the
   best angle when that is below ``R`` times its own.
 
@@ -61,7 +63,7 @@ def consensus_headings(shapes, axis: str) -> np.ndarray:
 def references(model, train, random_state: int):
     """Run the fitted network's heading check on its training shapes as ``fit`` runs it
     (same generator draws): the reference features new shapes are scored against, the
-    training shapes' angles and the limit for new shapes."""
+    training shapes' angles, the limit and the separation for new shapes."""
     from sklearn.utils import check_random_state
 
     from ncpkit.estimators._base import unit_area
@@ -73,7 +75,8 @@ def references(model, train, random_state: int):
     checker = copy.copy(model).set_params(heading_check=True)
     checker._fit_headings(checker._prepare_training(shapes, rng), shapes, seed)
     refs = [f for f, _ in checker._both_headings(checker._tensors(checker.heading_references_))]
-    return refs, checker.heading_angles_, checker.heading_limit_
+    return (refs, checker.heading_angles_, checker.heading_limit_,
+            checker.heading_separation_)
 
 
 def angle_scores(model, shapes, ref_feats, angles) -> np.ndarray:
@@ -136,10 +139,12 @@ def main(argv=None) -> int:
     if getattr(model, "heading_angles_", None) is not None:
         raise SystemExit(f"{args.model}: the saved stage 1 ran its own heading check; save "
                          "one fitted without --heading-check")
-    ref_feats, train_turns, limit = references(model, train, args.seed)
+    from ncpkit.estimators.headings import HEADING_SEPARATION
+
+    ref_feats, train_turns, limit, separation = references(model, train, args.seed)
     print(f"references ready ({time.perf_counter() - t0:.0f} s); training shapes turned: "
-          f"{int(np.sum(train_turns != 0))}; limit (worst chosen training score) {limit:.2f}",
-          flush=True)
+          f"{int(np.sum(train_turns != 0))}; limit (worst chosen training score) {limit:.2f}; "
+          f"separation {separation:.2f}", flush=True)
     angles = np.radians(np.arange(0.0, 360.0, args.step))
     half = [0, int(np.argmin(np.abs(angles - np.pi)))]
     ratios = [float(r) for r in args.ratios.split(",")]
@@ -155,6 +160,10 @@ def main(argv=None) -> int:
             rules[f"half turn r={r:g}"] = decide(scores, angles, r, half)
         for r in ratios:
             rules[f"half turn r={r:g}, limit"] = decide(scores, angles, r, half, limit)
+        for r in ratios:
+            rules[f"half turn r={r:g}, limit, separation"] = (
+                decide(scores, angles, r, half, limit) if separation >= HEADING_SEPARATION
+                else np.zeros(len(shapes)))
         for r in ratios:
             rules[f"search r={r:g}"] = decide(scores, angles, r, np.arange(len(angles)))
         print(f"{dataset}: per shape, ground-truth residual and cycle error per angle "
@@ -175,6 +184,8 @@ def main(argv=None) -> int:
                          "turned": [f"{s.name} ({np.degrees(a):.0f})"
                                     for s, a in zip(shapes, turns) if a],
                          "off": [f"{s.name} ({e:.0f})" for s, e in zip(shapes, err) if e >= 20],
+                         "heading_limit": round(float(limit), 3),
+                         "heading_separation": round(float(separation), 3),
                          **({"geodesic_error_x100": round(scored[key], 3),
                              "n_pairs": len(shapes) * (len(shapes) - 1) // 2}
                             if args.evaluate else {})})

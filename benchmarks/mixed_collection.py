@@ -147,10 +147,11 @@ def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
             "test_clusters": test_clusters.tolist(),
             "steps": [[int(p["stage1"].n_iter_), int(p["stage2"].n_iter_)]
                       for p in cw.estimators_],
-            # per cluster and stage: the heading check's limit for new shapes
-            "heading_limit": [[round(float(getattr(p[s], "heading_limit_", np.nan)), 3)
-                               for s in ("stage1", "stage2")]
-                              for p in cw.estimators_]}
+            # per cluster and stage: the heading check's limit and separation (new shapes)
+            **{key: [[round(float(getattr(p[s], attr, np.nan)), 3)
+                      for s in ("stage1", "stage2")] for p in cw.estimators_]
+               for key, attr in (("heading_limit", "heading_limit_"),
+                                 ("heading_separation", "heading_separation_"))}}
     print(f"  clusterwise: {cw.n_clusters_} clusters, train {cw.clusters_.tolist()} "
           f"(sources {list(train_source)}), test "
           f"{test_clusters.tolist()} (sources {src.tolist()}); {seconds:.0f} s", flush=True)

@@ -142,10 +142,12 @@ def _same_template(shape_s, shape_t) -> bool:
 
 
 def _heading_limit(matcher) -> dict:
-    """The heading check's limit for new shapes, for the rows (empty when it is off)."""
+    """The heading check's limit and separation for new shapes, for the rows (empty when it
+    is off)."""
     if getattr(matcher, "heading_angles_", None) is None:
         return {}
-    return {"heading_limit": round(float(matcher.heading_limit_), 3)}
+    return {"heading_limit": round(float(matcher.heading_limit_), 3),
+            "heading_separation": round(float(matcher.heading_separation_), 3)}
 
 
 def _features_of(matcher, shapes, indices) -> dict:
@@ -254,7 +256,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     if turned is not None:
         names = [sh.name for sh, ang in zip(train, turned) if ang]
         print(f"heading check turned {len(names)} training shapes: {names} (limit for new "
-              f"shapes {stage1.heading_limit_:.2f})", flush=True)
+              f"shapes {stage1.heading_limit_:.2f}, separation "
+              f"{stage1.heading_separation_:.2f})", flush=True)
         for shapes in tests.values():
             names = [sh.name for sh, ang in zip(shapes, stage1.headings(shapes)) if ang]
             print(f"  and {len(names)} test shapes: {names}", flush=True)
@@ -279,6 +282,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
           f"{t_stage2:.0f} s", flush=True)
     if getattr(stage2, "heading_angles_", None) is not None:
+        print(f"  stage 2's heading check: limit {stage2.heading_limit_:.2f}, separation "
+              f"{stage2.heading_separation_:.2f}", flush=True)
         for name, shapes in tests.items():
             names = [sh.name for sh, ang in zip(shapes, stage2.headings(shapes)) if ang]
             print(f"  stage 2's heading check turns {len(names)} {name} shapes: {names}",

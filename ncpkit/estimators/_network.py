@@ -30,7 +30,8 @@ from ..shape import Shape
 from ..validation import check_shapes
 from ._base import BaseMatcher, unit_area, warn_if_degenerate
 from .align import pick_references
-from .headings import half_turn_angles, half_turn_scores
+from .headings import (HEADING_SEPARATION, half_turn_angles, half_turn_scores,
+                       heading_separation)
 
 __all__ = ["NetworkMatcher", "TrainShape", "SHARED_PARAMETERS_DOC", "HEADING_REFERENCES"]
 
@@ -111,9 +112,10 @@ heading_check : bool, default=False
     (8) training shapes is read turned: ``predict`` computes its features on the turned
     copy (maps are vertex indices, unchanged) and ``transform`` returns the turned
     copies, so that the next stage trains on them. New shapes are checked at the
-    training resolution, and turned only into a reading at most as inconsistent as the
-    worst fitted shape's (``heading_limit_``): on a shape unlike the training set both
-    readings are poor, and the less poor is often the wrong one. Needs
+    training resolution, only by a network that tells its fitted shapes' headings apart
+    (``heading_separation_`` at least 1.5), and turned only into a reading at most as
+    inconsistent as the worst fitted shape's (``heading_limit_``): on a shape unlike the
+    training set both readings are poor, and the less poor is often the wrong one. Needs
     ``input_features="xyz"`` and ``rotate=None``.
 warm_start : bool, default=False
     Continue training the fitted network on a new ``fit`` (a fresh optimiser each time)
@@ -164,6 +166,12 @@ heading_limit_ : float
     The largest median cycle error among the fitted shapes' chosen readings: a new shape
     is turned only when its turned reading is at most this (as consistent as a training
     shape's), since on a shape unlike the training set both readings can be poor.
+heading_separation_ : float
+    Median over the fitted shapes of the reading not chosen's cycle error over the
+    chosen one's (:func:`~ncpkit.estimators.headings.heading_separation`): new shapes are
+    checked only when it is at least
+    :data:`~ncpkit.estimators.headings.HEADING_SEPARATION` (1.5), a network that reads
+    its own shapes almost alike both ways deciding a new one on noise.
 heading_references_ : list of Shape
     The training-resolution shapes (in their heading) new shapes are checked against.
 heading_by_content_ : dict
@@ -443,6 +451,8 @@ class NetworkMatcher(BaseMatcher):
             refs = pick_references(chosen, min(HEADING_REFERENCES, n), rng)
         # new shapes are turned only into a reading as consistent as these (headings())
         self.heading_limit_ = float(np.nanmax(chosen))
+        # and only by a network that tells its own shapes' headings apart (headings())
+        self.heading_separation_ = heading_separation(scores, angles)
         self.heading_angles_ = angles
         self.heading_scores_ = scores
         self.heading_references_ = [rotate_about_axis(train[r].shape, angles[r], self.up_axis,
@@ -463,7 +473,10 @@ class NetworkMatcher(BaseMatcher):
             return np.zeros(len(shapes))
         known = [self.heading_by_content_.get(s.content_hash()) for s in shapes]
         todo = [i for i, k in enumerate(known) if k is None]
-        if todo:  # at the training resolution, prepared as fit prepares its shapes
+        separation = getattr(self, "heading_separation_", None)  # None: saved before it
+        if todo and separation is not None and not separation >= HEADING_SEPARATION:
+            known = [0.0 if k is None else k for k in known]  # its verdict would be noise
+        elif todo:  # at the training resolution, prepared as fit prepares its shapes
             small = self._prepare_training([shapes[i] for i in todo], np.random.RandomState(0))
             feats = self._both_headings([t.tensors for t in small])
             refs = [f for f, _ in self._both_headings(self._tensors(self.heading_references_))]
@@ -558,6 +571,8 @@ class NetworkMatcher(BaseMatcher):
                 # None for a model saved before the limit existed (no limit: as then)
                 "heading_limit_": (None if getattr(self, "heading_limit_", None) is None
                                    else float(self.heading_limit_)),
+                "heading_separation_": (None if getattr(self, "heading_separation_", None)
+                                        is None else float(self.heading_separation_)),
                 "heading_by_content_": dict(self.heading_by_content_),
                 "heading_references_": [{"name": r.name, "vertices": r.vertices.tolist(),
                                          "faces": None if r.faces is None else

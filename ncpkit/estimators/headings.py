@@ -14,6 +14,15 @@ poor says little about the heading: a network trained on FAUST_r reads SCAPE_a's
 3.3 for its training shapes, and the turned reading is the wrong one. So a new shape is
 turned only into a reading as consistent as the training shapes' (``limit``: the largest
 median cycle error among their chosen readings).
+
+How far apart a network's two readings of its own training shapes are says how much its
+verdict is worth (:func:`heading_separation`): a network trained on FAUST_r's humans reads
+them turned with a median cycle error only 1.12 times the chosen reading's, one trained
+on SMAL_r's animals 2.97 times. A network that barely tells a human's front from its back
+on the shapes it learned from decides a new shape on noise (SCAPE_a's ``mesh057``: 4.0 as
+read, 2.7 turned, the turned reading wrong), so new shapes are checked only when the
+separation is at least ``HEADING_SEPARATION``; fitted shapes are always checked (the
+mixed collection's SCAPE_r shapes need it from networks separating 1.2-1.3).
 """
 
 from __future__ import annotations
@@ -24,12 +33,19 @@ import numpy as np
 
 from ..fmaps import features_to_p2p
 
-__all__ = ["HALF_TURN_RATIO", "half_turn_scores", "half_turn_angles"]
+__all__ = ["HALF_TURN_RATIO", "HEADING_SEPARATION", "half_turn_scores", "half_turn_angles",
+           "heading_separation"]
 
 #: A shape is turned when its half turn's median cycle error is below this share of its
 #: own: a clear win, so that a shape the network reads alike both ways (a rotation-
 #: invariant network, a front-back symmetric shape) is left as it is.
 HALF_TURN_RATIO = 0.9
+
+#: New shapes are checked only by a network whose two readings of its fitted shapes differ
+#: at least this much (median ratio, :func:`heading_separation`): halfway between the
+#: networks trained on humans (1.1-1.3), whose verdicts on new shapes were as often wrong
+#: as right, and one trained on animals (about 3), whose were right.
+HEADING_SEPARATION = 1.5
 
 
 def _cycle(feat: np.ndarray, vertices: np.ndarray, ref: np.ndarray, idx: np.ndarray) -> float:
@@ -105,3 +121,31 @@ def half_turn_angles(scores: np.ndarray, ratio: float = HALF_TURN_RATIO,
     if limit is not None:
         turn &= turned <= limit
     return np.where(turn, np.pi, 0.0)
+
+
+def heading_separation(scores: np.ndarray, angles: np.ndarray) -> float:
+    """Median over shapes of the reading not chosen's score over the chosen one's.
+
+    Parameters
+    ----------
+    scores : ndarray of shape (n_shapes, 2)
+        :func:`half_turn_scores` (as read, turned).
+    angles : ndarray of shape (n_shapes,)
+        The decisions (:func:`half_turn_angles`): 0 chose column 0, else column 1.
+
+    Returns
+    -------
+    float
+        1 for a network that reads its shapes alike both ways, large for one that tells
+        their headings apart clearly; NaN when no shape has both scores.
+
+    >>> heading_separation(np.array([[2.0, 6.0], [5.0, 3.0], [2.0, 1.9]]),
+    ...                    np.array([0.0, np.pi, 0.0]))
+    1.6666666666666667
+    """
+    scores = np.asarray(scores, dtype=float)
+    turned = (np.asarray(angles) != 0).astype(int)
+    rows = np.arange(len(scores))
+    ratio = scores[rows, 1 - turned] / scores[rows, turned]
+    ratio = ratio[np.isfinite(ratio)]
+    return float(np.median(ratio)) if len(ratio) else float("nan")
