@@ -222,6 +222,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
 
     from ncpkit.estimators import DescriptorMatcher, make_ncp_pipeline
     from ncpkit.geometry.alignment import axis_rotation_fit
+    from ncpkit.maps import evenly_spread
 
     a = run.args
     pipe = make_ncp_pipeline(
@@ -296,8 +297,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     used = [(s, t) for s, t in stage2.train_pairs_
             if _same_template(collection[s], collection[t])]
     if a.supervision_pairs and used:  # stage 2 against the very maps it learned from
-        used = [used[i] for i in np.unique(np.linspace(0, len(used) - 1, a.supervision_pairs)
-                                           .round().astype(int))]
+        used = evenly_spread(used, a.supervision_pairs)
         train_label = f"{a.train_name} (stage-2 training pairs)"
         # label-free: the rotation about the up axis each supervision map implies, next to
         # its error (a pair between shapes left facing different ways shows ~180 degrees)

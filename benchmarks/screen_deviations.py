@@ -160,8 +160,8 @@ def main(argv=None) -> int:
                "train_vertices": args.train_vertices, "n_train": len(train),
                "pair_errors": [round(float(errs[p]), 2) for p in pairs], **extra}
         rows.append(row)
-        print(f"  {config:<24} {stage:<16} {row['value']:7.2f}  cycle {row['cycle_error_x100']:6.2f}"
-              f"  ({seconds:.0f} s)", flush=True)
+        print(f"  {config:<24} {stage:<16} {row['value']:7.2f}  "
+              f"cycle {row['cycle_error_x100']:6.2f}  ({seconds:.0f} s)", flush=True)
 
     aligned: dict = {}  # one alignment per matcher, shared by the configurations
     stage1s: dict = {}  # one stage 1 per stage-1 configuration

@@ -23,9 +23,25 @@ from ._lru import LRUCache
 from .shape import Shape
 from .validation import check_maps, check_p2p, check_pairs
 
-__all__ = ["PairMaps", "MatchedShapes", "PairwiseCompute", "RefineCompute"]
+__all__ = ["PairMaps", "MatchedShapes", "PairwiseCompute", "RefineCompute", "evenly_spread"]
 
 Pair = tuple[int, int]
+
+
+def evenly_spread(items: Sequence, k: int) -> list:
+    """At most ``k`` of ``items``, evenly spread over the sequence (all of them when ``k``
+    is at least their number): the pairs a check or a benchmark row reads when reading
+    every pair would cost too much.
+
+    >>> evenly_spread([(0, 1), (0, 2), (1, 2), (0, 3), (1, 3)], 3)
+    [(0, 1), (1, 2), (1, 3)]
+    >>> evenly_spread("abc", 5)
+    ['a', 'b', 'c']
+    """
+    if k < 1 or not len(items):
+        return []
+    picks = np.unique(np.linspace(0, len(items) - 1, int(k)).round().astype(int))
+    return [items[i] for i in picks]
 
 
 # ---------------------------------------------------------------------- compute callables

@@ -479,7 +479,9 @@ class NetworkMatcher(BaseMatcher):
         elif todo:  # at the training resolution, prepared as fit prepares its shapes
             small = self._prepare_training([shapes[i] for i in todo], np.random.RandomState(0))
             feats = self._both_headings([t.tensors for t in small])
-            refs = [f for f, _ in self._both_headings(self._tensors(self.heading_references_))]
+            # the references in their heading only (their turned reading is not needed)
+            refs = [f[0] for f in self._turned_features(self._tensors(self.heading_references_),
+                                                        (0.0,))]
             angles = half_turn_angles(half_turn_scores(feats, [t.shape.vertices for t in small],
                                                        refs),
                                       limit=getattr(self, "heading_limit_", None))

@@ -22,7 +22,7 @@ from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from ..fmaps import features_to_p2p, p2p_to_fmap
-from ..maps import MatchedShapes, PairMaps
+from ..maps import MatchedShapes, PairMaps, evenly_spread
 from ..metrics import cycle_error
 from ..shape import Shape
 from ..validation import check_maps, check_pairs, check_shapes
@@ -35,12 +35,6 @@ __all__ = ["CycleConsistencyWarning", "NCPRefiner", "make_ncp_pipeline"]
 
 class CycleConsistencyWarning(UserWarning):
     """A fitted NCPRefiner's maps are less cycle-consistent than its supervision."""
-
-
-def _evenly_spread(items: list, k: int) -> list:
-    """At most ``k`` of ``items``, evenly spread over the list (all of them when ``k`` is
-    at least their number)."""
-    return [items[i] for i in np.unique(np.linspace(0, len(items) - 1, k).round().astype(int))]
 
 
 def _mean_cycle_error(maps: Any, shapes: Sequence[Shape], pairs: list) -> float:
@@ -282,7 +276,7 @@ class NCPRefiner(NetworkMatcher):
         members = (self.validation_shapes_ if len(self.validation_shapes_)
                    else np.arange(len(train)))
         every = [(int(s), int(t)) for i, s in enumerate(members) for t in members[i + 1:]]
-        return _CycleMonitor(self, train, _evenly_spread(every, max(1, self.check_pairs or 10)))
+        return _CycleMonitor(self, train, evenly_spread(every, max(1, self.check_pairs or 10)))
 
     def set_fitted_state(self, state: dict) -> None:
         super().set_fitted_state(state)
@@ -295,7 +289,7 @@ class NCPRefiner(NetworkMatcher):
         self.supervision_cycle_error_ = self.cycle_error_ = None
         if not both or not self.check_pairs:
             return
-        pairs = _evenly_spread(both, self.check_pairs)
+        pairs = evenly_spread(both, self.check_pairs)
         own = self.match(shapes, pairs + [(t, s) for s, t in pairs])
         self.supervision_cycle_error_ = _mean_cycle_error(maps, shapes, pairs)
         self.cycle_error_ = _mean_cycle_error(own, shapes, pairs)
@@ -358,7 +352,7 @@ class NCPRefiner(NetworkMatcher):
                        if (p[0], p[1]) in shapes.maps and (p[1], p[0]) in shapes.maps})
         if not both:
             return None
-        chosen = _evenly_spread(both, max(1, self.check_pairs))
+        chosen = evenly_spread(both, max(1, self.check_pairs))
         ordered = chosen + [(t, s) for s, t in chosen]
         extra = [p for p in ordered if computed is None or p not in computed]
         fresh = super().match(shapes, extra) if extra else {}
