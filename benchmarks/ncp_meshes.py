@@ -227,7 +227,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     a = run.args
     pipe = make_ncp_pipeline(
         k=128, train_vertices=a.train_vertices, random_state=a.seed, verbose=a.verbose,
-        augment=a.augment, rotate=a.rotate, up_axis=a.up_axis, input_features=a.input,
+        augment=a.augment, rotate=a.rotate, max_angle=a.max_angle, up_axis=a.up_axis,
+        input_features=a.input,
         n_input_descr=a.n_input_descr, dropout=a.dropout, n_fmap=a.n_fmap, lam=a.lam,
         mask=a.mask, heading_check=a.heading_check, lr_schedule=a.lr_schedule,
         stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
@@ -396,6 +397,8 @@ def main(argv=None) -> int:
     p.add_argument("--input", default="xyz", choices=("xyz", "hks", "wks"))
     p.add_argument("--no-augment", dest="augment", action="store_false")
     p.add_argument("--rotate", default=None, choices=("up", "so3"))
+    p.add_argument("--max-angle", type=float, default=180.0,
+                   help="with --rotate up: the largest random rotation, degrees")
     p.add_argument("--up-axis", default="y")
     p.add_argument("--align", action="store_true",
                    help="turn all shapes to one heading about --up-axis first (AxisAligner: "

@@ -289,6 +289,22 @@ def test_heading_check_reads_a_backwards_shape_turned(creatures, tmp_path):
         UnsupervisedFMapMatcher(heading_check=True, rotate="up", **kw).fit(backwards)
 
 
+def test_small_rotations_about_the_up_axis(creatures):
+    kw = dict(n_iter=3, n_fmap=10, up_axis="z", **TINY)
+    m = UnsupervisedFMapMatcher(rotate="up", max_angle=30, heading_check=True, **kw)
+    m.fit(creatures[:3])
+    assert m.heading_angles_ is not None and np.isfinite(m.loss_curve_).all()
+    full = UnsupervisedFMapMatcher(rotate="up", **kw).fit(creatures[:3])
+    assert full.loss_curve_[0] != pytest.approx(m.loss_curve_[0])  # other draws, same start
+    with pytest.raises(ValueError, match="max_angle=30 .* rotate='up'"):
+        UnsupervisedFMapMatcher(max_angle=30, **kw).fit(creatures[:2])
+    with pytest.raises(ValueError, match="heading_check=True .* max_angle < 90"):
+        UnsupervisedFMapMatcher(rotate="up", max_angle=90, heading_check=True,
+                                **kw).fit(creatures[:2])
+    with pytest.raises(InvalidParameterError, match="max_angle"):
+        UnsupervisedFMapMatcher(rotate="up", max_angle=200, **kw).fit(creatures[:2])
+
+
 def test_select_every_keeps_the_most_cycle_consistent_weights(creatures, tmp_path):
     from ncpkit.io import load_model, save_model
 

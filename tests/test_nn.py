@@ -302,6 +302,26 @@ def test_random_rotations():
         random_rotation(g, mode="bad")
 
 
+def test_random_rotations_within_max_angle():
+    g = torch.Generator().manual_seed(0)
+    limit = np.radians(30)
+    Rs = [random_rotation(g, mode="up", up_axis="y", dtype=torch.float64, max_angle=limit)
+          for _ in range(500)]
+    # about y: angle from the (z, x) plane
+    angles = np.array([np.arctan2(R[0, 2].item(), R[0, 0].item()) for R in Rs])
+    assert np.abs(angles).max() <= limit + 1e-12
+    assert angles.min() < -0.8 * limit and angles.max() > 0.8 * limit  # both ways, spread
+    # the full turn draws as before max_angle existed
+    a = random_rotation(torch.Generator().manual_seed(3), "up", dtype=torch.float64)
+    b = random_rotation(torch.Generator().manual_seed(3), "up", dtype=torch.float64,
+                        max_angle=np.pi)
+    assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="mode='so3'"):
+        random_rotation(g, mode="so3", max_angle=limit)
+    with pytest.raises(ValueError, match="max_angle"):
+        random_rotation(g, mode="up", max_angle=4.0)
+
+
 def test_augment():
     x = torch.randn(5000, 3, dtype=torch.float64)
     assert torch.equal(augment(x, 0, rotate=False, scale=None, jitter=None), x)

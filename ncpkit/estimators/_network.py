@@ -99,6 +99,12 @@ rotate : {None, "up", "so3"}, default=None
     network learn an invariance it does not need, and on a CPU budget of a few hundred
     steps they cost accuracy (on the generated default, stage 2 after 100 steps: 1.6
     without rotations, 8.1 with ``"up"``). Use them for data of mixed orientation.
+max_angle : float, default=180
+    With ``rotate="up"``: the largest angle (degrees) of the random rotation, uniform in
+    ``[-max_angle, max_angle]``; 180 is the full turn (the paper's). A small range (say
+    30) makes a network reading xyz tolerant of the residual headings an aligner leaves
+    while it still learns which way shapes face, so ``heading_check`` works with it
+    (below 90 degrees).
 up_axis : {"x", "y", "z"}, default="y"
     The vertical axis for ``rotate="up"`` and ``heading_check`` ("y" for FAUST_r, "z"
     for :func:`~ncpkit.datasets.make_creatures`).
@@ -116,7 +122,8 @@ heading_check : bool, default=False
     (``heading_separation_`` at least 1.5), and turned only into a reading at most as
     inconsistent as the worst fitted shape's (``heading_limit_``): on a shape unlike the
     training set both readings are poor, and the less poor is often the wrong one. Needs
-    ``input_features="xyz"`` and ``rotate=None``.
+    ``input_features="xyz"`` and ``rotate=None`` (or ``rotate="up"`` with ``max_angle``
+    below 90).
 warm_start : bool, default=False
     Continue training the fitted network on a new ``fit`` (a fresh optimiser each time)
     instead of starting from a new one.
@@ -220,6 +227,7 @@ class NetworkMatcher(BaseMatcher):
     scale_spread: float = 0.1
     jitter: float = 0.01
     rotate: Optional[str] = None
+    max_angle: float = 180.0
     up_axis: str = "y"
     heading_check: bool = False
     warm_start: bool = False
@@ -257,6 +265,7 @@ class NetworkMatcher(BaseMatcher):
         "scale_spread": [Interval(Real, 0, 1, closed="left")],
         "jitter": [Interval(Real, 0, None, closed="left")],
         "rotate": [StrOptions({"up", "so3"}), None],
+        "max_angle": [Interval(Real, 0, 180, closed="right")],
         "up_axis": [StrOptions({"x", "y", "z"})],
         "heading_check": ["boolean"],
         "warm_start": ["boolean"],
@@ -298,12 +307,17 @@ class NetworkMatcher(BaseMatcher):
         if self._uses_fmap() and self.n_fmap > self.k:
             raise ValueError(f"n_fmap={self.n_fmap} must be <= k={self.k} (the fmap needs "
                              "that many eigenpairs)")
-        if self.heading_check and (self.input_features != "xyz" or self.rotate is not None):
+        if self.max_angle < 180 and self.rotate != "up":
+            raise ValueError(f"max_angle={self.max_angle} bounds the rotation about up_axis: "
+                             f"it needs rotate='up' (got rotate={self.rotate!r})")
+        learns_heading = self.rotate is None or (self.rotate == "up" and self.max_angle < 90)
+        if self.heading_check and (self.input_features != "xyz" or not learns_heading):
             raise ValueError(
                 "heading_check=True compares a shape's xyz features with its half turn's: "
-                f"it needs input_features='xyz' and rotate=None (got input_features="
-                f"{self.input_features!r}, rotate={self.rotate!r}), whose networks do not "
-                "learn a heading")
+                f"it needs input_features='xyz' and rotate=None or rotate='up' with "
+                f"max_angle < 90 (got input_features={self.input_features!r}, rotate="
+                f"{self.rotate!r}, max_angle={self.max_angle}), whose networks do not learn "
+                "a heading")
         if self.zoomout is not None and not self.zoomout_init <= self.zoomout <= self.k:
             raise ValueError(f"zoomout={self.zoomout} must lie in [zoomout_init="
                              f"{self.zoomout_init}, k={self.k}]")
@@ -364,7 +378,7 @@ class NetworkMatcher(BaseMatcher):
         aug = augment and self.augment
         return network_input(tensors, self.input_features, self.n_input_descr,
                              generator=generator, rotate=self.rotate if augment else None,
-                             up_axis=self.up_axis,
+                             up_axis=self.up_axis, max_angle=np.radians(self.max_angle),
                              scale=(1 - self.scale_spread, 1 + self.scale_spread)
                              if aug else None,
                              jitter=self.jitter if aug else None)
@@ -464,8 +478,10 @@ class NetworkMatcher(BaseMatcher):
         """The turn (radians about ``up_axis``: 0 or pi) the network reads each shape with.
 
         Fitted shapes (by content) get the angle of the check in ``fit``; a new shape is
-        checked against :attr:`heading_references_` (at the training resolution). All 0
-        with ``heading_check=False``.
+        checked against :attr:`heading_references_` (at the training resolution) when
+        :attr:`heading_separation_` is at least
+        :data:`~ncpkit.estimators.headings.HEADING_SEPARATION`, and left as it is
+        otherwise. All 0 with ``heading_check=False``.
         """
         check_is_fitted(self, "network_")
         shapes = unit_area(check_shapes(shapes))

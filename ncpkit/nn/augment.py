@@ -9,6 +9,7 @@ original shape. Rotations and scalings act about the origin: centre shapes first
 
 from __future__ import annotations
 
+import math
 from typing import Any, Optional, Tuple, Union
 
 import torch
@@ -21,7 +22,8 @@ _AXES = {"x": 0, "y": 1, "z": 2}
 
 
 def random_rotation(generator: Any = None, mode: str = "so3", up_axis: Union[str, int] = "y",
-                    dtype: torch.dtype = torch.float32) -> torch.Tensor:
+                    dtype: torch.dtype = torch.float32, max_angle: float = math.pi
+                    ) -> torch.Tensor:
     """A random 3x3 rotation matrix.
 
     Parameters
@@ -33,13 +35,28 @@ def random_rotation(generator: Any = None, mode: str = "so3", up_axis: Union[str
     up_axis : {"x", "y", "z"} or int, default="y"
         The vertical axis for ``mode="up"`` (FAUST and SCAPE are y-up).
     dtype : torch.dtype, default=torch.float32
+    max_angle : float, default=pi
+        ``mode="up"`` only: the angle is uniform in ``[-max_angle, max_angle]`` (radians)
+        instead of the full turn, e.g. to make a network tolerant of the residual headings
+        an aligner leaves without teaching it to ignore the heading altogether.
 
     Returns
     -------
     torch.Tensor of shape (3, 3)
         ``R`` with ``R^T R = I`` and ``det R = 1``; points rotate as ``x @ R.T``.
+
+    Examples
+    --------
+    >>> R = random_rotation(0, "up", "z", max_angle=math.radians(30))
+    >>> bool(abs(math.degrees(math.atan2(R[1, 0], R[0, 0]))) <= 30)
+    True
     """
     g = torch_generator(generator)
+    if not 0 <= max_angle <= math.pi:
+        raise ValueError(f"max_angle must be in [0, pi] radians, got {max_angle}")
+    if mode == "so3" and max_angle < math.pi:
+        raise ValueError("max_angle bounds the rotation about the up axis (mode='up'); "
+                         "mode='so3' draws uniformly on SO(3)")
     if mode == "so3":
         q = torch.randn(4, generator=g, dtype=torch.float64)
         w, x, y, z = (q / q.norm()).tolist()
@@ -52,7 +69,9 @@ def random_rotation(generator: Any = None, mode: str = "so3", up_axis: Union[str
         ax = _AXES.get(up_axis, up_axis) if isinstance(up_axis, str) else int(up_axis)
         if ax not in (0, 1, 2):
             raise ValueError(f"up_axis must be 'x', 'y', 'z' or 0, 1, 2, got {up_axis!r}")
-        theta = float(torch.rand(1, generator=g, dtype=torch.float64)) * 2 * torch.pi
+        u = float(torch.rand(1, generator=g, dtype=torch.float64))
+        # the full turn as [0, 2 pi) (the same draws as before max_angle existed)
+        theta = u * 2 * math.pi if max_angle >= math.pi else (2 * u - 1) * max_angle
         c, s = torch.cos(torch.tensor(theta)), torch.sin(torch.tensor(theta))
         i, j = [a for a in range(3) if a != ax]
         R = torch.eye(3, dtype=torch.float64)
@@ -67,7 +86,8 @@ def random_rotation(generator: Any = None, mode: str = "so3", up_axis: Union[str
 
 def augment(xyz: torch.Tensor, generator: Any = None, rotate: Union[bool, str] = True,
             scale: Optional[Tuple[float, float]] = (0.9, 1.1), jitter: Optional[float] = 0.01,
-            up_axis: Union[str, int] = "y", return_transform: bool = False):
+            up_axis: Union[str, int] = "y", return_transform: bool = False,
+            max_angle: float = math.pi):
     """Randomly rotate, scale and jitter a point set.
 
     ``out = s * xyz @ R.T + sigma * noise``.
@@ -88,6 +108,9 @@ def augment(xyz: torch.Tensor, generator: Any = None, rotate: Union[bool, str] =
     up_axis : {"x", "y", "z"} or int, default="y"
     return_transform : bool, default=False
         Also return ``(R, s)``.
+    max_angle : float, default=pi
+        With ``rotate="up"``: the largest angle (radians) of the rotation
+        (:func:`random_rotation`).
 
     Returns
     -------
@@ -102,7 +125,7 @@ def augment(xyz: torch.Tensor, generator: Any = None, rotate: Union[bool, str] =
     dev, dt = xyz.device, xyz.dtype
     if rotate is True:
         rotate = "so3"
-    R = (random_rotation(g, rotate, up_axis, dtype=dt) if rotate
+    R = (random_rotation(g, rotate, up_axis, dtype=dt, max_angle=max_angle) if rotate
          else torch.eye(3, dtype=dt)).to(dev)
     s = 1.0
     if scale is not None:

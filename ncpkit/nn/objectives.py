@@ -8,6 +8,7 @@ pairs and call these; everything torch stays in :mod:`ncpkit.nn`.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Optional
 
 import torch
@@ -38,8 +39,8 @@ def input_channels(kind: str, n_descr: int) -> int:
 
 def network_input(tensors: ShapeTensors, kind: str = "xyz", n_descr: int = 16, *,
                   generator: Any = None, rotate: Optional[str] = None, up_axis: str = "y",
-                  scale: Optional[tuple] = None, jitter: Optional[float] = None
-                  ) -> torch.Tensor:
+                  scale: Optional[tuple] = None, jitter: Optional[float] = None,
+                  max_angle: float = math.pi) -> torch.Tensor:
     """Network input of one shape: xyz (optionally augmented), or HKS / WKS.
 
     Parameters
@@ -56,6 +57,8 @@ def network_input(tensors: ShapeTensors, kind: str = "xyz", n_descr: int = 16, *
         Random uniform scaling range (xyz only).
     jitter : float, optional
         Standard deviation of Gaussian noise on the coordinates (xyz only).
+    max_angle : float, default=pi
+        With ``rotate="up"``: the largest rotation angle, radians.
 
     Returns
     -------
@@ -65,7 +68,7 @@ def network_input(tensors: ShapeTensors, kind: str = "xyz", n_descr: int = 16, *
         x = tensors.xyz
         if rotate or scale is not None or jitter is not None:
             x = augment(x, generator=generator, rotate=rotate or False, up_axis=up_axis,
-                        scale=scale, jitter=jitter)
+                        scale=scale, jitter=jitter, max_angle=max_angle)
         return x
     input_channels(kind, n_descr)
     key = (kind, int(n_descr))
