@@ -295,6 +295,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
               f"{[(i, round(v, 2)) for i, v in stage2.selection_curve_]}", flush=True)
     # pairs with ground truth: with --stage2-on train+test stage 2 also learns from pairs
     # across datasets, whose shapes share no template
+    supervised_by = "stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
+                                 if a.supervision_zoomout else "")
     used = [(s, t) for s, t in stage2.train_pairs_
             if _same_template(collection[s], collection[t])]
     if a.supervision_pairs and used:  # stage 2 against the very maps it learned from
@@ -305,15 +307,13 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         headings = [round(float(np.degrees(abs(axis_rotation_fit(
             supervision[s].vertices, supervision[t].vertices[supervision.maps[(s, t)]],
             a.up_axis)[0]))), 1) for s, t in used]
-        run.evaluate(train_label, "supervision (stage 1 maps)", _Fixed(supervision.maps),
+        run.evaluate(train_label, f"supervision ({supervised_by} maps)", _Fixed(supervision.maps),
                      collection, t_stage1, pairs=used, heading_deg=headings)
         run.evaluate(train_label, "stage 2 (NN)", stage2, collection, t_stage2, pairs=used)
         if a.save_maps:  # features of the shapes of the scored pairs, for refinements
             run.features[(train_label, "stage 2")] = (
                 [sh.name for sh in collection],
                 _features_of(stage2, collection, sorted({i for p in used for i in p})))
-    supervised_by = "stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
-                                 if a.supervision_zoomout else "")
     for name, shapes in tests.items():
         run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
                      n_iter=stage2.n_iter_, supervision=supervised_by,
