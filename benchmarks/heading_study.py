@@ -9,10 +9,8 @@ decision of :mod:`ncpkit.estimators.headings` under several rules:
   half a turn about the up axis, turned when the half turn's median cycle error to the
   references is below ``R`` times its own; the default ``R`` is ``HALF_TURN_RATIO``);
 - ``half turn r=R, limit``: the same, and the turned reading's cycle error at most the
-  worst of the training shapes' chosen readings (``heading_limit_``);
-- ``half turn r=R, limit, separation``: the same, on new shapes only when the network's
-  two readings of its training shapes are at least ``HEADING_SEPARATION`` apart
-  (``heading_separation_``; with ``R=0.9``, the shipped check);
+  worst of the training shapes' chosen readings (``heading_limit_``; with ``R=0.9``, the
+  shipped check);
 - ``search r=R``: the same cycle error at every ``--step`` degrees, the shape read at the
   best angle when that is below ``R`` times its own.
 
@@ -140,8 +138,6 @@ def main(argv=None) -> int:
     if getattr(model, "heading_angles_", None) is not None:
         raise SystemExit(f"{args.model}: the saved stage 1 ran its own heading check; save "
                          "one fitted without --heading-check")
-    from ncpkit.estimators.headings import HEADING_SEPARATION
-
     ref_feats, train_turns, limit, separation = references(model, train, args.seed)
     print(f"references ready ({time.perf_counter() - t0:.0f} s); training shapes turned: "
           f"{int(np.sum(train_turns != 0))}; limit (worst chosen training score) {limit:.2f}; "
@@ -161,10 +157,6 @@ def main(argv=None) -> int:
             rules[f"half turn r={r:g}"] = decide(scores, angles, r, half)
         for r in ratios:
             rules[f"half turn r={r:g}, limit"] = decide(scores, angles, r, half, limit)
-        for r in ratios:
-            rules[f"half turn r={r:g}, limit, separation"] = (
-                decide(scores, angles, r, half, limit) if separation >= HEADING_SEPARATION
-                else np.zeros(len(shapes)))
         for r in ratios:
             rules[f"search r={r:g}"] = decide(scores, angles, r, np.arange(len(angles)))
         print(f"{dataset}: per shape, ground-truth residual and cycle error per angle "

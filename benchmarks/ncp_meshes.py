@@ -230,7 +230,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         augment=a.augment, rotate=a.rotate, max_angle=a.max_angle, up_axis=a.up_axis,
         input_features=a.input,
         n_input_descr=a.n_input_descr, dropout=a.dropout, n_fmap=a.n_fmap, lam=a.lam,
-        mask=a.mask, heading_check=a.heading_check, lr_schedule=a.lr_schedule,
+        mask=a.mask, lr_schedule=a.lr_schedule,
+        heading_check={"all": True, "fitted": "fitted", None: False}[a.heading_check],
         stage1=dict(n_iter=a.n_iter1, max_time=a.max_time1 or a.max_time, lr=a.lr1,
                     clip_grad=a.clip_grad1 or None, w_couple=a.w_couple1),
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
@@ -423,9 +424,11 @@ def main(argv=None) -> int:
     p.add_argument("--mask", default="resolvent", choices=("resolvent", "squared_difference"),
                    help="regulariser mask of the fmap solves (both stages)")
     p.add_argument("--dropout", type=float, default=0.0)
-    p.add_argument("--heading-check", action="store_true",
+    p.add_argument("--heading-check", nargs="?", const="all", default=None,
+                   choices=("all", "fitted"),
                    help="both stages check each shape's heading with their trained network "
-                        "(half turns about the up axis; label-free)")
+                        "(half turns about the up axis; label-free); 'fitted': the training "
+                        "shapes only, test shapes read as they come (heading_check='fitted')")
     p.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"))
     p.add_argument("--select-every", type=int, default=None,
                    help="stage 2 keeps the weights with the lowest label-free cycle error, "

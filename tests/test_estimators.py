@@ -15,7 +15,6 @@ from sklearn.utils._param_validation import InvalidParameterError
 
 from ncpkit.datasets import make_creatures
 from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher
-from ncpkit.estimators.headings import HEADING_SEPARATION
 from ncpkit.metrics import evaluate_maps
 
 TINY = dict(k=30, width=32, n_blocks=2, out_channels=32, random_state=0)
@@ -253,36 +252,35 @@ def test_heading_check_reads_a_backwards_shape_turned(creatures, tmp_path):
     np.testing.assert_allclose(m.predict([backwards[2]])[0], m.predict([shapes[2]])[0],
                                atol=1e-4)
     new = rotate_about_axis(shapes[5], np.pi, "z", center="area")  # new, facing backwards
-    # new shapes are checked only by a network that tells its shapes' headings apart
+    assert np.allclose(m.headings([new, shapes[5]]), [np.pi, 0.0])
+    # how decisive the check is: the median ratio of the two readings of the fitted shapes
     chosen = m.heading_scores_[np.arange(8), (m.heading_angles_ != 0).astype(int)]
     other = m.heading_scores_[np.arange(8), (m.heading_angles_ == 0).astype(int)]
     assert m.heading_separation_ == pytest.approx(np.median(other / chosen))
-    # (this small network's is about 1.2: it reads these creatures almost alike both ways)
-    assert (m.heading_separation_ < HEADING_SEPARATION) == (not m.headings([new]).any())
 
-    def with_(**fitted):
-        out = clone(m)
+    def with_(params=None, **fitted):
+        out = clone(m).set_params(**(params or {}))
         out.__dict__.update({k: v for k, v in m.__dict__.items() if k.endswith("_")})
         out.__dict__.update(fitted)
         return out
 
-    trusted = with_(heading_separation_=HEADING_SEPARATION)
-    assert np.allclose(trusted.headings([new, shapes[5]]), [np.pi, 0.0])
-    assert not with_(heading_separation_=1.0).headings([new]).any()
     # a new shape is turned only into a reading as consistent as the training shapes'
     assert m.heading_limit_ == pytest.approx(chosen.max())
-    assert not with_(heading_separation_=HEADING_SEPARATION,
-                     heading_limit_=0.0).headings([new]).any()
+    assert not with_(heading_limit_=0.0).headings([new]).any()
+    # "fitted": the fitted shapes keep their check, new shapes are read as they come
+    fitted_only = with_({"heading_check": "fitted"})
+    assert not fitted_only.headings([new]).any()
+    np.testing.assert_array_equal(fitted_only.headings(backwards) != 0, np.arange(8) == 2)
     passed_on = m.transform(backwards)
     np.testing.assert_allclose(passed_on[2].vertices, shapes[2].vertices, atol=1e-9)
     assert passed_on[3] is backwards[3]
     # off: nothing turned, the same features as before the option existed
     off = UnsupervisedFMapMatcher(**kw).fit(backwards)
     assert off.heading_angles_ is None and not off.headings([new]).any()
-    back = load_model(save_model(trusted, tmp_path / "h.ncp"))
+    back = load_model(save_model(m, tmp_path / "h.ncp"))
     np.testing.assert_array_equal(back.heading_angles_, m.heading_angles_)
     assert back.heading_limit_ == m.heading_limit_
-    assert back.heading_separation_ == HEADING_SEPARATION
+    assert back.heading_separation_ == m.heading_separation_
     assert np.allclose(back.headings([new]), [np.pi])
     assert clone(m).get_params()["heading_check"] is True
     with pytest.raises(ValueError, match="heading_check=True .* rotate=None"):

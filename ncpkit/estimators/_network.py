@@ -30,8 +30,7 @@ from ..shape import Shape
 from ..validation import check_shapes
 from ._base import BaseMatcher, unit_area, warn_if_degenerate
 from .align import pick_references
-from .headings import (HEADING_SEPARATION, half_turn_angles, half_turn_scores,
-                       heading_separation)
+from .headings import half_turn_angles, half_turn_scores, heading_separation
 
 __all__ = ["NetworkMatcher", "TrainShape", "SHARED_PARAMETERS_DOC", "HEADING_REFERENCES"]
 
@@ -108,7 +107,7 @@ max_angle : float, default=180
 up_axis : {"x", "y", "z"}, default="y"
     The vertical axis for ``rotate="up"`` and ``heading_check`` ("y" for FAUST_r, "z"
     for :func:`~ncpkit.datasets.make_creatures`).
-heading_check : bool, default=False
+heading_check : bool or "fitted", default=False
     After training, check each shape's heading with the trained network
     (:mod:`ncpkit.estimators.headings`): a network reading xyz learns the heading of
     most of its collection, and a shape left facing backwards (``AxisAligner`` leaves
@@ -118,10 +117,13 @@ heading_check : bool, default=False
     (8) training shapes is read turned: ``predict`` computes its features on the turned
     copy (maps are vertex indices, unchanged) and ``transform`` returns the turned
     copies, so that the next stage trains on them. New shapes are checked at the
-    training resolution, only by a network that tells its fitted shapes' headings apart
-    (``heading_separation_`` at least 1.5), and turned only into a reading at most as
-    inconsistent as the worst fitted shape's (``heading_limit_``): on a shape unlike the
-    training set both readings are poor, and the less poor is often the wrong one. Needs
+    training resolution, and turned only into a reading at most as inconsistent as the
+    worst fitted shape's (``heading_limit_``): on a shape unlike the training set both
+    readings are poor, and the less poor is often the wrong one. ``"fitted"`` checks the
+    fitted shapes only and reads new shapes as they come: for new shapes an aligner has
+    already aligned among themselves (``AxisAligner`` fitted on them), which a network
+    that barely tells its shapes' headings apart (``heading_separation_`` near 1) can
+    only turn wrongly (FAUST_r -> SCAPE_a, ``doc/estimators.md``). Needs
     ``input_features="xyz"`` and ``rotate=None`` (or ``rotate="up"`` with ``max_angle``
     below 90).
 warm_start : bool, default=False
@@ -175,10 +177,8 @@ heading_limit_ : float
     shape's), since on a shape unlike the training set both readings can be poor.
 heading_separation_ : float
     Median over the fitted shapes of the reading not chosen's cycle error over the
-    chosen one's (:func:`~ncpkit.estimators.headings.heading_separation`): new shapes are
-    checked only when it is at least
-    :data:`~ncpkit.estimators.headings.HEADING_SEPARATION` (1.5), a network that reads
-    its own shapes almost alike both ways deciding a new one on noise.
+    chosen one's (:func:`~ncpkit.estimators.headings.heading_separation`): how decisive
+    the check is (about 1.1-1.3 for networks trained on humans, 3 on animals).
 heading_references_ : list of Shape
     The training-resolution shapes (in their heading) new shapes are checked against.
 heading_by_content_ : dict
@@ -229,7 +229,7 @@ class NetworkMatcher(BaseMatcher):
     rotate: Optional[str] = None
     max_angle: float = 180.0
     up_axis: str = "y"
-    heading_check: bool = False
+    heading_check: bool | str = False
     warm_start: bool = False
     map_method: str = "nn"
     n_fmap: int = 30
@@ -267,7 +267,7 @@ class NetworkMatcher(BaseMatcher):
         "rotate": [StrOptions({"up", "so3"}), None],
         "max_angle": [Interval(Real, 0, 180, closed="right")],
         "up_axis": [StrOptions({"x", "y", "z"})],
-        "heading_check": ["boolean"],
+        "heading_check": ["boolean", StrOptions({"fitted"})],
         "warm_start": ["boolean"],
         "map_method": [StrOptions({"nn", "fmap"})],
         "n_fmap": _positive_int,
@@ -313,7 +313,8 @@ class NetworkMatcher(BaseMatcher):
         learns_heading = self.rotate is None or (self.rotate == "up" and self.max_angle < 90)
         if self.heading_check and (self.input_features != "xyz" or not learns_heading):
             raise ValueError(
-                "heading_check=True compares a shape's xyz features with its half turn's: "
+                f"heading_check={self.heading_check!r} compares a shape's xyz features with "
+                "its half turn's: "
                 f"it needs input_features='xyz' and rotate=None or rotate='up' with "
                 f"max_angle < 90 (got input_features={self.input_features!r}, rotate="
                 f"{self.rotate!r}, max_angle={self.max_angle}), whose networks do not learn "
@@ -465,7 +466,7 @@ class NetworkMatcher(BaseMatcher):
             refs = pick_references(chosen, min(HEADING_REFERENCES, n), rng)
         # new shapes are turned only into a reading as consistent as these (headings())
         self.heading_limit_ = float(np.nanmax(chosen))
-        # and only by a network that tells its own shapes' headings apart (headings())
+        # how decisive the check is (a diagnostic: how far apart the two readings are)
         self.heading_separation_ = heading_separation(scores, angles)
         self.heading_angles_ = angles
         self.heading_scores_ = scores
@@ -478,10 +479,8 @@ class NetworkMatcher(BaseMatcher):
         """The turn (radians about ``up_axis``: 0 or pi) the network reads each shape with.
 
         Fitted shapes (by content) get the angle of the check in ``fit``; a new shape is
-        checked against :attr:`heading_references_` (at the training resolution) when
-        :attr:`heading_separation_` is at least
-        :data:`~ncpkit.estimators.headings.HEADING_SEPARATION`, and left as it is
-        otherwise. All 0 with ``heading_check=False``.
+        checked against :attr:`heading_references_` (at the training resolution), or left
+        as it is with ``heading_check="fitted"``. All 0 with ``heading_check=False``.
         """
         check_is_fitted(self, "network_")
         shapes = unit_area(check_shapes(shapes))
@@ -489,9 +488,8 @@ class NetworkMatcher(BaseMatcher):
             return np.zeros(len(shapes))
         known = [self.heading_by_content_.get(s.content_hash()) for s in shapes]
         todo = [i for i, k in enumerate(known) if k is None]
-        separation = getattr(self, "heading_separation_", None)  # None: saved before it
-        if todo and separation is not None and not separation >= HEADING_SEPARATION:
-            known = [0.0 if k is None else k for k in known]  # its verdict would be noise
+        if todo and self.heading_check == "fitted":  # new shapes are read as they come
+            known = [0.0 if k is None else k for k in known]
         elif todo:  # at the training resolution, prepared as fit prepares its shapes
             small = self._prepare_training([shapes[i] for i in todo], np.random.RandomState(0))
             feats = self._both_headings([t.tensors for t in small])

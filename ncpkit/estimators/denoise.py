@@ -46,10 +46,10 @@ Pair = tuple[int, int]
 #: constraints and documentation are read from ``NetworkMatcher`` (declared there, once);
 #: the others do not apply (no augmentation, warm start, time budget or ZoomOut; maps are
 #: read by nearest neighbours).
-NETWORK_PARAMETERS = ("backbone", "backbone_params", "k", "width", "n_blocks", "out_channels", "input_features",
-                      "n_input_descr", "n_iter", "lr", "clip_grad", "train_vertices", "n_fmap",
-                      "lam", "mask", "device", "random_state", "verbose", "n_jobs",
-                      "n_threads")
+NETWORK_PARAMETERS = ("backbone", "backbone_params", "k", "width", "n_blocks", "out_channels",
+                      "input_features", "n_input_descr", "n_iter", "lr", "clip_grad",
+                      "train_vertices", "n_fmap", "lam", "mask", "device", "random_state",
+                      "verbose", "n_jobs", "n_threads")
 
 # A dataclass mixin whose fields are NetworkMatcher's fields of those names.
 _NetworkParameters = make_dataclass(

@@ -15,14 +15,14 @@ poor says little about the heading: a network trained on FAUST_r reads SCAPE_a's
 turned only into a reading as consistent as the training shapes' (``limit``: the largest
 median cycle error among their chosen readings).
 
-How far apart a network's two readings of its own training shapes are says how much its
-verdict is worth (:func:`heading_separation`): a network trained on FAUST_r's humans reads
-them turned with a median cycle error only 1.12 times the chosen reading's, one trained
-on SMAL_r's animals 2.97 times. A network that barely tells a human's front from its back
-on the shapes it learned from decides a new shape on noise (SCAPE_a's ``mesh057``: 4.0 as
-read, 2.7 turned, the turned reading wrong), so new shapes are checked only when the
-separation is at least ``HEADING_SEPARATION``; fitted shapes are always checked (the
-mixed collection's SCAPE_r shapes need it from networks separating 1.2-1.3).
+How far apart a network's two readings of its own training shapes are
+(:func:`heading_separation`) says how decisive its check is: a network trained on
+FAUST_r's humans reads them turned with a median cycle error only 1.09-1.33 times the
+chosen reading's, one trained on SMAL_r's animals 2.7-3.1 times. It does not say whether
+its verdict on a new shape can be trusted: the networks of the mixed collection's humans
+separate as weakly (1.2-1.3) and turn its new SCAPE_r shapes rightly. Where the new shapes
+already face the way they should (an aligner fitted on them jointly),
+``heading_check="fitted"`` checks the fitted shapes only.
 """
 
 from __future__ import annotations
@@ -33,19 +33,12 @@ import numpy as np
 
 from ..fmaps import features_to_p2p
 
-__all__ = ["HALF_TURN_RATIO", "HEADING_SEPARATION", "half_turn_scores", "half_turn_angles",
-           "heading_separation"]
+__all__ = ["HALF_TURN_RATIO", "half_turn_scores", "half_turn_angles", "heading_separation"]
 
 #: A shape is turned when its half turn's median cycle error is below this share of its
 #: own: a clear win, so that a shape the network reads alike both ways (a rotation-
 #: invariant network, a front-back symmetric shape) is left as it is.
 HALF_TURN_RATIO = 0.9
-
-#: New shapes are checked only by a network whose two readings of its fitted shapes differ
-#: at least this much (median ratio, :func:`heading_separation`): halfway between the
-#: networks trained on humans (1.1-1.3), whose verdicts on new shapes were as often wrong
-#: as right, and one trained on animals (about 3), whose were right.
-HEADING_SEPARATION = 1.5
 
 
 def _cycle(feat: np.ndarray, vertices: np.ndarray, ref: np.ndarray, idx: np.ndarray) -> float:
