@@ -96,6 +96,13 @@ CONFIGS = {
     "paper_reg_aligned_heading_dropout": ({"mask": "squared_difference", "lam": 1e-3,
                                            "heading_check": True, "dropout": 0.5}, {}, {},
                                           "orient"),
+    # session 12: random turns about the up axis within +-30 degrees (the aligner's
+    # residual headings reach that on SCAPE_a), both stages, after the aligner
+    "paper_reg_aligned_rot30": ({"mask": "squared_difference", "lam": 1e-3, "rotate": "up",
+                                 "max_angle": 30.0}, {}, {}, "orient"),
+    "paper_reg_aligned_heading_rot30": ({"mask": "squared_difference", "lam": 1e-3,
+                                         "heading_check": True, "rotate": "up",
+                                         "max_angle": 30.0}, {}, {}, "orient"),
 }
 
 
