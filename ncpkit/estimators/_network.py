@@ -100,10 +100,11 @@ rotate : {None, "up", "so3"}, default=None
     without rotations, 8.1 with ``"up"``). Use them for data of mixed orientation.
 max_angle : float, default=180
     With ``rotate="up"``: the largest angle (degrees) of the random rotation, uniform in
-    ``[-max_angle, max_angle]``; 180 is the full turn (the paper's). A small range (say
-    30) makes a network reading xyz tolerant of the residual headings an aligner leaves
-    while it still learns which way shapes face, so ``heading_check`` works with it
-    (below 90 degrees).
+    ``[-max_angle, max_angle]``; 180 is the full turn (the paper's). A small range
+    teaches a network reading xyz the residual headings an aligner leaves while it still
+    learns which way shapes face, so ``heading_check`` works with it (below 90 degrees).
+    Measured with 30 on FAUST_r -> SCAPE_a: stage 1 better (8.91 -> 7.61), stage 2 not
+    (8.74 -> 9.31; ``doc/estimators.md``).
 up_axis : {"x", "y", "z"}, default="y"
     The vertical axis for ``rotate="up"`` and ``heading_check`` ("y" for FAUST_r, "z"
     for :func:`~ncpkit.datasets.make_creatures`).
