@@ -351,12 +351,15 @@ def check_input(run: Runner, dataset: str, stage1, stage2, shapes) -> None:
     if result is None:
         return
     own, given, n = result
+    # with --supervision-zoomout, stage 1's maps are the refined ones stage 2 learned from
+    given_by = "stage 1" + (f" + ZoomOut {stage1.zoomout}" if stage1.zoomout else "")
     run.rows.append({"dataset": dataset, "method": "label-free check: stage 2 vs stage 1",
                      "metric": "cycle_error_x100", "value": round(own, 3),
-                     "input_value": round(given, 3), "n_pairs": n, "both_ways": True,
+                     "input_value": round(given, 3), "input": given_by, "n_pairs": n,
+                     "both_ways": True,
                      "warns": bool(own > given),
                      "seconds": round(time.perf_counter() - t0, 1)})
-    print(f"  {dataset:<30} cycle error stage 2 {own:.2f} / stage 1 {given:.2f} on {n} pairs "
+    print(f"  {dataset:<30} cycle error stage 2 {own:.2f} / {given_by} {given:.2f} on {n} pairs "
           f"both ways{' (a Pipeline warns)' if own > given else ''}", flush=True)
 
 
