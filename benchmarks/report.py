@@ -104,13 +104,13 @@ HEADLINES: list[dict] = [
               ("ncp_faust_scape_a_joint_limit", "SCAPE_a (trained on FAUST_r)",
                _BEST + _HEADING + _JOINT + "; all 190 pairs; new shapes turned only into a "
                "reading as consistent as the training shapes' (`heading_limit_`)"),
-              ("ncp_faust_scape_a_joint_separation", "SCAPE_a (trained on FAUST_r)",
+              ("ncp_faust_scape_a_joint_fitted", "SCAPE_a (trained on FAUST_r)",
                _BEST + _JOINT + "; `heading_check=\"fitted\"` (the training shapes "
                "checked, the jointly aligned test shapes read as they come); all 190 pairs")],
      "note": "with the limit alone seed 1 gave 12.17 / 23.03 "
              "(`ncp_faust_scape_a_joint_limit_seed1`: stage 2's check turned 5 test shapes); "
              "with `heading_check=\"fitted\"` seed 1 gives 7.74 / 8.02 "
-             "(`ncp_faust_scape_a_joint_separation_seed1`). Stage 1 with the test shapes "
+             "(`ncp_faust_scape_a_joint_fitted_seed1`). Stage 1 with the test shapes "
              "left as the joint aligner had them (no heading check): 8.91 "
              "(`ncp_faust_scape_a_joint_noheading_stage1`)"},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
