@@ -101,12 +101,12 @@ HEADLINES: list[dict] = [
      "best": [("ncp_faust_scape_a_joint", "SCAPE_a (trained on FAUST_r)",
                _BEST + _HEADING + _JOINT + "; all 190 pairs; before the limit for new "
                "shapes (the check turned 5 test shapes the wrong way)"),
-              ("ncp_faust_scape_a_joint_limit", "SCAPE_a (trained on FAUST_r)",
-               _BEST + _HEADING + _JOINT + "; all 190 pairs; new shapes turned only into a "
-               "reading as consistent as the training shapes' (`heading_limit_`)"),
               ("ncp_faust_scape_a_joint_fitted", "SCAPE_a (trained on FAUST_r)",
                _BEST + _JOINT + "; `heading_check=\"fitted\"` (the training shapes "
-               "checked, the jointly aligned test shapes read as they come); all 190 pairs")],
+               "checked, the jointly aligned test shapes read as they come); all 190 pairs"),
+              ("ncp_faust_scape_a_joint_limit", "SCAPE_a (trained on FAUST_r)",
+               _BEST + _HEADING + _JOINT + "; all 190 pairs; new shapes turned only into a "
+               "reading as consistent as the training shapes' (`heading_limit_`)")],
      "note": "with the limit alone seed 1 gave 12.17 / 23.03 "
              "(`ncp_faust_scape_a_joint_limit_seed1`: stage 2's check turned 5 test shapes); "
              "with `heading_check=\"fitted\"` seed 1 gives 7.74 / 8.02 "
