@@ -72,9 +72,7 @@ def references(model, train, random_state: int):
     # on a shallow copy: the model itself keeps reading every shape as it is (evaluate)
     checker = copy.copy(model).set_params(heading_check=True)
     checker._fit_headings(checker._prepare_training(shapes, rng), shapes, seed)
-    refs = [f[0] for f in checker._turned_features(checker._tensors(checker.heading_references_),
-                                                   (0.0,))]
-    return (refs, checker.heading_angles_, checker.heading_limit_,
+    return (checker._reference_features(), checker.heading_angles_, checker.heading_limit_,
             checker.heading_separation_)
 
 

@@ -141,6 +141,12 @@ def _same_template(shape_s, shape_t) -> bool:
             and len(shape_s.correspondence) == len(shape_t.correspondence))
 
 
+def _stage1_maps(stage1) -> str:
+    """What stage 1's maps are: with ``--supervision-zoomout`` they are ZoomOut-refined
+    (the maps stage 2 learns from, and the input its label-free check compares with)."""
+    return "stage 1" + (f" + ZoomOut {stage1.zoomout}" if stage1.zoomout else "")
+
+
 def _heading_limit(matcher) -> dict:
     """The heading check's limit and separation for new shapes, for the rows (empty when it
     is off)."""
@@ -294,10 +300,9 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     if stage2.selected_step_ is not None:
         print(f"  kept the weights of step {stage2.selected_step_}; cycle errors: "
               f"{[(i, round(v, 2)) for i, v in stage2.selection_curve_]}", flush=True)
+    supervised_by = _stage1_maps(stage1)
     # pairs with ground truth: with --stage2-on train+test stage 2 also learns from pairs
     # across datasets, whose shapes share no template
-    supervised_by = "stage 1" + (f" + ZoomOut {a.supervision_zoomout}"
-                                 if a.supervision_zoomout else "")
     used = [(s, t) for s, t in stage2.train_pairs_
             if _same_template(collection[s], collection[t])]
     if a.supervision_pairs and used:  # stage 2 against the very maps it learned from
@@ -351,8 +356,7 @@ def check_input(run: Runner, dataset: str, stage1, stage2, shapes) -> None:
     if result is None:
         return
     own, given, n = result
-    # with --supervision-zoomout, stage 1's maps are the refined ones stage 2 learned from
-    given_by = "stage 1" + (f" + ZoomOut {stage1.zoomout}" if stage1.zoomout else "")
+    given_by = _stage1_maps(stage1)
     run.rows.append({"dataset": dataset, "method": "label-free check: stage 2 vs stage 1",
                      "metric": "cycle_error_x100", "value": round(own, 3),
                      "input_value": round(given, 3), "input": given_by, "n_pairs": n,

@@ -311,11 +311,15 @@ def test_random_rotations_within_max_angle():
     angles = np.array([np.arctan2(R[0, 2].item(), R[0, 0].item()) for R in Rs])
     assert np.abs(angles).max() <= limit + 1e-12
     assert angles.min() < -0.8 * limit and angles.max() > 0.8 * limit  # both ways, spread
-    # the full turn draws as before max_angle existed
+    # the full turn draws as before max_angle existed: theta = u * 2 pi from one draw
     a = random_rotation(torch.Generator().manual_seed(3), "up", dtype=torch.float64)
     b = random_rotation(torch.Generator().manual_seed(3), "up", dtype=torch.float64,
                         max_angle=np.pi)
     assert torch.equal(a, b)
+    u = float(torch.rand(1, generator=torch.Generator().manual_seed(3), dtype=torch.float64))
+    # (the angle's cosine and sine are taken in float32, whatever dtype)
+    assert a[0, 0].item() == pytest.approx(np.cos(u * 2 * np.pi), abs=1e-6)
+    assert a[0, 2].item() == pytest.approx(np.sin(u * 2 * np.pi), abs=1e-6)
     with pytest.raises(ValueError, match="mode='so3'"):
         random_rotation(g, mode="so3", max_angle=limit)
     with pytest.raises(ValueError, match="max_angle"):

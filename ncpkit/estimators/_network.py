@@ -445,6 +445,12 @@ class NetworkMatcher(BaseMatcher):
                 out.append(feats)
         return out
 
+    def _reference_features(self) -> list[np.ndarray]:
+        """The network's features of :attr:`heading_references_`, in their heading (new
+        shapes are checked against these; their turned readings are not needed)."""
+        return [f[0] for f in self._turned_features(self._tensors(self.heading_references_),
+                                                    (0.0,))]
+
     def _fit_headings(self, train: Sequence[TrainShape], shapes: Sequence[Shape],
                       seed: int) -> None:
         """The heading check of the fitted shapes (``heading_check=True``): two rounds, the
@@ -494,11 +500,8 @@ class NetworkMatcher(BaseMatcher):
         elif todo:  # at the training resolution, prepared as fit prepares its shapes
             small = self._prepare_training([shapes[i] for i in todo], np.random.RandomState(0))
             feats = self._both_headings([t.tensors for t in small])
-            # the references in their heading only (their turned reading is not needed)
-            refs = [f[0] for f in self._turned_features(self._tensors(self.heading_references_),
-                                                        (0.0,))]
             angles = half_turn_angles(half_turn_scores(feats, [t.shape.vertices for t in small],
-                                                       refs),
+                                                       self._reference_features()),
                                       limit=getattr(self, "heading_limit_", None))
             for i, a in zip(todo, angles):
                 known[i] = float(a)
