@@ -147,6 +147,14 @@ def _stage1_maps(stage1) -> str:
     return "stage 1" + (f" + ZoomOut {stage1.zoomout}" if stage1.zoomout else "")
 
 
+def _trusted(stage2) -> dict:
+    """With ``--cycle-tolerance``: the tolerance and the share of supervision vertices kept."""
+    if stage2.trusted_fraction_ is None:
+        return {}
+    return {"cycle_tolerance": stage2.cycle_tolerance,
+            "trusted_fraction": round(stage2.trusted_fraction_, 3)}
+
+
 def _heading_limit(matcher) -> dict:
     """The heading check's limit and separation for new shapes, for the rows (empty when it
     is off)."""
@@ -242,6 +250,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
                     clip_grad=a.clip_grad1 or None, w_couple=a.w_couple1),
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
                     max_train_pairs=a.max_train_pairs, select_every=a.select_every,
+                    cycle_tolerance=a.cycle_tolerance,
                     validation_fraction=a.validation_fraction))
     t0 = time.perf_counter()
     if a.stage1 == "deep":
@@ -290,6 +299,9 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     t_stage2 = time.perf_counter() - t0
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
           f"{t_stage2:.0f} s", flush=True)
+    if stage2.trusted_fraction_ is not None:
+        print(f"  it learned from {stage2.trusted_fraction_:.1%} of the supervision vertices "
+              f"(round trips within {stage2.cycle_tolerance:g})", flush=True)
     if getattr(stage2, "heading_angles_", None) is not None:
         print(f"  stage 2's heading check: limit {stage2.heading_limit_:.2f}, separation "
               f"{stage2.heading_separation_:.2f}", flush=True)
@@ -324,6 +336,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         run.evaluate(name, "stage 2 (NN)", stage2, shapes, t_stage2, **ref,
                      n_iter=stage2.n_iter_, supervision=supervised_by,
                      n_train_pairs=stage2.n_train_pairs_, stage2_on=a.stage2_on,
+                     **_trusted(stage2),
                      **_heading_limit(stage2),
                      selected_step=stage2.selected_step_,
                      selection_curve=[(i, round(v, 3)) for i, v in stage2.selection_curve_])
@@ -343,28 +356,37 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         again = clone(pipe["stage2"]).fit(stage2.transform(collection))
         t_again = time.perf_counter() - t0
         print(f"stage 2 repeated: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
+        if a.supervision_pairs and used:  # against stage 2's maps, which it learned from
+            run.evaluate(f"{a.train_name} (stage-2 training pairs)", "stage 2 repeated (NN)",
+                         again, collection, t_again, pairs=used, supervision="stage 2 (NN)")
         for name, shapes in tests.items():
             run.evaluate(name, "stage 2 repeated (NN)", again, shapes, t_again, **ref,
                          n_iter=again.n_iter_, supervision="stage 2 (NN)")
+            check_input(run, name, stage2, again, shapes, given_by="stage 2",
+                        fitted="stage 2 repeated")
 
 
-def check_input(run: Runner, dataset: str, stage1, stage2, shapes) -> None:
+def check_input(run: Runner, dataset: str, stage1, stage2, shapes, *,
+                given_by: str | None = None, fitted: str = "stage 2") -> None:
     """The label-free check a Pipeline runs: stage 2's maps against stage 1's on the new
-    shapes, by cycle error (``NCPRefiner.compare_with_input``; no ground truth)."""
+    shapes, by cycle error (``NCPRefiner.compare_with_input``; no ground truth).
+    ``given_by`` / ``fitted`` name the two (a repeated stage 2 against stage 2)."""
     t0 = time.perf_counter()
     result = stage2.compare_with_input(stage1.transform(shapes))
     if result is None:
         return
     own, given, n = result
-    given_by = _stage1_maps(stage1)
-    run.rows.append({"dataset": dataset, "method": "label-free check: stage 2 vs stage 1",
+    method = ("label-free check: stage 2 vs stage 1" if given_by is None
+              else f"label-free check: {fitted} vs {given_by}")
+    given_by = given_by or _stage1_maps(stage1)
+    run.rows.append({"dataset": dataset, "method": method,
                      "metric": "cycle_error_x100", "value": round(own, 3),
                      "input_value": round(given, 3), "input": given_by, "n_pairs": n,
                      "both_ways": True,
                      "warns": bool(own > given),
                      "seconds": round(time.perf_counter() - t0, 1)})
-    print(f"  {dataset:<30} cycle error stage 2 {own:.2f} / {given_by} {given:.2f} on {n} pairs "
-          f"both ways{' (a Pipeline warns)' if own > given else ''}", flush=True)
+    print(f"  {dataset:<30} cycle error {fitted} {own:.2f} / {given_by} {given:.2f} on {n} "
+          f"pairs both ways{' (a Pipeline warns)' if own > given else ''}", flush=True)
 
 
 def align(run: Runner, train, test_sets):
@@ -446,6 +468,9 @@ def main(argv=None) -> int:
     p.add_argument("--n-input-descr", type=int, default=16,
                    help="HKS/WKS input channels (--input hks/wks)")
     p.add_argument("--max-train-pairs", type=int, default=None)
+    p.add_argument("--cycle-tolerance", type=float, default=None,
+                   help="stage 2 learns only from supervision vertices whose round trip "
+                        "through the reverse map stays within this (unit-area units)")
     p.add_argument("--stage2-on", choices=("train", "train+test"), default="train",
                    help="the shapes whose stage-1 maps supervise stage 2: the training split "
                         "(the paper's protocol) or also the test shapes (transductive, no "

@@ -303,6 +303,40 @@ def test_small_rotations_about_the_up_axis(creatures):
         UnsupervisedFMapMatcher(rotate="up", max_angle=200, **kw).fit(creatures[:2])
 
 
+def test_cycle_tolerance_learns_from_the_vertices_the_maps_agree_on(creatures, tmp_path):
+    from ncpkit.io import load_model, save_model
+    from ncpkit.maps import PairMaps
+
+    maps = noisy_maps(creatures, 0.3)
+    kw = dict(n_iter=50, lr=3e-3, augment=False, n_samples=400, **TINY)
+    plain = NCPRefiner(**kw).fit(creatures, maps)
+    kept = NCPRefiner(cycle_tolerance=0.05, **kw).fit(creatures, maps)
+    # a random target rarely comes back: about the vertices right both ways stay
+    assert 0.3 < kept.trusted_fraction_ < 0.7 and plain.trusted_fraction_ is None
+    assert evaluate_maps(kept.match(creatures), creatures) < \
+        0.9 * evaluate_maps(plain.match(creatures), creatures)
+    assert kept.loss_curve_ != plain.loss_curve_
+    # maps given one way only are used whole: training is the unfiltered one
+    one_way = {p: m for p, m in maps.items() if p[0] < p[1]}
+    a = NCPRefiner(cycle_tolerance=0.05, **dict(kw, n_iter=3)).fit(creatures, one_way)
+    b = NCPRefiner(**dict(kw, n_iter=3)).fit(creatures, one_way)
+    assert a.trusted_fraction_ is None and a.loss_curve_ == b.loss_curve_
+    # lazy maps (a previous stage's) are read for the reverses too
+    lazy = NCPRefiner(cycle_tolerance=0.05, **dict(kw, n_iter=2)).fit(
+        creatures, PairMaps.from_dict(creatures, maps))
+    assert lazy.trusted_fraction_ == pytest.approx(kept.trusted_fraction_)
+    back = load_model(save_model(kept, tmp_path / "kept.ncp"))
+    assert back.trusted_fraction_ == kept.trusted_fraction_
+    assert clone(kept).cycle_tolerance == 0.05
+    with pytest.raises(ValueError, match="no supervision vertex"):
+        NCPRefiner(cycle_tolerance=0.0, **dict(kw, n_iter=2)).fit(
+            creatures[:2], {(0, 1): np.arange(400), (1, 0): (np.arange(400) + 1) % 400})
+    with pytest.raises(ValueError, match="cycle_tolerance .* loss='fmap'"):
+        NCPRefiner(cycle_tolerance=0.05, loss="fmap", **kw).fit(creatures, maps)
+    with pytest.raises(InvalidParameterError, match="cycle_tolerance"):
+        NCPRefiner(cycle_tolerance=-1.0, **kw).fit(creatures, maps)
+
+
 def test_select_every_keeps_the_most_cycle_consistent_weights(creatures, tmp_path):
     from ncpkit.io import load_model, save_model
 

@@ -135,6 +135,8 @@ def test_coverage_bijectivity_cycle(pair):
     expect = 100 * np.linalg.norm(s.vertices - s.vertices[0], axis=1).mean() / np.sqrt(s.area)
     assert abs(ce - expect) < 1e-9
     assert M.cycle_error(const, const, s, metric="geodesic") > ce * 0.99  # geodesic >= chord
+    d = M.cycle_distances(const, const, s)  # per vertex, unit-area units
+    assert d.shape == (n,) and d[0] == 0.0 and abs(100 * d.mean() - ce) < 1e-9
     with pytest.raises(ValueError, match="metric"):
         M.cycle_error(perm, inv, s, metric="l1")
 

@@ -249,8 +249,8 @@ class PairDenoiser(_NetworkParameters, BaseMapRefiner):
         train = spec._prepare_training(shapes_u, rng)
         back = {} if p2p_ts is None else {(1, 0): check_p2p(
             p2p_ts, shape_t.n_vertices, shape_s.n_vertices, name=f"input map {pair[::-1]}")}
-        (_, _, sup), *rest = NCPRefiner._supervision(train, {(0, 1): p2p_st, **back})
-        C_ts = (spec._supervision_fmaps(train, [(0, 1, sup)])[0] if self.loss == "fmap"
+        (_, _, sup, _), *rest = NCPRefiner._supervision(train, {(0, 1): p2p_st, **back})
+        C_ts = (spec._supervision_fmaps(train, [(0, 1, sup, None)])[0] if self.loss == "fmap"
                 else None)
         net = spec._make_network(seed)
         x_s, x_t = (spec._input(ts.tensors) for ts in train)

@@ -23,7 +23,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from ..fmaps import features_to_p2p, p2p_to_fmap
 from ..maps import MatchedShapes, PairMaps, evenly_spread
-from ..metrics import cycle_error
+from ..metrics import cycle_distances, cycle_error
 from ..shape import Shape
 from ..validation import check_maps, check_pairs, check_shapes
 from ._base import unit_area
@@ -117,6 +117,13 @@ class NCPRefiner(NetworkMatcher):
         error between them instead, on shapes stage 2 has not seen (as scikit-learn's
         ``MLPClassifier(early_stopping=True, validation_fraction=...)`` does with labels).
         ``0``: measure it on training shapes.
+    cycle_tolerance : float, optional
+        Learn only from the supervision vertices the maps agree on: a vertex of a pair
+        ``(s, t)`` whose round trip through the reverse map ``(t, s)`` lands farther than
+        this from it (Euclidean, unit-area shape; :func:`~ncpkit.metrics.cycle_distances`)
+        is mapped wrongly one way or the other, and the LIE / NCE losses do not sample it.
+        Label-free; pairs given one way only are used whole. Symmetric mistakes agree both
+        ways and pass. ``None`` (default): every vertex, as the paper.
 
     Other Parameters
     ----------------
@@ -144,6 +151,9 @@ class NCPRefiner(NetworkMatcher):
         With ``select_every``: (step, cycle error x100) at each measurement.
     validation_shapes_ : ndarray of int
         The shapes held out by ``validation_fraction`` (empty otherwise).
+    trusted_fraction_ : float or None
+        With ``cycle_tolerance``: the share of the supervision vertices kept, over the
+        pairs given both ways (None otherwise).
 
     Examples
     --------
@@ -163,6 +173,7 @@ class NCPRefiner(NetworkMatcher):
     check_pairs: int = 10
     select_every: Optional[int] = None
     validation_fraction: float = 0.0
+    cycle_tolerance: Optional[float] = None
 
     _parameter_constraints: ClassVar[dict] = {
         **NetworkMatcher._parameter_constraints,
@@ -173,6 +184,7 @@ class NCPRefiner(NetworkMatcher):
         "check_pairs": [Interval(Integral, 0, None, closed="left")],
         "select_every": [Interval(Integral, 1, None, closed="left"), None],
         "validation_fraction": [Interval(Real, 0, 1, closed="left")],
+        "cycle_tolerance": [Interval(Real, 0, None, closed="left"), None],
     }
 
     def _uses_fmap(self) -> bool:
@@ -185,7 +197,8 @@ class NCPRefiner(NetworkMatcher):
                 "n_train_pairs_": int(self.n_train_pairs_),
                 "train_pairs_": [list(p) for p in self.train_pairs_],
                 "supervision_cycle_error_": self.supervision_cycle_error_,
-                "cycle_error_": self.cycle_error_}
+                "cycle_error_": self.cycle_error_,
+                "trusted_fraction_": self.trusted_fraction_}
 
     # ---------------------------------------------------------------- fit
     @_fit_context(prefer_skip_nested_validation=True)
@@ -206,6 +219,9 @@ class NCPRefiner(NetworkMatcher):
         from ..nn import ncp_loss, torch_generator
 
         self._check_consistency()
+        if self.cycle_tolerance is not None and self.loss == "fmap":
+            raise ValueError("cycle_tolerance filters the vertices the 'nce' and 'lie' losses "
+                             "sample; loss='fmap' fits each map whole: use one or the other")
         rng = check_random_state(self.random_state)
         if maps is None and isinstance(shapes, MatchedShapes):
             maps = shapes.maps
@@ -214,6 +230,7 @@ class NCPRefiner(NetworkMatcher):
                              "stage-1 matcher before it in a Pipeline")
         shapes_in = shapes
         shapes = check_shapes(shapes, min_shapes=2)
+        given = maps  # all of them: the reverse maps of the chosen pairs, for cycle_tolerance
         pairs = list(maps.keys()) if hasattr(maps, "keys") else None
         if pairs is not None and self.max_train_pairs is not None and \
                 len(pairs) > self.max_train_pairs:
@@ -223,10 +240,11 @@ class NCPRefiner(NetworkMatcher):
                 {p: maps[p] for p in chosen}
         maps = check_maps(maps, shapes_in)  # reads lazy maps once: int arrays, small
         shapes = unit_area(shapes)
+        trusted = self._trusted_vertices(shapes, shapes_in, maps, given)
         seed = int(rng.randint(0, 2**31 - 1))
         gen = torch_generator(seed)
         train = self._prepare_training(shapes, rng)
-        supervision = self._supervision(train, maps)
+        supervision = self._supervision(train, maps, trusted)
         self.validation_shapes_ = self._validation_shapes(len(train), seed)
         if len(self.validation_shapes_):  # held out: stage 2 never sees their maps
             held = set(self.validation_shapes_.tolist())
@@ -238,17 +256,17 @@ class NCPRefiner(NetworkMatcher):
         if not (self.warm_start and hasattr(self, "network_")):
             self.network_ = self._make_network(seed)
         self.n_train_pairs_ = len(supervision)
-        self.train_pairs_ = [(int(s), int(t)) for s, t, _ in supervision]
+        self.train_pairs_ = [(int(s), int(t)) for s, t, _, _ in supervision]
         fmaps = self._supervision_fmaps(train, supervision) if self.loss == "fmap" else None
 
         def step(_: int):
             j = int(rng.randint(len(supervision)))
-            s, t, p2p = supervision[j]
+            s, t, p2p, rows = supervision[j]
             ts, tt = train[s].tensors, train[t].tensors
             F_s = self._features(ts, True, gen)
             F_t = self._features(tt, True, gen)
             return ncp_loss(self.loss, F_s, F_t, p2p, ts, tt, n_samples=self.n_samples,
-                            tau=self.tau, generator=gen,
+                            tau=self.tau, generator=gen, rows=rows,
                             C_ts=None if fmaps is None else fmaps[j], n_fmap=self.n_fmap,
                             lam=self.lam, mask=self.mask)
 
@@ -369,19 +387,47 @@ class NCPRefiner(NetworkMatcher):
                 CycleConsistencyWarning, stacklevel=3)
         return result
 
+    def _trusted_vertices(self, shapes: list[Shape], shapes_in: Any, maps: dict,
+                          given: Any) -> dict:
+        """``{(s, t): bool mask over s's vertices}`` of the supervision vertices whose round
+        trip through the given reverse map stays within ``cycle_tolerance`` (unit-area
+        ``shapes``); empty when it is off. Sets ``trusted_fraction_``."""
+        self.trusted_fraction_ = None
+        if self.cycle_tolerance is None:
+            return {}
+        back = [(t, s) for (s, t) in maps if (t, s) in given]
+        reverse = check_maps({p: given[p] for p in back}, shapes_in) if back else {}
+        trusted = {(s, t): cycle_distances(p2p, reverse[(t, s)], shapes[s])
+                   <= self.cycle_tolerance
+                   for (s, t), p2p in maps.items() if (t, s) in reverse}
+        if trusted:
+            self.trusted_fraction_ = float(np.mean(np.concatenate(list(trusted.values()))))
+        return trusted
+
     @staticmethod
-    def _supervision(train, maps) -> list[tuple[int, int, Any]]:
-        """Maps moved to the training resolution, as torch index tensors."""
+    def _supervision(train, maps, trusted: Optional[dict] = None
+                     ) -> list[tuple[int, int, Any, Any]]:
+        """``(s, t, p2p_st, rows)``: maps moved to the training resolution, as torch index
+        tensors, with the training vertices of ``s`` to learn from (``None``: all; from the
+        ``trusted`` masks). A pair with no trusted vertex is left out."""
         import torch
 
         dev = train[0].tensors.xyz.device
         out = []
         for (s, t), p2p in maps.items():
+            keep = (trusted or {}).get((s, t))
             if train[s].to_original is not None:
                 p2p = p2p[train[s].to_original]
+                keep = None if keep is None else keep[train[s].to_original]
             if train[t].from_original is not None:
                 p2p = train[t].from_original[p2p]
-            out.append((s, t, torch.as_tensor(p2p, dtype=torch.long, device=dev)))
+            rows = None if keep is None else torch.as_tensor(np.flatnonzero(keep), device=dev)
+            if rows is not None and rows.numel() == 0:
+                continue
+            out.append((s, t, torch.as_tensor(p2p, dtype=torch.long, device=dev), rows))
+        if not out:
+            raise ValueError("NCPRefiner: cycle_tolerance leaves no supervision vertex: every "
+                             "given map disagrees with its reverse beyond it; raise it")
         return out
 
     def _supervision_fmaps(self, train, supervision) -> list:
@@ -390,7 +436,7 @@ class NCPRefiner(NetworkMatcher):
 
         k = self.n_fmap
         out = []
-        for s, t, p2p in supervision:
+        for s, t, p2p, _ in supervision:
             ts, tt = train[s].tensors, train[t].tensors
             C = p2p_to_fmap(p2p.cpu().numpy(), tt.evecs[:, :k].cpu().numpy(),
                             ts.evecs[:, :k].cpu().numpy(), ts.mass.cpu().numpy())

@@ -3,7 +3,8 @@ bijectivity and cycle error; and of per-vertex embeddings (features): their Diri
 energy and how far apart their points are (supplement, "smoothness of the embeddings").
 
 Convention (``DEVELOPERS.md``): ``p2p_st`` has length ``n_s`` with values in ``[0, n_t)``.
-:func:`cycle_error` reports x100 on unit-area units, like the geodesic errors.
+:func:`cycle_error` reports x100 on unit-area units, like the geodesic errors;
+:func:`cycle_distances` gives its per-vertex distances (unit-area units).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from ..geometry.laplacian import laplacian_and_mass
 from ..shape import Shape
 from ._common import _check_index_array, _check_map, _check_shape, _distances, _sqrt_area
 
-__all__ = ["map_smoothness", "coverage", "bijectivity", "cycle_error",
+__all__ = ["map_smoothness", "coverage", "bijectivity", "cycle_distances", "cycle_error",
            "embedding_dirichlet", "embedding_min_distance"]
 
 
@@ -77,11 +78,13 @@ def bijectivity(p2p_st: Any, p2p_ts: Any) -> float:
     return float(np.mean(back[fwd] == np.arange(n_s)))
 
 
-def cycle_error(p2p_st: Any, p2p_ts: Any, shape_s: Shape, *, metric: str = "euclidean",
-                solver: Any = None) -> float:
-    """Mean distance between each source vertex and its round trip ``s -> t -> s``.
+def cycle_distances(p2p_st: Any, p2p_ts: Any, shape_s: Shape, *,
+                    metric: str = "euclidean", solver: Any = None) -> np.ndarray:
+    """Distance between each source vertex and its round trip ``s -> t -> s``.
 
-    An unsupervised quality measure (no ground truth): 0 for a bijection and its inverse.
+    A per-vertex, label-free reliability of a pair of maps: a vertex whose round trip
+    lands far from it is mapped wrongly in at least one direction (the converse does not
+    hold: a map and its reverse can agree on a wrong, e.g. symmetric, match).
 
     Parameters
     ----------
@@ -94,8 +97,17 @@ def cycle_error(p2p_st: Any, p2p_ts: Any, shape_s: Shape, *, metric: str = "eucl
 
     Returns
     -------
-    float
-        Mean distance / ``sqrt(area_s)`` x100 (the unit of :func:`mean_geodesic_error`).
+    ndarray of shape (n_s,)
+        Distances over ``sqrt(area_s)`` (unit-area units; :func:`cycle_error` is their
+        mean x100).
+
+    Examples
+    --------
+    >>> from ncpkit.datasets import make_creatures
+    >>> shape = make_creatures(1, 200, random_state=0)[0]
+    >>> ident = np.arange(shape.n_vertices)
+    >>> float(cycle_distances(ident, ident, shape).max())
+    0.0
     """
     _check_shape(shape_s, "shape_s")
     a = np.asarray(p2p_ts)
@@ -118,7 +130,32 @@ def cycle_error(p2p_st: Any, p2p_ts: Any, shape_s: Shape, *, metric: str = "eucl
             d[moved] = _distances(shape_s, end[moved], start[moved], solver, "heat")
     else:
         raise ValueError(f"metric must be 'euclidean' or 'geodesic', got {metric!r}")
-    return float(100.0 * d.mean() / _sqrt_area(shape_s))
+    return d / _sqrt_area(shape_s)
+
+
+def cycle_error(p2p_st: Any, p2p_ts: Any, shape_s: Shape, *, metric: str = "euclidean",
+                solver: Any = None) -> float:
+    """Mean distance between each source vertex and its round trip ``s -> t -> s``.
+
+    An unsupervised quality measure (no ground truth): 0 for a bijection and its inverse.
+
+    Parameters
+    ----------
+    p2p_st : array-like of int, shape (n_s,)
+    p2p_ts : array-like of int, shape (n_t,)
+    shape_s : Shape
+    metric : {"euclidean", "geodesic"}, default="euclidean"
+        Geodesic needs one distance solve per distinct round-trip end point.
+    solver : GeodesicSolver of ``shape_s`` or GeodesicCache, optional
+
+    Returns
+    -------
+    float
+        Mean distance / ``sqrt(area_s)`` x100 (the unit of :func:`mean_geodesic_error`);
+        the mean of :func:`cycle_distances` x100.
+    """
+    d = cycle_distances(p2p_st, p2p_ts, shape_s, metric=metric, solver=solver)
+    return float(100.0 * d.mean())
 
 
 def _check_embedding(G: Any, n: int, name: str) -> np.ndarray:

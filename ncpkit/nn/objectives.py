@@ -127,7 +127,8 @@ def unsupervised_fmap_loss(F_s: torch.Tensor, F_t: torch.Tensor, ts: ShapeTensor
 def ncp_loss(kind: str, F_s: torch.Tensor, F_t: torch.Tensor, p2p_st: torch.Tensor,
              ts: ShapeTensors, tt: ShapeTensors, *, n_samples: int = 1000, tau: float = 0.07,
              generator: Any = None, C_ts: Optional[torch.Tensor] = None, n_fmap: int = 30,
-             lam: float = 1e-3, mask: str = "resolvent") -> torch.Tensor:
+             lam: float = 1e-3, mask: str = "resolvent",
+             rows: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Stage 2's loss on one pair: how far the features are from inducing ``p2p_st``.
 
     Parameters
@@ -141,14 +142,21 @@ def ncp_loss(kind: str, F_s: torch.Tensor, F_t: torch.Tensor, p2p_st: torch.Tens
         The (noisy) supervision map.
     n_samples : int
         Source vertices sampled per step (LIE, NCE).
+    rows : torch.Tensor of int64, optional
+        The source vertices to sample from (LIE, NCE; e.g. those the supervision is
+        trusted on); ``None``: all of them.
     """
+    if kind != "fmap" and rows is not None:  # learn from these source vertices only
+        F_s, p2p_st = F_s[rows], p2p_st[rows]
     if kind == "lie":
         return lie_loss(F_s, F_t, p2p_st, tt.xyz, n_samples=n_samples, generator=generator)
     if kind == "nce":
         n = p2p_st.shape[0]
-        rows = torch.randperm(n, generator=generator)[:min(n_samples, n)].to(p2p_st.device)
-        return point_info_nce_loss(F_s, F_t, rows, p2p_st[rows], tau=tau)
+        picked = torch.randperm(n, generator=generator)[:min(n_samples, n)].to(p2p_st.device)
+        return point_info_nce_loss(F_s, F_t, picked, p2p_st[picked], tau=tau)
     if kind == "fmap":
+        if rows is not None:
+            raise ValueError("ncp_loss('fmap') fits the whole map: rows does not apply")
         if C_ts is None:
             raise ValueError("ncp_loss('fmap') needs C_ts, the fmap of the supervision map")
         k = n_fmap
