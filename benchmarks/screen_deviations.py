@@ -105,12 +105,17 @@ CONFIGS = {
                                          "max_angle": 30.0}, {}, {}, "orient"),
     # stage 2 learns only from supervision vertices whose round trip through the reverse
     # map stays within the tolerance (label-free; unit-area units)
+    "paper_reg_aligned_heading_cycle02": ({"mask": "squared_difference", "lam": 1e-3,
+                                           "heading_check": True}, {},
+                                          {"cycle_tolerance": 0.02}, "orient"),
     "paper_reg_aligned_heading_cycle05": ({"mask": "squared_difference", "lam": 1e-3,
                                            "heading_check": True}, {},
                                           {"cycle_tolerance": 0.05}, "orient"),
     "paper_reg_aligned_heading_cycle10": ({"mask": "squared_difference", "lam": 1e-3,
                                            "heading_check": True}, {},
                                           {"cycle_tolerance": 0.1}, "orient"),
+    "paper_reg_aligned_cycle02": ({"mask": "squared_difference", "lam": 1e-3}, {},
+                                  {"cycle_tolerance": 0.02}, "orient"),
     "paper_reg_aligned_cycle05": ({"mask": "squared_difference", "lam": 1e-3}, {},
                                   {"cycle_tolerance": 0.05}, "orient"),
 }
