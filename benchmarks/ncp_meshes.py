@@ -351,19 +351,23 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             stage2.set_params(zoomout=a.zoomout)
             run.evaluate(name, "stage 2 + ZoomOut", stage2, shapes, t_stage2, **ref)
             stage2.set_params(zoomout=None)
-    if a.repeat_stage2:  # the paper's optional second round: stage 2 on stage 2's maps
+    previous, previous_name = stage2, "stage 2"
+    for r in range(1, a.repeat_stage2 + 1):  # the paper's optional further rounds: stage 2
+        # on the previous round's maps (a fresh network each time)
+        label = "stage 2 repeated" + (f" x{r}" if r > 1 else "")
         t0 = time.perf_counter()
-        again = clone(pipe["stage2"]).fit(stage2.transform(collection))
+        again = clone(pipe["stage2"]).fit(previous.transform(collection))
         t_again = time.perf_counter() - t0
-        print(f"stage 2 repeated: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
-        if a.supervision_pairs and used:  # against stage 2's maps, which it learned from
-            run.evaluate(f"{a.train_name} (stage-2 training pairs)", "stage 2 repeated (NN)",
-                         again, collection, t_again, pairs=used, supervision="stage 2 (NN)")
+        print(f"{label}: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
+        if a.supervision_pairs and used:  # against the maps it learned from
+            run.evaluate(f"{a.train_name} (stage-2 training pairs)", f"{label} (NN)",
+                         again, collection, t_again, pairs=used, supervision=previous_name)
         for name, shapes in tests.items():
-            run.evaluate(name, "stage 2 repeated (NN)", again, shapes, t_again, **ref,
-                         n_iter=again.n_iter_, supervision="stage 2 (NN)")
-            check_input(run, name, stage2, again, shapes, given_by="stage 2",
-                        fitted="stage 2 repeated")
+            run.evaluate(name, f"{label} (NN)", again, shapes, t_again, **ref,
+                         n_iter=again.n_iter_, supervision=previous_name, round=r + 1)
+            check_input(run, name, previous, again, shapes, given_by=previous_name,
+                        fitted=label)
+        previous, previous_name = again, label
 
 
 def check_input(run: Runner, dataset: str, stage1, stage2, shapes, *,
@@ -484,8 +488,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--verbose", action="store_true")
     p.add_argument("--stage1-only", action="store_true", help="train and evaluate stage 1 only")
-    p.add_argument("--repeat-stage2", action="store_true",
-                   help="train a second stage 2 on the first one's maps (paper: optional)")
+    p.add_argument("--repeat-stage2", type=int, nargs="?", const=1, default=0,
+                   help="rounds of stage 2 after the first, each trained on the previous "
+                        "round's maps (paper: optional; bare flag = 1)")
     p.add_argument("--name", default=None, help="results file stem (default ncp_<experiment>)")
     p.add_argument("--save-maps", type=Path, default=None,
                    help="also write every scored map to this .npz (for "
