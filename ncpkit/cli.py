@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
+from sklearn.base import clone
 
 from .datasets import make_creatures
 from .estimators import DescriptorMatcher, NetworkMatcher, make_ncp_pipeline
@@ -88,7 +89,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     stage2 = pipe.named_steps["stage2"].fit(stage1.transform(train))
     report("stage 2 (NCP, nearest nb.)", stage2, time.perf_counter() - t0)
-    gain = 100 * (rows[1][1] - rows[2][1]) / rows[1][1]
+    for r in range(2, args.stage2_rounds + 1):  # each round on the previous one's maps
+        t0 = time.perf_counter()
+        stage2 = clone(stage2).fit(stage2.transform(train))
+        report(f"stage 2, round {r}", stage2, time.perf_counter() - t0)
+    gain = 100 * (rows[1][1] - rows[-1][1]) / rows[1][1]
     _print(f"\nstage 2 vs stage 1: {gain:+.0f}% (lower error is better)")
     return 0
 
@@ -216,12 +221,13 @@ def cmd_fit(args: argparse.Namespace) -> int:
     _print(f"fitting NCP-UN on {len(shapes)} shapes ({n1} + {n2} steps)")
     pipe = make_ncp_pipeline(stage1={"n_iter": n1},
                              stage2={"n_iter": n2, "map_method": args.map_method},
+                             stage2_rounds=args.stage2_rounds,
                              k=args.k, width=args.width, backbone=args.backbone,
                              random_state=args.seed,
                              verbose=True, train_vertices=args.train_vertices,
                              max_time=args.max_time, n_threads=args.threads)
     pipe.fit(shapes)
-    stage2 = pipe.named_steps["stage2"]
+    stage2 = pipe.steps[-1][1]  # the last round of stage 2
     stage2.set_params(verbose=False)  # the saved model predicts quietly
     save_model(stage2, out, overwrite=args.force)
     _print(f"saved {out}")
@@ -243,6 +249,17 @@ def cmd_match(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- parser
+def _positive_int(text: str) -> int:
+    """argparse type: an int >= 1 (its message names the value)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ncpkit", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -257,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's; 1 on a busy machine)")
+    d.add_argument("--stage2-rounds", type=_positive_int, default=1,
+                   help="rounds of stage 2, each trained on the previous round's maps")
     d.add_argument("--verbose", action="store_true")
     d.set_defaults(func=cmd_demo)
 
@@ -281,6 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="torch threads (default: torch's; 1 on a busy machine)")
     f.add_argument("--train-vertices", type=int, default=2000)
     f.add_argument("--map-method", choices=("nn", "fmap"), default="nn")
+    f.add_argument("--stage2-rounds", type=_positive_int, default=1,
+                   help="rounds of stage 2, each trained on the previous round's maps "
+                        "(the last one is saved)")
     f.add_argument("--max-time", type=float, default=None, help="seconds per stage")
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=cmd_fit)

@@ -3,7 +3,7 @@ import pytest
 
 from ncpkit.cli import main
 from ncpkit.datasets import make_creatures
-from ncpkit.io import load_map
+from ncpkit.io import load_map, load_model
 
 
 @pytest.fixture(scope="module")
@@ -53,3 +53,20 @@ def test_demo_runs_small(capsys):
                  "--n-iter", "2", "--k", "40", "--width", "16"]) == 0
     out = capsys.readouterr().out
     assert "stage 1" in out and "stage 2" in out and "geodesic error" in out
+    assert "round 2" not in out
+
+
+def test_stage2_rounds(mesh_dir, tmp_path, capsys):
+    assert main(["demo", "--n-train", "3", "--n-test", "2", "--n-vertices", "300",
+                 "--n-iter", "2", "--k", "40", "--width", "16", "--stage2-rounds", "2"]) == 0
+    assert "stage 2, round 2" in capsys.readouterr().out
+    fit = ["fit", str(mesh_dir), "--n-iter", "2", "--k", "40", "--train-vertices", "200"]
+    one, two = tmp_path / "one.ncp", tmp_path / "two.ncp"
+    assert main(fit + ["--out", str(one)]) == 0
+    assert main(fit + ["--out", str(two), "--stage2-rounds", "2"]) == 0
+    # the saved model is the second round (same seed: round 1 is the one-round model)
+    shape = make_creatures(1, 300, random_state=5)
+    assert not np.allclose(load_model(one).predict(shape)[0], load_model(two).predict(shape)[0])
+    with pytest.raises(SystemExit):
+        main(["demo", "--stage2-rounds", "0"])
+    assert "stage2-rounds" in capsys.readouterr().err

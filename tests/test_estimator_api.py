@@ -135,6 +135,21 @@ def test_make_ncp_pipeline_routes_shared_parameters(small):
         estimators.make_ncp_pipeline(loss="nce")
 
 
+def test_make_ncp_pipeline_repeats_stage_2(small):
+    pipe = estimators.make_ncp_pipeline(n_iter=2, n_fmap=10, stage2={"loss": "lie"},
+                                        stage2_rounds=2, **TINY)
+    assert [n for n, _ in pipe.steps] == ["stage1", "stage2", "stage2_round2"]
+    assert pipe["stage2_round2"].loss == "lie" and pipe["stage2_round2"] is not pipe["stage2"]
+    pipe.fit(small)
+    # round 2 learned from round 1's maps (of the training shapes)
+    assert pipe["stage2_round2"].n_train_pairs_ == pipe["stage2"].n_train_pairs_
+    out = pipe.transform(small)
+    assert out.maps[(0, 1)].shape == (small[0].n_vertices,)
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="stage2_rounds"):
+            estimators.make_ncp_pipeline(stage2_rounds=bad)
+
+
 # ---------------------------------------------------------------------- verbs
 def test_one_meaning_per_verb(small):
     maps = {(0, 1): np.zeros(small[0].n_vertices, int)}

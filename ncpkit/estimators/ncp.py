@@ -445,7 +445,7 @@ class NCPRefiner(NetworkMatcher):
 
 
 def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] = None,
-                      **shared: Any) -> Pipeline:
+                      stage2_rounds: int = 1, **shared: Any) -> Pipeline:
     """NCP-UN as a ``Pipeline``: stage 1 then stage 2, the shared parameters given once.
 
     Parameters
@@ -453,6 +453,10 @@ def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] =
     stage1, stage2 : dict, optional
         Parameters of :class:`UnsupervisedFMapMatcher` / :class:`NCPRefiner` alone (they
         override ``shared``).
+    stage2_rounds : int, default=1
+        Rounds of stage 2: each round is a fresh :class:`NCPRefiner` (the same parameters)
+        trained on the previous round's maps (the paper's optional repetition). Steps
+        ``"stage2"``, ``"stage2_round2"``, ...; the last one matches.
     **shared
         Parameters both stages have (:meth:`NetworkMatcher.shared_parameter_names`:
         ``k``, ``width``, ``n_iter``, ``train_vertices``, ``random_state``, ...).
@@ -460,19 +464,28 @@ def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] =
     Returns
     -------
     Pipeline
-        Steps ``"stage1"`` and ``"stage2"``; ``fit(shapes)`` trains both, stage 2 on the
-        maps of stage 1.
+        Steps ``"stage1"`` and ``"stage2"`` (and the further rounds); ``fit(shapes)``
+        trains them in turn, stage 2 on the maps of stage 1.
 
     Examples
     --------
     >>> pipe = make_ncp_pipeline(width=16, n_iter=10, stage2={"loss": "nce"})
     >>> pipe["stage1"].width, pipe["stage2"].width, pipe["stage2"].loss
     (16, 16, 'nce')
+    >>> [name for name, _ in make_ncp_pipeline(stage2_rounds=2).steps]
+    ['stage1', 'stage2', 'stage2_round2']
     """
     names = set(NetworkMatcher.shared_parameter_names())
     unknown = sorted(set(shared) - names)
     if unknown:
         raise TypeError(f"make_ncp_pipeline: {unknown} are not parameters both stages have; "
                         "give stage-specific ones in stage1={...} or stage2={...}")
+    if isinstance(stage2_rounds, bool) or not isinstance(stage2_rounds, Integral) or \
+            stage2_rounds < 1:
+        raise ValueError(f"make_ncp_pipeline: stage2_rounds must be an int >= 1, got "
+                         f"{stage2_rounds!r}")
+    params2 = {**shared, **(stage2 or {})}
+    rounds = [("stage2" if r == 1 else f"stage2_round{r}", NCPRefiner(**params2))
+              for r in range(1, stage2_rounds + 1)]
     return Pipeline([("stage1", UnsupervisedFMapMatcher(**{**shared, **(stage1 or {})})),
-                     ("stage2", NCPRefiner(**{**shared, **(stage2 or {})}))])
+                     *rounds])
