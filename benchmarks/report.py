@@ -36,9 +36,10 @@ animals in train and test), easier than the paper's 25/25 split with species hel
 
 #: The headline of each NCP-UN benchmark: the paper's figure, ncpkit run the paper's way
 #: ("faithful") and ncpkit's best measured configuration. Each candidate is
-#: (file stem, dataset, configuration): the cell reads that file's "stage 2 (NN)" row (or
-#: ``method``) for the dataset; "best" is the lowest of its candidates that exist. Every
-#: setting that differs from the paper is written in the configuration.
+#: (file stem, dataset, configuration[, method]): the cell reads that file's "stage 2 (NN)"
+#: row (or the headline's ``method``, or the candidate's own) for the dataset; "best" is
+#: the lowest of its candidates that exist. Every setting that differs from the paper is
+#: written in the configuration.
 _COMMON = ("2000 / 2500 steps, `train_vertices=1000`, 100 raw stage-1 maps of the training "
            "split as supervision, heat geodesics")
 _FAITHFUL = ("the paper's: its regulariser, `rotate=\"up\"` over the full turn, scaling and "
@@ -53,12 +54,17 @@ _F_ON_S = "; SCAPE_r test shapes turned through their maps to the aligned FAUST_
 _COUPLE = "; stage 1 `w_couple=1` (ULRSSM's fmap / soft-map coupling loss)"
 _JOINT = ("; each test set aligned among itself first, then turned as a whole "
           "(`AxisAligner(joint_transform=True)`)")
+_REPEAT = ("; **stage 2 repeated**: a second round, a fresh network trained the same way on "
+           "the first round's maps of the training pairs (the paper's optional repetition, "
+           "label-free)")
 _HEADING = ("; `heading_check=True` (the trained networks turn shapes that face backwards "
             "half a turn, label-free)")
 HEADLINES: list[dict] = [
     {"benchmark": "SMAL_r (staged 32/17 split, easier than the paper's)", "paper": "7.8 / 6.0",
      "faithful": [("ncp_smal_steps_faithful", "SMAL_r", _FAITHFUL)],
      "best": [("ncp_smal_steps_heading_seed0", "SMAL_r", _BEST + _HEADING + "; seed 0"),
+              ("ncp_smal_steps_heading_repeat", "SMAL_r", _BEST + _HEADING + _REPEAT +
+               "; seed 0", "stage 2 repeated (NN)"),
               ("ncp_smal_steps_heading_couple1", "SMAL_r",
                _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
@@ -74,6 +80,8 @@ HEADLINES: list[dict] = [
     {"benchmark": "FAUST_r (190 pairs)", "paper": "3.8 / 3.0",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
      "best": [("ncp_faust_steps_best", "FAUST_r", _BEST),
+              ("ncp_faust_steps_repeat", "FAUST_r", _BEST + _REPEAT + "; seed 0",
+               "stage 2 repeated (NN)"),
               ("ncp_faust_steps_tv2000", "FAUST_r",
                _BEST.replace("train_vertices=1000", "train_vertices=2000")),
               ("ncp_faust_steps_couple1", "FAUST_r", _BEST + _COUPLE),
@@ -148,9 +156,9 @@ def headline_table() -> list[str]:
         cells, best_config = [], ""
         for key in ("faithful", "best"):
             found = []
-            for stem, dataset, config in h[key]:
+            for stem, dataset, config, *own in h[key]:
                 rows = _rows(stem, cache)
-                r2 = _find(rows, dataset, method)
+                r2 = _find(rows, dataset, own[0] if own else method)
                 if r2 is not None:
                     found.append((r2["value"], stem, r2, _find(rows, dataset, method1), config))
             if not found:

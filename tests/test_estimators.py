@@ -325,6 +325,9 @@ def test_cycle_tolerance_learns_from_the_vertices_the_maps_agree_on(creatures, t
     lazy = NCPRefiner(cycle_tolerance=0.05, **dict(kw, n_iter=2)).fit(
         creatures, PairMaps.from_dict(creatures, maps))
     assert lazy.trusted_fraction_ == pytest.approx(kept.trusted_fraction_)
+    triples = NCPRefiner(cycle_tolerance=0.05, **dict(kw, n_iter=2)).fit(
+        creatures, [(s, t, m) for (s, t), m in maps.items()])
+    assert triples.trusted_fraction_ == pytest.approx(kept.trusted_fraction_)
     back = load_model(save_model(kept, tmp_path / "kept.ncp"))
     assert back.trusted_fraction_ == kept.trusted_fraction_
     assert clone(kept).cycle_tolerance == 0.05

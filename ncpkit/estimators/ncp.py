@@ -230,8 +230,8 @@ class NCPRefiner(NetworkMatcher):
                              "stage-1 matcher before it in a Pipeline")
         shapes_in = shapes
         shapes = check_shapes(shapes, min_shapes=2)
-        given = maps  # all of them: the reverse maps of the chosen pairs, for cycle_tolerance
         pairs = list(maps.keys()) if hasattr(maps, "keys") else None
+        given = maps if pairs is not None else None  # all: the reverses, for cycle_tolerance
         if pairs is not None and self.max_train_pairs is not None and \
                 len(pairs) > self.max_train_pairs:
             keep = rng.choice(len(pairs), self.max_train_pairs, replace=False)
@@ -240,7 +240,8 @@ class NCPRefiner(NetworkMatcher):
                 {p: maps[p] for p in chosen}
         maps = check_maps(maps, shapes_in)  # reads lazy maps once: int arrays, small
         shapes = unit_area(shapes)
-        trusted = self._trusted_vertices(shapes, shapes_in, maps, given)
+        trusted = self._trusted_vertices(shapes, shapes_in, maps,
+                                         maps if given is None else given)
         seed = int(rng.randint(0, 2**31 - 1))
         gen = torch_generator(seed)
         train = self._prepare_training(shapes, rng)
