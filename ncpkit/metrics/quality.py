@@ -138,21 +138,13 @@ def cycle_error(p2p_st: Any, p2p_ts: Any, shape_s: Shape, *, metric: str = "eucl
     """Mean distance between each source vertex and its round trip ``s -> t -> s``.
 
     An unsupervised quality measure (no ground truth): 0 for a bijection and its inverse.
-
-    Parameters
-    ----------
-    p2p_st : array-like of int, shape (n_s,)
-    p2p_ts : array-like of int, shape (n_t,)
-    shape_s : Shape
-    metric : {"euclidean", "geodesic"}, default="euclidean"
-        Geodesic needs one distance solve per distinct round-trip end point.
-    solver : GeodesicSolver of ``shape_s`` or GeodesicCache, optional
+    The parameters are those of :func:`cycle_distances`.
 
     Returns
     -------
     float
-        Mean distance / ``sqrt(area_s)`` x100 (the unit of :func:`mean_geodesic_error`);
-        the mean of :func:`cycle_distances` x100.
+        The mean of :func:`cycle_distances` x100: mean distance / ``sqrt(area_s)`` x100,
+        the unit of :func:`mean_geodesic_error`.
     """
     d = cycle_distances(p2p_st, p2p_ts, shape_s, metric=metric, solver=solver)
     return float(100.0 * d.mean())
