@@ -57,6 +57,12 @@ _JOINT = ("; each test set aligned among itself first, then turned as a whole "
 _REPEAT = ("; **stage 2 repeated**: a second round, a fresh network trained the same way on "
            "the first round's maps of the training pairs (the paper's optional repetition, "
            "label-free)")
+_ROUNDS4 = ("; **four rounds of stage 2**, each a fresh network trained the same way on the "
+            "previous round's maps of the training pairs (the paper's optional repetition, "
+            "label-free; rounds 1-3: 4.26 / 3.56 / 3.34)")
+_ROUNDS3 = ("; **three rounds of stage 2**, each a fresh network trained the same way on "
+            "the previous round's maps of the training pairs (the paper's optional "
+            "repetition, label-free)")
 _HEADING = ("; `heading_check=True` (the trained networks turn shapes that face backwards "
             "half a turn, label-free)")
 HEADLINES: list[dict] = [
@@ -65,6 +71,8 @@ HEADLINES: list[dict] = [
      "best": [("ncp_smal_steps_heading_seed0", "SMAL_r", _BEST + _HEADING + "; seed 0"),
               ("ncp_smal_steps_heading_repeat", "SMAL_r", _BEST + _HEADING + _REPEAT +
                "; seed 0", "stage 2 repeated (NN)"),
+              ("ncp_smal_steps_heading_rounds", "SMAL_r", _BEST + _HEADING + _ROUNDS4 +
+               "; seed 0", "stage 2 repeated x3 (NN)"),
               ("ncp_smal_steps_heading_couple1", "SMAL_r",
                _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
@@ -73,7 +81,9 @@ HEADLINES: list[dict] = [
               ("ncp_smal_steps_best_5000", "SMAL_r",
                _BEST.replace("2000 / 2500 steps", "2000 / 5000 steps") + "; seed 0"),
               ("ncp_smal_steps_nce", "SMAL_r", _BEST_RESOLVENT)],
-     "note": "with seed 1: 5.21 / 4.22 (`ncp_smal_steps_heading_seed1`). Without the "
+     "note": "four rounds with seed 1: 5.23 / 4.05 / 3.83 / 3.48 / **3.09** "
+             "(`ncp_smal_steps_heading_rounds_seed1`, 47.8 min). One round with seed 1: "
+             "5.21 / 4.22 (`ncp_smal_steps_heading_seed1`). Without the "
              "heading check seed 1 gave 13.68 / 12.96: the aligner leaves a test hippo "
              "reversed (its 16 pairs near 80), `ncp_smal_steps_best_seed1`; the check turns "
              "it, and the 4 training hippos the aligner reverses with every seed"},
@@ -86,7 +96,13 @@ HEADLINES: list[dict] = [
                _BEST.replace("train_vertices=1000", "train_vertices=2000")),
               ("ncp_faust_steps_couple1", "FAUST_r", _BEST + _COUPLE),
               ("ncp_faust_scape_a_joint", "FAUST_r", _BEST + _HEADING + _JOINT),
-              ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)]},
+              ("ncp_faust_scape_a_joint_fitted_rounds", "FAUST_r",
+               _BEST + _JOINT + "; `heading_check=\"fitted\"`" + _ROUNDS3 + "; seed 0",
+               "stage 2 repeated x2 (NN)"),
+              ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
+     "note": "repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
+             "(`ncp_faust_steps_rounds_seed1`): under 2.0 with seed 0 only (two rounds "
+             "1.85, `ncp_faust_steps_repeat`; three rounds in another run 1.80)"},
     {"benchmark": "FAUST_r + ZoomOut 128 (2000 samples)", "paper": "1.9 / 1.9 (ZoomOut)",
      "method": "stage 2 + ZoomOut", "stage1_method": "stage 1 + ZoomOut",
      "faithful": [],
@@ -109,6 +125,10 @@ HEADLINES: list[dict] = [
      "best": [("ncp_faust_scape_a_joint", "SCAPE_a (trained on FAUST_r)",
                _BEST + _HEADING + _JOINT + "; all 190 pairs; before the limit for new "
                "shapes (the check turned 5 test shapes the wrong way)"),
+              ("ncp_faust_scape_a_joint_fitted_rounds", "SCAPE_a (trained on FAUST_r)",
+               _BEST + _JOINT + "; `heading_check=\"fitted\"`" + _ROUNDS3 + "; all 190 "
+               "pairs; rounds 1-2: 8.74 / 9.31 (round 2 worse, and its label-free check "
+               "warns: 4.57 against 3.89)", "stage 2 repeated x2 (NN)"),
               ("ncp_faust_scape_a_joint_fitted", "SCAPE_a (trained on FAUST_r)",
                _BEST + _JOINT + "; `heading_check=\"fitted\"` (the training shapes "
                "checked, the jointly aligned test shapes read as they come); all 190 pairs"),
