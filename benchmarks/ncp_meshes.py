@@ -232,8 +232,6 @@ def neural_bias_solvers(run: Runner, data: Path) -> None:
 
 def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     """Stage 1 on ``train``, stage 2 on its maps, evaluated on every test collection."""
-    from sklearn.base import clone
-
     from ncpkit.estimators import DescriptorMatcher, make_ncp_pipeline
     from ncpkit.geometry.alignment import axis_rotation_fit
     from ncpkit.maps import evenly_spread
@@ -251,7 +249,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         stage2=dict(n_iter=a.n_iter2, loss=a.loss, max_time=a.max_time,
                     max_train_pairs=a.max_train_pairs, select_every=a.select_every,
                     cycle_tolerance=a.cycle_tolerance,
-                    validation_fraction=a.validation_fraction))
+                    validation_fraction=a.validation_fraction),
+        stage2_rounds=1 + a.repeat_stage2)
     t0 = time.perf_counter()
     if a.stage1 == "deep":
         stage1 = pipe["stage1"].fit(train)
@@ -352,11 +351,12 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             run.evaluate(name, "stage 2 + ZoomOut", stage2, shapes, t_stage2, **ref)
             stage2.set_params(zoomout=None)
     previous, previous_name = stage2, "stage 2"
-    for r in range(1, a.repeat_stage2 + 1):  # the paper's optional further rounds: stage 2
-        # on the previous round's maps (a fresh network each time)
+    # the paper's optional further rounds: stage 2 on the previous round's maps (a fresh
+    # network each time: the pipeline's "stage2_round2", ...)
+    for r, (_, again) in enumerate(pipe.steps[2:], start=1):
         label = "stage 2 repeated" + (f" x{r}" if r > 1 else "")
         t0 = time.perf_counter()
-        again = clone(pipe["stage2"]).fit(previous.transform(collection))
+        again.fit(previous.transform(collection))
         t_again = time.perf_counter() - t0
         print(f"{label}: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
         if a.supervision_pairs and used:  # against the maps it learned from

@@ -54,25 +54,25 @@ _F_ON_S = "; SCAPE_r test shapes turned through their maps to the aligned FAUST_
 _COUPLE = "; stage 1 `w_couple=1` (ULRSSM's fmap / soft-map coupling loss)"
 _JOINT = ("; each test set aligned among itself first, then turned as a whole "
           "(`AxisAligner(joint_transform=True)`)")
-_REPEAT = ("; **stage 2 repeated**: a second round, a fresh network trained the same way on "
-           "the first round's maps of the training pairs (the paper's optional repetition, "
-           "label-free)")
-_ROUNDS4 = ("; **four rounds of stage 2**, each a fresh network trained the same way on the "
+def _rounds(n: int, extra: str = "") -> str:
+    """The configuration text of ``n`` rounds of stage 2 (``ncp_meshes.py --repeat-stage2``)."""
+    word = {2: "two", 3: "three", 4: "four"}[n]
+    return (f"; **{word} rounds of stage 2**, each a fresh network trained the same way on the "
             "previous round's maps of the training pairs (the paper's optional repetition, "
-            "label-free; rounds 1-3: 4.26 / 3.56 / 3.34)")
-_ROUNDS3 = ("; **three rounds of stage 2**, each a fresh network trained the same way on "
-            "the previous round's maps of the training pairs (the paper's optional "
-            "repetition, label-free)")
+            f"label-free{extra})")
+
+
 _HEADING = ("; `heading_check=True` (the trained networks turn shapes that face backwards "
             "half a turn, label-free)")
 HEADLINES: list[dict] = [
     {"benchmark": "SMAL_r (staged 32/17 split, easier than the paper's)", "paper": "7.8 / 6.0",
      "faithful": [("ncp_smal_steps_faithful", "SMAL_r", _FAITHFUL)],
      "best": [("ncp_smal_steps_heading_seed0", "SMAL_r", _BEST + _HEADING + "; seed 0"),
-              ("ncp_smal_steps_heading_repeat", "SMAL_r", _BEST + _HEADING + _REPEAT +
+              ("ncp_smal_steps_heading_repeat", "SMAL_r", _BEST + _HEADING + _rounds(2) +
                "; seed 0", "stage 2 repeated (NN)"),
-              ("ncp_smal_steps_heading_rounds", "SMAL_r", _BEST + _HEADING + _ROUNDS4 +
-               "; seed 0", "stage 2 repeated x3 (NN)"),
+              ("ncp_smal_steps_heading_rounds", "SMAL_r", _BEST + _HEADING
+               + _rounds(4, "; rounds 1-3: 4.26 / 3.56 / 3.34") + "; seed 0",
+               "stage 2 repeated x3 (NN)"),
               ("ncp_smal_steps_heading_couple1", "SMAL_r",
                _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
@@ -90,14 +90,14 @@ HEADLINES: list[dict] = [
     {"benchmark": "FAUST_r (190 pairs)", "paper": "3.8 / 3.0",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
      "best": [("ncp_faust_steps_best", "FAUST_r", _BEST),
-              ("ncp_faust_steps_repeat", "FAUST_r", _BEST + _REPEAT + "; seed 0",
+              ("ncp_faust_steps_repeat", "FAUST_r", _BEST + _rounds(2) + "; seed 0",
                "stage 2 repeated (NN)"),
               ("ncp_faust_steps_tv2000", "FAUST_r",
                _BEST.replace("train_vertices=1000", "train_vertices=2000")),
               ("ncp_faust_steps_couple1", "FAUST_r", _BEST + _COUPLE),
               ("ncp_faust_scape_a_joint", "FAUST_r", _BEST + _HEADING + _JOINT),
               ("ncp_faust_scape_a_joint_fitted_rounds", "FAUST_r",
-               _BEST + _JOINT + "; `heading_check=\"fitted\"`" + _ROUNDS3 + "; seed 0",
+               _BEST + _JOINT + "; `heading_check=\"fitted\"`" + _rounds(3) + "; seed 0",
                "stage 2 repeated x2 (NN)"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
@@ -126,7 +126,7 @@ HEADLINES: list[dict] = [
                _BEST + _HEADING + _JOINT + "; all 190 pairs; before the limit for new "
                "shapes (the check turned 5 test shapes the wrong way)"),
               ("ncp_faust_scape_a_joint_fitted_rounds", "SCAPE_a (trained on FAUST_r)",
-               _BEST + _JOINT + "; `heading_check=\"fitted\"`" + _ROUNDS3 + "; all 190 "
+               _BEST + _JOINT + "; `heading_check=\"fitted\"`" + _rounds(3) + "; all 190 "
                "pairs; rounds 1-2: 8.74 / 9.31 (round 2 worse, and its label-free check "
                "warns: 4.57 against 3.89)", "stage 2 repeated x2 (NN)"),
               ("ncp_faust_scape_a_joint_fitted", "SCAPE_a (trained on FAUST_r)",

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
-from sklearn.base import clone
 
 from .datasets import make_creatures
 from .estimators import DescriptorMatcher, NetworkMatcher, make_ncp_pipeline
@@ -82,16 +81,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
     report("WKS + FMAP (axiomatic)", base, time.perf_counter() - t0)
     pipe = make_ncp_pipeline(k=args.k, width=args.width, n_blocks=4, n_iter=args.n_iter,
                              random_state=args.seed, verbose=args.verbose,
-                             n_threads=args.threads)
+                             n_threads=args.threads, stage2_rounds=args.stage2_rounds)
     t0 = time.perf_counter()
     stage1 = pipe.named_steps["stage1"].fit(train)
     report("stage 1 (unsup. deep fmaps)", stage1, time.perf_counter() - t0)
     t0 = time.perf_counter()
     stage2 = pipe.named_steps["stage2"].fit(stage1.transform(train))
     report("stage 2 (NCP, nearest nb.)", stage2, time.perf_counter() - t0)
-    for r in range(2, args.stage2_rounds + 1):  # each round on the previous one's maps
+    for r, (_, again) in enumerate(pipe.steps[2:], start=2):  # on the previous round's maps
         t0 = time.perf_counter()
-        stage2 = clone(stage2).fit(stage2.transform(train))
+        stage2 = again.fit(stage2.transform(train))
         report(f"stage 2, round {r}", stage2, time.perf_counter() - t0)
     gain = 100 * (rows[1][1] - rows[-1][1]) / rows[1][1]
     _print(f"\nstage 2 vs stage 1: {gain:+.0f}% (lower error is better)")
