@@ -27,6 +27,9 @@ Methods:
   clustered by their spectra (label-free), each cluster gets its own pipeline, each test
   shape the nearest cluster's.
 
+``--stage2-rounds N``: stage 2 repeated (``make_ncp_pipeline(stage2_rounds=N)``), a row per
+round (``stage 2 repeated (NN)``, ``stage 2 repeated x2 (NN)``, ...), also per cluster.
+
 ``--heading-check``: both stages of every NCP-UN row also check each shape's heading after
 training (``heading_check=True``: half turns about +y, label-free);
 ``--no-stage2-heading-check``: stage 1 only. ``--datasets``: which sources to mix.
@@ -110,11 +113,14 @@ def ncp(bench: Bench, train, test, aligner: str, t_align: float) -> None:
               f"shapes {[sh.name for sh, g in zip(test, stage1.headings(test)) if g]}",
               flush=True)
     bench.evaluate("stage 1", stage1, test, t1, **budget, steps=stage1.n_iter_)
-    t0 = time.perf_counter()
-    stage2 = pipe["stage2"].fit(stage1.transform(train))
-    t2 = time.perf_counter() - t0
-    bench.evaluate("stage 2 (NN)", stage2, test, t1 + t2, **budget, steps=stage2.n_iter_,
-                   n_train_pairs=stage2.n_train_pairs_)
+    previous, seconds = stage1, t1
+    for r, (_, stage2) in enumerate(pipe.steps[1:], start=1):  # stage 2, then its rounds
+        t0 = time.perf_counter()
+        stage2.fit(previous.transform(train))
+        seconds += time.perf_counter() - t0
+        bench.evaluate(_round_name(r), stage2, test, seconds, **budget, steps=stage2.n_iter_,
+                       n_train_pairs=stage2.n_train_pairs_, round=r)
+        previous = stage2
 
 
 def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
@@ -132,8 +138,7 @@ def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
     aligner = AxisAligner(matcher=MemoMatcher(DescriptorMatcher(
         "wks", n_fmap=30, solver="energy", lam_orient=1.0)), n_partners=a.n_partners,
         n_references=a.n_references, random_state=a.seed)
-    full = Pipeline([("align", aligner), ("stage1", pipe["stage1"]),
-                     ("stage2", pipe["stage2"])])
+    full = Pipeline([("align", aligner), *pipe.steps])
     n_clusters = a.n_clusters if a.n_clusters == "auto" else int(a.n_clusters)
     t0 = time.perf_counter()
     cw = ClusterwiseMatcher(full, n_clusters=n_clusters).fit(train)
@@ -145,8 +150,7 @@ def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
             "heading_check": a.heading_check, "n_clusters": cw.n_clusters_,
             "silhouettes": cw.silhouettes_, "train_clusters": cw.clusters_.tolist(),
             "test_clusters": test_clusters.tolist(),
-            "steps": [[int(p["stage1"].n_iter_), int(p["stage2"].n_iter_)]
-                      for p in cw.estimators_],
+            "steps": [[int(step.n_iter_) for _, step in p.steps[1:]] for p in cw.estimators_],
             # per cluster and stage: the heading check's limit and separation (new shapes)
             **{key: [[round(float(getattr(p[s], attr, np.nan)), 3)
                       for s in ("stage1", "stage2")] for p in cw.estimators_]
@@ -156,9 +160,20 @@ def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
           f"(sources {list(train_source)}), test "
           f"{test_clusters.tolist()} (sources {src.tolist()}); {seconds:.0f} s", flush=True)
     stage1 = copy.copy(cw)
-    stage1.estimators_ = [p[:-1] for p in cw.estimators_]  # aligner -> stage 1
+    stage1.estimators_ = [p[:2] for p in cw.estimators_]  # aligner -> stage 1
     bench.evaluate("stage 1", stage1, test, seconds, **info)
-    bench.evaluate("stage 2 (NN)", cw, test, seconds, **info)
+    # aligner -> stage 1 -> stage 2 -> its rounds: each round's rows match through the
+    # pipelines cut after it (the fitted steps are shared, nothing is refitted)
+    for r in range(1, a.stage2_rounds + 1):
+        upto = copy.copy(cw)
+        upto.estimators_ = [p[:2 + r] for p in cw.estimators_]
+        bench.evaluate(_round_name(r), upto, test, seconds, **info, round=r)
+
+
+def _round_name(r: int) -> str:
+    """The row name of stage 2's round ``r`` (as ``ncp_meshes.py --repeat-stage2`` names them)."""
+    return "stage 2 (NN)" if r == 1 else "stage 2 repeated" + (f" x{r - 1}" if r > 2 else "") \
+        + " (NN)"
 
 
 def make_pipe(a):
@@ -166,6 +181,7 @@ def make_pipe(a):
 
     return make_ncp_pipeline(k=128, train_vertices=a.train_vertices, random_state=a.seed,
                              n_iter=a.n_iter, heading_check=a.heading_check,
+                             stage2_rounds=a.stage2_rounds,
                              stage2=dict(max_train_pairs=a.max_train_pairs,
                                          heading_check=a.heading_check and a.stage2_heading))
 
@@ -194,6 +210,9 @@ def main(argv=None) -> int:
                    help="both stages check each shape's heading (half turns about +y)")
     p.add_argument("--no-stage2-heading-check", dest="stage2_heading", action="store_false",
                    help="with --heading-check: stage 1 only")
+    p.add_argument("--stage2-rounds", type=int, default=1,
+                   help="rounds of stage 2 (make_ncp_pipeline stage2_rounds=): each a fresh "
+                        "network on the previous round's maps; a row per round")
     p.add_argument("--datasets", default="FAUST_r,SCAPE_r,SMAL_r",
                    help="the source datasets of the collection (load_mixed datasets=)")
     p.add_argument("--threads", type=int, default=1)
@@ -249,7 +268,7 @@ def main(argv=None) -> int:
         print(f"  aligner {name}: {bench.rows[-1]}", flush=True)
         if not turned and plain is not None:  # nothing turned: the same inputs as "none"
             bench.rows += [{**r, "aligner": name, "note": "aligner turned nothing: rows of "
-                            "'none'"} for r in plain if r["method"] in ("stage 1", "stage 2 (NN)")]
+                            "'none'"} for r in plain if r["method"].startswith("stage")]
             continue
         ncp(bench, tr, te, name, t_align)
     if args.clusterwise:

@@ -365,6 +365,9 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         for name, shapes in tests.items():
             run.evaluate(name, f"{label} (NN)", again, shapes, t_again, **ref,
                          n_iter=again.n_iter_, supervision=previous_name, round=r + 1)
+            if a.save_maps:  # refine_maps.py --features "stage 2 repeated" ...
+                run.features[(name, label)] = ([sh.name for sh in shapes],
+                                               _features_of(again, shapes, range(len(shapes))))
             check_input(run, name, previous, again, shapes, given_by=previous_name,
                         fitted=label)
         previous, previous_name = again, label

@@ -18,7 +18,9 @@ Refinements (``--methods``, comma-separated):
 * ``bzoomout:K``: bijective ZoomOut, both directions refined together
   (:func:`ncpkit.fmaps.zoomout` ``bijective=True``; about twice the cost);
 * a suffix ``@N`` iterates on ``N`` samples per shape instead of 2000, ``@dense`` on all
-  vertices (about 20 s a pair at 5k vertices).
+  vertices (about 20 s a pair at 5k vertices), ``@sourceN`` on ``N`` samples of the source
+  shape only, searched against every target vertex and area-weighted
+  (:func:`ncpkit.fmaps.zoomout` ``sampling="source"``).
 
 Usage::
 
@@ -65,6 +67,8 @@ def refine(method: str, shapes, maps, feats):
     if method == "none":
         return dict(maps)
     method, _, sub = method.partition("@")
+    sampling = "source" if sub.startswith("source") else "both"
+    sub = sub.removeprefix("source")
     n_subsample = None if sub == "dense" else int(sub or 2000)
     parts = method.split(":")
     bijective = parts[0] == "bzoomout" and len(parts) == 2
@@ -72,11 +76,12 @@ def refine(method: str, shapes, maps, feats):
         raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K, zoomout:K:W or "
                          "bzoomout:K")
     k_final = int(parts[1])
-    extra = {"bijective": True} if bijective else {}
+    extra = {"bijective": True} if bijective else {"sampling": sampling}
     out = {}
     for (s, t), p2p in maps.items():
         if len(parts) == 3:
-            extra = {"features": (feats[s], feats[t]), "feature_weight": float(parts[2])}
+            extra = {"features": (feats[s], feats[t]), "feature_weight": float(parts[2]),
+                     "sampling": sampling}
         out[(s, t)] = zoomout_refine(shapes[s], shapes[t], p2p, k_final=k_final,
                                      k=max(128, k_final),
                                      n_subsample=n_subsample, **extra)

@@ -154,6 +154,23 @@ def test_zoomout_refiner_on_given_maps_and_in_a_pipeline(twins):
         ZoomOutRefiner(k_init=50, k_final=40).fit(shapes)
 
 
+def test_zoomout_refiner_source_sampling(twins):
+    """``sampling="source"`` on 100 samples recovers the copy where two-sided sampling does
+    not; it is validated and survives ``clone``."""
+    from sklearn.base import clone
+
+    shapes, perm = twins
+    noisy = _noisy(perm, shapes[0].n_vertices)
+    acc = {}
+    for sampling in ("both", "source"):
+        ref = ZoomOutRefiner(k_init=10, k_final=40, n_subsample=100, sampling=sampling)
+        acc[sampling] = np.mean(ref.fit(shapes).refine(shapes[1], shapes[0], noisy) == perm)
+        assert clone(ref).sampling == sampling
+    assert acc["source"] > 0.98 > 0.9 > acc["both"]
+    with pytest.raises(ValueError, match="sampling"):
+        ZoomOutRefiner(sampling="target").fit(shapes)
+
+
 def test_energy_solver_recovers_the_copy_and_matches_solve_fmap(twins):
     shapes, perm = twins
     m = DescriptorMatcher("wks", k=40, n_fmap=12, descr_step=10, solver="energy",

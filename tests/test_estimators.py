@@ -59,6 +59,20 @@ def test_ncp_effect_stage2_beats_its_noisy_input(creatures):
     assert ncp.loss_curve_[-1] < ncp.loss_curve_[0]
 
 
+def test_zoomout_sampling_reaches_the_maps(creatures):
+    """``zoomout_sampling`` is passed to ZoomOut: with few samples "source" gives other
+    maps than "both", without refitting."""
+    maps = noisy_maps(creatures[:3], 0.2)
+    ncp = NCPRefiner(n_iter=3, zoomout=20, zoomout_init=10, zoomout_subsample=60,
+                     **TINY).fit(creatures[:3], maps)
+    both = ncp.match(creatures[:3], [(0, 1)])[(0, 1)]
+    ncp.set_params(zoomout_sampling="source")
+    source = ncp.match(creatures[:3], [(0, 1)])[(0, 1)]
+    assert not np.array_equal(both, source)
+    with pytest.raises(ValueError, match="zoomout_sampling"):
+        NCPRefiner(zoomout_sampling="dense", **TINY).fit(creatures[:3], maps)
+
+
 def test_fit_predict_reads_like_the_docs(creatures):
     maps = noisy_maps(creatures[:3], 0.2)
     feats = NCPRefiner(n_iter=3, **TINY).fit(creatures[:3], maps).predict(creatures[3:])

@@ -108,6 +108,39 @@ def test_zoomout_subsampled_and_history(pair):
     assert np.mean(p2p_r == p["perm"]) > 0.9
 
 
+def test_zoomout_source_sampling_is_not_quantised_to_the_samples(pair):
+    """``sampling="source"`` sends each sample to any vertex of shape 1 (area-weighted fit):
+    on 100 samples of 642 it recovers what plain two-sided sampling cannot."""
+    from ncpkit.fmaps import sample_areas
+
+    p = pair
+    noisy = noisy_start(p, 0.3)
+    kw = dict(k_init=10, k_final=K, mass2=p["M2"], n_subsample=100, points1=p["s1"].vertices,
+              points2=p["s2"].vertices, random_state=0)
+    _, both = zoomout(noisy, p["P1"], p["P2"], **kw)
+    _, source = zoomout(noisy, p["P1"], p["P2"], sampling="source", **kw)
+    assert np.mean(source == p["perm"]) > 0.99 > 0.8 > np.mean(both == p["perm"])
+    # the pair form: shape 1 is searched whole whatever idx1 says
+    idx2 = np.sort(np.random.default_rng(0).choice(len(p["P2"]), 100, replace=False))
+    _, a = zoomout(noisy, p["P1"], p["P2"], k_init=10, k_final=K, mass2=p["M2"],
+                   points2=p["s2"].vertices, n_subsample=(np.arange(5), idx2), sampling="source")
+    _, b = zoomout(noisy, p["P1"], p["P2"], k_init=10, k_final=K, mass2=p["M2"],
+                   points2=p["s2"].vertices, n_subsample=(np.arange(len(p["P1"])), idx2),
+                   sampling="source")
+    np.testing.assert_array_equal(a, b)
+    areas = sample_areas(p["s2"].vertices, p["M2"], idx2)
+    assert areas.shape == (100,) and np.all(areas > 0)
+    np.testing.assert_allclose(areas.sum(), p["M2"].sum())
+    with pytest.raises(ValueError, match="sampling must be"):
+        zoomout(noisy, p["P1"], p["P2"], k_final=20, sampling="one")
+    with pytest.raises(ValueError, match="mass2 and points2"):
+        zoomout(noisy, p["P1"], p["P2"], k_final=20, n_subsample=100, sampling="source",
+                points2=p["s2"].vertices)
+    with pytest.raises(ValueError, match="bijective"):
+        zoomout(noisy, p["P1"], p["P2"], k_final=20, sampling="source", bijective=True, **{
+            k: v for k, v in kw.items() if k not in ("k_init", "k_final")})
+
+
 def test_zoomout_descriptors_steer_the_conversions(pair):
     p = pair
     rng = np.random.default_rng(2)

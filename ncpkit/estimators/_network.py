@@ -151,6 +151,12 @@ zoomout_init : int, default=20
 zoomout_subsample : int or None, default=2000
     ZoomOut iterates on this many farthest-point samples per shape, then converts once
     densely (dense ZoomOut costs about 20 s a pair at 5k vertices here); ``None``: dense.
+zoomout_sampling : {"both", "source"}, default="both"
+    How the subsampled ZoomOut iterates (:func:`ncpkit.fmaps.zoomout`'s ``sampling``):
+    ``"source"`` samples the source shape only, searches every vertex of the target and
+    weights the fit by the samples' areas, close to dense ZoomOut at a fraction of its
+    cost (10 FAUST_r stage-2 maps, ZoomOut 128: 1.74 ``"both"``, 1.59 ``"source"`` at
+    1000 samples, 1.56 dense).
 device : str, default="cpu"
 random_state : int, RandomState or None, default=None
 verbose : bool, default=False
@@ -239,6 +245,7 @@ class NetworkMatcher(BaseMatcher):
     zoomout: Optional[int] = None
     zoomout_init: int = 20
     zoomout_subsample: Optional[int] = 2000
+    zoomout_sampling: str = "both"
     device: str = "cpu"
     random_state: Any = None
     verbose: bool = False
@@ -277,6 +284,7 @@ class NetworkMatcher(BaseMatcher):
         "zoomout": _optional_positive_int,
         "zoomout_init": _positive_int,
         "zoomout_subsample": _optional_positive_int,
+        "zoomout_sampling": [StrOptions({"both", "source"})],
         "device": [str],
         "random_state": ["random_state"],
         "verbose": ["verbose"],
@@ -565,7 +573,7 @@ class NetworkMatcher(BaseMatcher):
             p2p_st = zoomout_refine(shape_s, shape_t, p2p_st,
                                     k_init=min(self.zoomout_init, self.zoomout),
                                     k_final=self.zoomout, n_subsample=self.zoomout_subsample,
-                                    k=self.k)
+                                    k=self.k, sampling=self.zoomout_sampling)
         return p2p_st
 
     # ---------------------------------------------------------------- persistence

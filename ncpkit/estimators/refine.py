@@ -20,7 +20,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 from sklearn.base import _fit_context
-from sklearn.utils._param_validation import Interval
+from sklearn.utils._param_validation import Interval, StrOptions
 
 from ..fmaps import zoomout_refine
 from ..shape import Shape
@@ -43,6 +43,10 @@ class ZoomOutRefiner(BaseMapRefiner):
     step : int, default=1
     n_subsample : int, optional
         Farthest-point samples per shape for the iterations (the last conversion is dense).
+    sampling : {"both", "source"}, default="both"
+        With ``n_subsample``: samples of both shapes, or (``"source"``) of the source shape
+        only, searched against every target vertex and area-weighted
+        (:func:`ncpkit.fmaps.zoomout`; close to dense ZoomOut, cheaper).
     k : int, optional
         Eigenpairs to compute (default ``k_final``).
     random_state : int or None, default=0
@@ -58,19 +62,21 @@ class ZoomOutRefiner(BaseMapRefiner):
         "k_final": [Interval(Integral, 1, None, closed="left")],
         "step": [Interval(Integral, 1, None, closed="left")],
         "n_subsample": [Interval(Integral, 1, None, closed="left"), None],
+        "sampling": [StrOptions({"both", "source"})],
         "k": [Interval(Integral, 1, None, closed="left"), None],
         "random_state": [Interval(Integral, 0, None, closed="left"), None],
     }
 
     def __init__(self, k_init: int = 20, k_final: int = 100, step: int = 1,
                  n_subsample: Optional[int] = None, k: Optional[int] = None,
-                 random_state: Any = 0) -> None:
+                 random_state: Any = 0, sampling: str = "both") -> None:
         self.k_init = k_init
         self.k_final = k_final
         self.step = step
         self.n_subsample = n_subsample
         self.k = k
         self.random_state = random_state
+        self.sampling = sampling
 
     def _check_consistency(self) -> None:
         if self.k_init > self.k_final:
@@ -89,4 +95,4 @@ class ZoomOutRefiner(BaseMapRefiner):
         return zoomout_refine(shape_s, shape_t, p2p_st, k_init=self.k_init,
                               k_final=self.k_final, step=self.step,
                               n_subsample=self.n_subsample, random_state=self.random_state,
-                              k=self.k)
+                              k=self.k, sampling=self.sampling)
