@@ -111,6 +111,24 @@ HEADLINES: list[dict] = [
      "note": "ZoomOut's size chosen on stage 2's training pairs (60: 2.19, 100: 1.88, 128: "
              "1.73; `refine_faust_tv2000_trainpairs*.json`); dense ZoomOut 128 on the maps "
              "of `ncp_faust_steps_tv2000` gives 1.74 (`refine_faust_tv2000_test_dense`)"},
+    {"benchmark": "FAUST_r + a label-free refinement of stage 2 (ZoomOut 128 on saved maps)",
+     "paper": "1.9 / 1.9 (ZoomOut)", "faithful": [],
+     "maps_from": {"refine_faust_rounds_test": "ncp_faust_steps_rounds_maps",
+                   "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000"},
+     "best": [("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
+               "ZoomOut 20 -> 128 with `sampling=\"source\"` (1000 samples of the source shape "
+               "each searched against every target vertex, area-weighted)",
+               "stage 2 repeated x2 (NN) + zoomout:128@source1000"),
+              ("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
+               "ZoomOut 20 -> 128 on 2000 samples of both shapes",
+               "stage 2 repeated x2 (NN) + zoomout:128"),
+              ("refine_faust_tv2000_test_dense", "FAUST_r",
+               _BEST.replace("train_vertices=1000", "train_vertices=2000")
+               + "; then dense ZoomOut 20 -> 128", "stage 2 (NN) + zoomout:128@dense")],
+     "note": "the refinement chosen on the stage-2 training pairs (10 pairs of the three-round "
+             "maps: none 1.87, ZoomOut 128 on 2000 samples of both 1.74, source sampling 1.56, "
+             "dense 1.57; `refine_faust_rounds_trainpairs`); on the test pairs it gains much "
+             "less (1.84 -> 1.76)"},
     {"benchmark": "FAUST_r + ZoomOut 60", "paper": "1.9 / 1.9", "method": "stage 2 + ZoomOut",
      "stage1_method": "stage 1 + ZoomOut",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
@@ -187,9 +205,14 @@ def headline_table() -> list[str]:
             _, stem, r2, r1, config = min(found, key=lambda f: f[0])
             if key == "best":
                 best_config = config
+            wall = f"{r2.get('total_wall_minutes')} min"
+            if stem in h.get("maps_from", {}):  # a refinement of saved maps: their run's
+                run = _rows(h["maps_from"][stem], cache)
+                r1 = _find(run, r2["dataset"], method1)
+                wall = (f"{run[0].get('total_wall_minutes')} min + {r2['seconds'] / 60:.0f} "
+                        f"min refinement" if run else wall)
             cells.append(f"{_fmt(r1['value']) if r1 else '?'} / **{_fmt(r2['value'])}** "
-                         f"({r2.get('n_pairs')} pairs, {r2.get('total_wall_minutes')} min, "
-                         f"`{stem}`)")
+                         f"({r2.get('n_pairs')} pairs, {wall}, `{stem}`)")
         note = f". **Note:** {h['note']}" if h.get("note") else ""
         out.append(f"| {h['benchmark']} | {h['paper']} | {cells[0]} | {cells[1]} | "
                    f"{best_config}{note} |")
