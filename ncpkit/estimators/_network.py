@@ -155,8 +155,8 @@ zoomout_sampling : {"both", "source"}, default="both"
     How the subsampled ZoomOut iterates (:func:`ncpkit.fmaps.zoomout`'s ``sampling``):
     ``"source"`` samples the source shape only, searches every vertex of the target and
     weights the fit by the samples' areas, close to dense ZoomOut at a fraction of its
-    cost (10 FAUST_r stage-2 maps, ZoomOut 128: 1.74 ``"both"``, 1.59 ``"source"`` at
-    1000 samples, 1.56 dense).
+    cost (10 FAUST_r stage-2 maps, ZoomOut 128: 1.74 ``"both"``, 1.56 ``"source"`` at
+    1000 samples, 1.57 dense).
 device : str, default="cpu"
 random_state : int, RandomState or None, default=None
 verbose : bool, default=False

@@ -105,9 +105,10 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         samples), and the least squares weighted by the area each sample stands for (the
         ``mass2`` of the vertices nearest to it: the discrete counterpart of the dense
         projection ``Phi2^T M2``). Needs ``mass2`` and ``points2``; an ``idx1`` given in
-        the pair form is ignored. On 10 FAUST_r pairs of stage-2 maps (2.23), ZoomOut to
-        128: ``"both"`` 1.74, ``"source"`` 1.58 (2000 samples) / 1.59 (1000), dense 1.56,
-        at about a third (1000 samples) of the dense cost. Not with ``bijective`` or
+        the pair form is ignored. On 10 FAUST_r training pairs of stage-2 maps (1.87),
+        ZoomOut to 128: ``"both"`` (2000 samples) 1.74, ``"source"`` (1000) 1.56, dense
+        1.57 in about twice the time; on 190 test pairs 1.80 / 1.76 (``doc/
+        functional_maps.md``). Not with ``bijective`` or
         descriptors.
 
     Returns
