@@ -114,6 +114,7 @@ HEADLINES: list[dict] = [
     {"benchmark": "FAUST_r + a label-free refinement of stage 2 (ZoomOut 128 on saved maps)",
      "paper": "1.9 / 1.9 (ZoomOut)", "faithful": [],
      "maps_from": {"refine_faust_rounds_test": "ncp_faust_steps_rounds_maps",
+                   "refine_faust_rounds_test_dense": "ncp_faust_steps_rounds_maps",
                    "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000"},
      "best": [("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
                "ZoomOut 20 -> 128 with `sampling=\"source\"` (1000 samples of the source shape "
@@ -122,13 +123,16 @@ HEADLINES: list[dict] = [
               ("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
                "ZoomOut 20 -> 128 on 2000 samples of both shapes",
                "stage 2 repeated x2 (NN) + zoomout:128"),
+              ("refine_faust_rounds_test_dense", "FAUST_r", _BEST + _rounds(3) + "; seed 0; "
+               "then dense ZoomOut 20 -> 128", "stage 2 repeated x2 (NN) + zoomout:128@dense"),
               ("refine_faust_tv2000_test_dense", "FAUST_r",
                _BEST.replace("train_vertices=1000", "train_vertices=2000")
                + "; then dense ZoomOut 20 -> 128", "stage 2 (NN) + zoomout:128@dense")],
      "note": "the refinement chosen on the stage-2 training pairs (10 pairs of the three-round "
              "maps: none 1.87, ZoomOut 128 on 2000 samples of both 1.74, source sampling 1.56, "
              "dense 1.57; `refine_faust_rounds_trainpairs`); on the test pairs it gains much "
-             "less (1.84 -> 1.76)"},
+             "less (1.84 -> 1.76 with source sampling, 670 s; 1.74 dense, 1558 s; 1.80 two-sided, "
+             "968 s; `refine_faust_rounds_test{,_dense}`)"},
     {"benchmark": "FAUST_r + ZoomOut 60", "paper": "1.9 / 1.9", "method": "stage 2 + ZoomOut",
      "stage1_method": "stage 1 + ZoomOut",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
