@@ -166,6 +166,14 @@ def start_run(args) -> bool:
     return True
 
 
+def stage2_label(round_: int) -> str:
+    """The name of stage 2's round ``round_`` (1-based) in result rows: ``"stage 2"``,
+    ``"stage 2 repeated"``, ``"stage 2 repeated x2"``, ... (``report.py`` matches them)."""
+    if round_ == 1:
+        return "stage 2"
+    return "stage 2 repeated" + (f" x{round_ - 1}" if round_ > 2 else "")
+
+
 def axis_aligner(solver: str = "orient", axis: str = "y", seed: int = 0):
     """The ``AxisAligner`` of the benchmarks' ``--align``: WKS + fmap maps with the given
     fmap solve (``"energy"``, pyFM's, gives fewer left-right flips on FAUST_r's humans;

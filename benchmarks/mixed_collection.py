@@ -49,7 +49,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import DEFAULT_DATA, print_table, start_run, write_results  # noqa: E402
+from _common import (DEFAULT_DATA, print_table, stage2_label, start_run,  # noqa: E402
+                     write_results)
 from alignment_headings import MIXED_VARIANTS, MemoMatcher  # noqa: E402
 
 def heading_share(shapes, pairs, tol: float = 20.0) -> float:
@@ -118,8 +119,8 @@ def ncp(bench: Bench, train, test, aligner: str, t_align: float) -> None:
         t0 = time.perf_counter()
         stage2.fit(previous.transform(train))
         seconds += time.perf_counter() - t0
-        bench.evaluate(_round_name(r), stage2, test, seconds, **budget, steps=stage2.n_iter_,
-                       n_train_pairs=stage2.n_train_pairs_, round=r)
+        bench.evaluate(f"{stage2_label(r)} (NN)", stage2, test, seconds, **budget,
+                       steps=stage2.n_iter_, n_train_pairs=stage2.n_train_pairs_, round=r)
         previous = stage2
 
 
@@ -167,13 +168,7 @@ def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
     for r in range(1, a.stage2_rounds + 1):
         upto = copy.copy(cw)
         upto.estimators_ = [p[:2 + r] for p in cw.estimators_]
-        bench.evaluate(_round_name(r), upto, test, seconds, **info, round=r)
-
-
-def _round_name(r: int) -> str:
-    """The row name of stage 2's round ``r`` (as ``ncp_meshes.py --repeat-stage2`` names them)."""
-    return "stage 2 (NN)" if r == 1 else "stage 2 repeated" + (f" x{r - 1}" if r > 2 else "") \
-        + " (NN)"
+        bench.evaluate(f"{stage2_label(r)} (NN)", upto, test, seconds, **info, round=r)
 
 
 def make_pipe(a):

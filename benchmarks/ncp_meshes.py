@@ -38,7 +38,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (DEFAULT_DATA, axis_aligner, print_table, save_maps,  # noqa: E402
-                     start_run, write_results)
+                     stage2_label, start_run, write_results)
 
 PAPER = {
     ("FAUST_r", "DiffusionNet rand. init + NN"): "17.8 +- 0.1",
@@ -354,7 +354,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     # the paper's optional further rounds: stage 2 on the previous round's maps (a fresh
     # network each time: the pipeline's "stage2_round2", ...)
     for r, (_, again) in enumerate(pipe.steps[2:], start=1):
-        label = "stage 2 repeated" + (f" x{r}" if r > 1 else "")
+        label = stage2_label(r + 1)
         t0 = time.perf_counter()
         again.fit(previous.transform(collection))
         t_again = time.perf_counter() - t0
