@@ -3,9 +3,10 @@
 ``benchmarks/ncp_meshes.py --save-maps F.npz`` writes every map it scores and stage 2's
 features of the scored shapes. This script reloads the shapes by name, refines the maps of
 one method (``--source``, default ``stage 2 (NN)``) with each refinement of ``--methods``
-and scores them (mean geodesic error x100, heat geodesics, the disk cache all benchmarks
-share). Choose a refinement on the group of the stage-2 *training* pairs (``... (stage-2
-training pairs)``: shapes of the training split), then read the test rows.
+and scores them (mean geodesic error x100, heat geodesics unless ``--geodesics`` says
+otherwise, the disk cache all benchmarks share). Choose a refinement on the group of the
+stage-2 *training* pairs (``... (stage-2 training pairs)``: shapes of the training split),
+then read the test rows.
 
 Refinements (``--methods``, comma-separated):
 
@@ -21,6 +22,14 @@ Refinements (``--methods``, comma-separated):
   vertices (about 20 s a pair at 5k vertices), ``@sourceN`` on ``N`` samples of the source
   shape only, searched against every target vertex and area-weighted
   (:func:`ncpkit.fmaps.zoomout` ``sampling="source"``).
+
+``--geodesics heat,exact_near`` scores every refinement with each geodesic method (a row
+each; ``exact_near``: exact MMP distances within a tenth of ``sqrt(area)``, heat beyond, see
+:class:`ncpkit.geometry.GeodesicSolver`; needs ``tvb-gdist``, the ``exact`` extra).
+
+``--per-pair F.npz`` also keeps every pair's error: arrays ``<group>|<method>|<geodesics>``
+of shape ``(n_pairs, 3)`` (source index, target index, error x100) and ``<group>|names`` (the
+shapes' names), for a look at which pairs a refinement helps.
 
 Usage::
 
@@ -97,19 +106,30 @@ def main(argv=None) -> int:
     p.add_argument("--methods", default="none,zoomout:60,zoomout:100")
     p.add_argument("--groups", default=None,
                    help="comma-separated dataset labels to refine (default: all saved)")
+    p.add_argument("--geodesics", default="heat",
+                   help="comma-separated geodesic methods to score with (heat, exact_near, ...)")
+    p.add_argument("--per-pair", type=Path, default=None,
+                   help="also save every pair's error to this .npz")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--name", default=None)
     args = p.parse_args(argv)
+    from ncpkit.geometry import GEODESIC_METHODS
+
+    geodesics = args.geodesics.split(",")
+    unknown = sorted(set(geodesics) - set(GEODESIC_METHODS))
+    if unknown:
+        p.error(f"--geodesics: unknown method(s) {unknown}; known: {list(GEODESIC_METHODS)}")
     if not start_run(args):
         return 2
     from ncpkit.metrics import GeodesicCache, pair_errors
 
     saved, features = load_maps(args.maps)
-    cache = GeodesicCache(max_bytes=4 * 2**30, disk=True)
+    caches = {g: GeodesicCache(g, max_bytes=4 * 2**30, disk=True) for g in geodesics}
     groups = [d for d, m in saved if m == args.source]
     if args.groups:
         groups = [g for g in groups if g in args.groups.split(",")]
     rows = []
+    per_pair: dict = {}
     by_name: dict = {}
     for dataset in groups:
         names, maps = saved[(dataset, args.source)]
@@ -117,6 +137,7 @@ def main(argv=None) -> int:
         if key not in by_name:
             by_name[key] = load_by_name(args.data, key)
         shapes = [by_name[key][n] for n in names]
+        per_pair[f"{dataset}|names"] = np.asarray(names)
         feats = {i: f.astype(np.float64) for i, f in
                  features.get((dataset, args.features), (None, {}))[1].items()}
         for method in args.methods.split(","):
@@ -126,16 +147,23 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             refined = refine(method, shapes, maps, feats)
             seconds = time.perf_counter() - t0
-            errs = np.array(list(pair_errors(refined, shapes, pairs=list(refined),
-                                             cache=cache).values()))
-            rows.append({"dataset": dataset, "method": f"{args.source} + {method}",
-                         "metric": "geodesic_error_x100", "value": round(float(errs.mean()), 3),
-                         "seconds": round(seconds, 1), "n_pairs": len(errs),
-                         "median": round(float(np.median(errs)), 3), "geodesics": "heat",
-                         "maps": args.maps.name})
-            print(f"  {dataset:<34} {method:<16} {errs.mean():7.3f}  ({seconds:.0f} s)",
-                  flush=True)
+            for geodesic, cache in caches.items():
+                by_pair = pair_errors(refined, shapes, pairs=list(refined), cache=cache)
+                errs = np.array(list(by_pair.values()))
+                per_pair[f"{dataset}|{method}|{geodesic}"] = np.array(
+                    [(s, t, e) for (s, t), e in by_pair.items()], dtype=np.float64)
+                rows.append({"dataset": dataset, "method": f"{args.source} + {method}",
+                             "metric": "geodesic_error_x100",
+                             "value": round(float(errs.mean()), 3),
+                             "seconds": round(seconds, 1), "n_pairs": len(errs),
+                             "median": round(float(np.median(errs)), 3),
+                             "geodesics": geodesic, "maps": args.maps.name})
+                print(f"  {dataset:<34} {method:<16} {geodesic:<10} {errs.mean():7.3f}  "
+                      f"({seconds:.0f} s)", flush=True)
     print_table(rows)
+    if args.per_pair is not None:
+        np.savez_compressed(args.per_pair, **per_pair)
+        print(f"per-pair errors: {args.per_pair}")
     name = args.name or f"refine_{args.maps.stem}"
     print(write_results(name, rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0

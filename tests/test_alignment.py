@@ -27,6 +27,7 @@ from ncpkit.geometry.alignment import (
     trimmed_rotation,
     vote_angle,
 )
+from ncpkit.metrics import ground_truth_map
 
 
 def _wrap_deg(a):
@@ -45,14 +46,6 @@ def _turn(shapes, angles, axis="y"):
     return [s.with_vertices(s.vertices @ axis_rotation(a, axis).T) for s, a in zip(shapes, angles)]
 
 
-def _gt_map(s, t):
-    """Ground truth on the template's vertices, nearest template vertex elsewhere."""
-    from scipy.spatial import cKDTree
-
-    nearest = cKDTree(s.vertices[s.correspondence]).query(s.vertices)[1]
-    return np.asarray(t.correspondence)[nearest]
-
-
 class OracleMatcher(BaseEstimator):
     """Ground-truth maps, so that AxisAligner's plumbing is tested on its own."""
 
@@ -61,7 +54,7 @@ class OracleMatcher(BaseEstimator):
         return self
 
     def match(self, shapes, pairs):
-        return {(s, t): _gt_map(shapes[s], shapes[t]) for s, t in pairs}
+        return {(s, t): ground_truth_map(shapes[s], shapes[t]) for s, t in pairs}
 
 
 @pytest.mark.parametrize("axis,src,dst", [("x", 1, 2), ("y", 2, 0), ("z", 0, 1)])
@@ -293,7 +286,7 @@ class TwoClassMatcher(OracleMatcher):
         out = {}
         for s, t in pairs:
             if (s < self.split) == (t < self.split):
-                out[(s, t)] = _gt_map(shapes[s], shapes[t])
+                out[(s, t)] = ground_truth_map(shapes[s], shapes[t])
             else:  # smooth-looking but unrelated: a random rotation of t's vertex order
                 out[(s, t)] = rng.randint(0, shapes[t].n_vertices, shapes[s].n_vertices)
         return out

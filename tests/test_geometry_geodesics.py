@@ -67,6 +67,38 @@ def test_plane_euclidean(method):
     assert np.median(rel) < tol
 
 
+@pytest.mark.skipif(not HAS_GDIST, reason="needs tvb-gdist")
+def test_exact_near_is_exact_near_and_heat_far(sphere4):
+    src = np.arange(0, sphere4.n_vertices, 97)
+    radius = 0.1 * np.sqrt(sphere4.area)
+    near = GeodesicSolver(sphere4, "exact_near").rows(src)
+    exact = GeodesicSolver(sphere4, "exact").rows(src)
+    heat = GeodesicSolver(sphere4, "heat").rows(src)
+    inside = exact < radius * (1 - 1e-9)
+    assert 0.002 < inside.mean() < 0.5  # both parts are exercised
+    np.testing.assert_allclose(near[inside], exact[inside], rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(near[exact > radius * 1.01], heat[exact > radius * 1.01])
+    # near the source exact_near follows the sphere where heat under-estimates
+    gt = _great_circle(sphere4, src)
+    close = inside & (gt > 0)
+    assert np.abs(near - gt)[close].mean() < 0.5 * np.abs(heat - gt)[close].mean()
+    np.testing.assert_array_equal(near[np.arange(len(src)), src], 0)
+
+
+def test_exact_near_options_and_errors(sphere4):
+    if HAS_GDIST:
+        a = GeodesicSolver(sphere4, "exact_near").options_key()
+        b = GeodesicSolver(sphere4, "exact_near", near_radius=0.2).options_key()
+        assert a.startswith("exact_near-") and a != b
+        # the other methods' keys (and so their disk caches) ignore near_radius
+        assert (GeodesicSolver(sphere4, near_radius=0.2).options_key()
+                == GeodesicSolver(sphere4).options_key())
+    with pytest.raises(ValueError, match="near_radius"):
+        GeodesicSolver(sphere4, "exact_near", near_radius=0.0)
+    with pytest.raises((ShapeError, ImportError), match="exact_near"):
+        GeodesicSolver(Shape(sphere4.vertices, None, name="cloud"), "exact_near")
+
+
 def test_point_cloud_heat_on_sphere(sphere4):
     cloud = Shape(sphere4.vertices, None, name="cloud")
     src = np.array([0, 500])

@@ -11,14 +11,6 @@ def pair():
     return make_creatures(2, 500, random_state=0)
 
 
-def _gt_map(s, t):
-    """A dense map s -> t exact at the template points (nearest template elsewhere)."""
-    from scipy.spatial import cKDTree
-
-    nn = cKDTree(s.vertices[s.correspondence]).query(s.vertices)[1]
-    return t.correspondence[nn]
-
-
 def test_identity_has_zero_error(pair):
     s, _ = pair
     e = M.geodesic_errors(np.arange(s.n_vertices), s, s)
@@ -29,11 +21,24 @@ def test_identity_has_zero_error(pair):
 
 def test_ground_truth_map_has_zero_error_and_random_does_not(pair):
     s, t = pair
-    p2p = _gt_map(s, t)
+    p2p = M.ground_truth_map(s, t)
     assert M.geodesic_errors(p2p, s, t).max() == 0.0
     rnd = np.random.RandomState(0).randint(0, t.n_vertices, s.n_vertices)
     err = M.mean_geodesic_error(rnd, s, t)
     assert 20 < err < 100  # random maps on unit-area shapes: tens of units
+
+
+def test_ground_truth_map_many_to_one_and_errors(pair):
+    s, t = pair
+    # two template rows on one vertex of s: the first row decides, errors stay zero on it
+    corr_s = s.correspondence.copy()
+    corr_s[1] = corr_s[0]
+    s2 = Shape(s.vertices, s.faces, name="s2", correspondence=corr_s)
+    p2p = M.ground_truth_map(s2, t)
+    assert p2p.dtype == np.int64 and p2p.shape == (s.n_vertices,)
+    assert p2p[corr_s[0]] == t.correspondence[0]
+    with pytest.raises(ValueError, match="'bare'"):
+        M.ground_truth_map(Shape(s.vertices, s.faces, name="bare"), t)
 
 
 def test_permuted_copy_has_zero_error(pair):
@@ -74,7 +79,7 @@ def test_geodesic_cache_reuses_rows(pair):
 
 def test_geodesic_errors_from_gt(pair):
     s, t = pair
-    gt = _gt_map(s, t)
+    gt = M.ground_truth_map(s, t)
     assert M.geodesic_errors_from_gt(gt, gt, t).max() == 0
     rnd = np.random.RandomState(0).randint(0, t.n_vertices, s.n_vertices)
     e_at = M.geodesic_errors_from_gt(rnd, gt, t, at=s.correspondence)
@@ -114,7 +119,7 @@ def test_smoothness_closed_form(sphere):
 
 def test_smoothness_gt_below_random(pair):
     s, t = pair
-    gt = _gt_map(s, t)
+    gt = M.ground_truth_map(s, t)
     rnd = np.random.RandomState(0).randint(0, t.n_vertices, s.n_vertices)
     assert M.map_smoothness(gt, s, t) < M.map_smoothness(rnd, s, t) / 5
 
@@ -186,7 +191,7 @@ class _OracleMatcher:
         def compute(a, b):
             if self.broken:
                 return np.zeros(shapes[a].n_vertices, int)
-            return _gt_map(shapes[a], shapes[b])
+            return M.ground_truth_map(shapes[a], shapes[b])
 
         return PairMaps(shapes, pairs, compute=compute)
 
@@ -215,7 +220,7 @@ def test_scorers():
 
 def test_evaluate_maps_matches_scorer():
     shapes = make_creatures(3, 300, random_state=2)
-    maps = {(0, 1): _gt_map(shapes[0], shapes[1]),
+    maps = {(0, 1): M.ground_truth_map(shapes[0], shapes[1]),
             (2, 1): np.zeros(shapes[2].n_vertices, int)}
     err = M.evaluate_maps(maps, shapes)
     expect = np.mean([0.0, M.mean_geodesic_error(maps[(2, 1)], shapes[2], shapes[1])])

@@ -17,6 +17,14 @@ Three methods, one interface (:class:`GeodesicSolver`):
 ``"exact"``
     The exact polyhedral geodesics of Mitchell-Mount-Papadimitriou through the optional
     ``tvb-gdist`` package (``pip install tvb-gdist``); meshes only, slowest.
+``"exact_near"``
+    Exact (MMP) distances up to ``near_radius * sqrt(area)`` from every vertex, heat
+    distances beyond; meshes only, ``tvb-gdist`` as for ``"exact"``. For scoring maps,
+    whose errors are mostly a few edge lengths: there the heat method under-estimates
+    (by 7-9 % below two mean edge lengths on FAUST_r, see ``doc/operators.md``), while
+    beyond a tenth of ``sqrt(area)`` it is within about 1 % of exact. One local MMP
+    sweep per shape (``gdist.local_gdist_matrix``: about 15 s at 5k vertices), then rows
+    cost what heat rows cost.
 
 Memory is bounded: :meth:`GeodesicSolver.pairwise` only keeps ``chunk_size`` distance
 rows at a time, and :meth:`GeodesicSolver.matrix` refuses shapes above
@@ -48,10 +56,11 @@ from ..validation import check_indices
 __all__ = ["GeodesicSolver", "GeodesicCache", "geodesic_distances", "paired_distances",
            "GEODESIC_METHODS"]
 
-GEODESIC_METHODS = ("heat", "dijkstra", "exact")
+GEODESIC_METHODS = ("heat", "dijkstra", "exact", "exact_near")
 _DISK_FOLDER = "geodesics"
 _DISK_FORMAT = 1  # bump when the layout or the stored values change
-_BACKENDS = {"heat": "potpourri3d", "dijkstra": "scipy", "exact": "tvb-gdist"}
+_BACKENDS = {"heat": ("potpourri3d",), "dijkstra": ("scipy",), "exact": ("tvb-gdist",),
+             "exact_near": ("tvb-gdist", "potpourri3d")}
 _cache.register_disk_folder(_DISK_FOLDER)
 
 
@@ -62,10 +71,13 @@ class GeodesicSolver:
     ----------
     shape : Shape
         A mesh, or a point cloud (``"heat"`` and ``"dijkstra"`` only).
-    method : {"heat", "dijkstra", "exact"}, default="heat"
+    method : {"heat", "dijkstra", "exact", "exact_near"}, default="heat"
         See the module docstring.
     t_coef : float, default=1.0
         Heat-method time step as a multiple of the squared mean edge length.
+    near_radius : float, default=0.1
+        ``"exact_near"``: the radius of the exact distances, in units of
+        ``sqrt(shape.area)`` (ignored by the other methods).
     n_neighbors : int, default=10
         Graph degree for ``"dijkstra"`` on point clouds.
     chunk_size : int, default=256
@@ -90,7 +102,7 @@ class GeodesicSolver:
     """
 
     def __init__(self, shape: Shape, method: str = "heat", *, t_coef: float = 1.0,
-                 n_neighbors: int = 10, chunk_size: int = 256,
+                 near_radius: float = 0.1, n_neighbors: int = 10, chunk_size: int = 256,
                  max_matrix_vertices: int = 15000) -> None:
         if not isinstance(shape, Shape):
             raise TypeError(f"GeodesicSolver expects a Shape, got {type(shape).__name__}")
@@ -98,23 +110,27 @@ class GeodesicSolver:
             raise ValueError(f"method must be one of {GEODESIC_METHODS}, got {method!r}")
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        if not (np.isfinite(near_radius) and near_radius > 0):
+            raise ValueError(f"near_radius must be a positive number, got {near_radius!r}")
         self.shape = shape
         self.method = method
         self.n_vertices = shape.n_vertices
         self.t_coef = float(t_coef)
+        self.near_radius = float(near_radius)
         self.n_neighbors = int(n_neighbors)
         self.chunk_size = int(chunk_size)
         self.max_matrix_vertices = int(max_matrix_vertices)
         self._solver = None
         self._graph = None
-        if method == "exact":
+        self._near = None
+        if method in ("exact", "exact_near"):
             if not shape.is_mesh:
-                raise ShapeError(f"shape {shape.name!r} is a point cloud: method='exact' "
+                raise ShapeError(f"shape {shape.name!r} is a point cloud: method={method!r} "
                                  "needs a mesh (use 'heat' or 'dijkstra')")
             try:
                 import gdist  # noqa: F401
             except ImportError:
-                raise ImportError("method='exact' needs the optional package tvb-gdist: "
+                raise ImportError(f"method={method!r} needs the optional package tvb-gdist: "
                                   "pip install tvb-gdist") from None
 
     def __repr__(self) -> str:
@@ -134,6 +150,8 @@ class GeodesicSolver:
         """
         version = _backend_version(self.method)
         opts = f"{self.method}|t={self.t_coef!r}|k={self.n_neighbors}|{version}|{_DISK_FORMAT}"
+        if self.method == "exact_near":
+            opts += f"|r={self.near_radius!r}"
         return f"{self.method}-{hashlib.sha1(opts.encode()).hexdigest()[:16]}"
 
     # ------------------------------------------------------------------ backends
@@ -166,6 +184,18 @@ class GeodesicSolver:
             self._graph = g.maximum(g.T).tocsr()  # symmetric, duplicates collapsed
         return self._graph
 
+    def _near_matrix(self) -> sp.csr_matrix:
+        """Exact distances within ``near_radius * sqrt(area)`` of every vertex (sparse,
+        symmetric; the diagonal and everything farther are not stored)."""
+        if self._near is None:
+            import gdist
+
+            v = np.ascontiguousarray(self.shape.vertices, dtype=np.float64)
+            f = np.ascontiguousarray(self.shape.faces, dtype=np.int32)
+            radius = self.near_radius * float(np.sqrt(self.shape.area))
+            self._near = sp.csr_matrix(gdist.local_gdist_matrix(v, f, max_distance=radius))
+        return self._near
+
     def _rows_block(self, sources: np.ndarray) -> np.ndarray:
         """Distances ``(len(sources), n)`` for one block of sources."""
         n = self.n_vertices
@@ -174,11 +204,14 @@ class GeodesicSolver:
 
             out = dijkstra(self._edge_graph(), directed=False, indices=sources)
             out = np.atleast_2d(out)
-        elif self.method == "heat":
+        elif self.method in ("heat", "exact_near"):
             solver = self._heat_solver()
             out = np.empty((len(sources), n))
             for r, s in enumerate(sources):  # one back-substitution per source
                 out[r] = solver.compute_distance(int(s))
+            if self.method == "exact_near":  # exact where the sweep reached
+                near = self._near_matrix()[sources].tocoo()
+                out[near.row, near.col] = near.data
         else:
             import gdist
 
@@ -343,7 +376,7 @@ class GeodesicCache:
 
     Parameters
     ----------
-    method : {"heat", "dijkstra", "exact"}, default="heat"
+    method : {"heat", "dijkstra", "exact", "exact_near"}, default="heat"
         Passed to :class:`GeodesicSolver`.
     max_bytes : int, default=512 MiB
         Bound on the memory of the stored rows.
@@ -521,10 +554,13 @@ class GeodesicCache:
 
 @functools.lru_cache(maxsize=None)
 def _backend_version(method: str) -> str:
-    try:
-        return metadata.version(_BACKENDS[method])
-    except metadata.PackageNotFoundError:
-        return "unknown"
+    versions = []
+    for package in _BACKENDS[method]:
+        try:
+            versions.append(metadata.version(package))
+        except metadata.PackageNotFoundError:
+            versions.append("unknown")
+    return "+".join(versions)
 
 
 def _fill_from_block(out: np.ndarray, found: np.ndarray, src: np.ndarray,

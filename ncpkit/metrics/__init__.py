@@ -14,8 +14,8 @@ shapes except the per-point :func:`geodesic_errors` (unit-area units).
 
 from ..geometry.geodesics import GeodesicCache
 from .errors import (cloud_geodesic_errors, evaluate_maps, geodesic_errors,
-                     geodesic_errors_from_gt, ground_truth_pairs, keypoint_errors,
-                     label_transfer_iou, mean_geodesic_error, mean_iou, pair_errors, pck,
+                     geodesic_errors_from_gt, ground_truth_map, ground_truth_pairs,
+                     keypoint_errors, label_transfer_iou, mean_geodesic_error, mean_iou, pair_errors, pck,
                      point_errors, princeton_auc, princeton_curve)
 from .keypoints import (KEYPOINT_IOU_THRESHOLDS, keypoint_id_matches, keypoint_iou,
                         keypoint_iou_curve, keypoint_transfer_errors)

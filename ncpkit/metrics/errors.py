@@ -19,6 +19,7 @@ from __future__ import annotations
 from typing import Any, Iterable, Optional, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..geometry.geodesics import GeodesicCache
 from ..shape import Shape
@@ -28,6 +29,7 @@ from ._common import (DEFAULT_THRESHOLDS, _check_index_array, _check_map, _check
 
 __all__ = [
     "ground_truth_pairs",
+    "ground_truth_map",
     "geodesic_errors",
     "mean_geodesic_error",
     "geodesic_errors_from_gt",
@@ -74,6 +76,37 @@ def ground_truth_pairs(shape_s: Shape, shape_t: Shape) -> tuple[np.ndarray, np.n
                          f"correspondences of different lengths ({len(cs)} and {len(ct)}): "
                          "they do not refer to the same template")
     return np.asarray(cs, dtype=np.int64), np.asarray(ct, dtype=np.int64)
+
+
+def ground_truth_map(shape_s: Shape, shape_t: Shape) -> np.ndarray:
+    """A dense map ``p2p_st`` built from the ground truth, for oracle studies.
+
+    Each vertex of ``s`` goes where its nearest (Euclidean, on ``s``) ground-truth vertex
+    goes (the first template row of that vertex). It reads the labels: use it for upper
+    bounds (what a refinement does to the true map), never as a method.
+
+    Parameters
+    ----------
+    shape_s, shape_t : Shape
+        Both with a ``correspondence`` to the same template.
+
+    Returns
+    -------
+    ndarray of int64, shape (n_s,)
+
+    Examples
+    --------
+    >>> from ncpkit.datasets import make_creatures
+    >>> s, t = make_creatures(2, 300, random_state=0)
+    >>> p2p = ground_truth_map(s, t)
+    >>> bool((p2p[s.correspondence] == t.correspondence).all())
+    True
+    """
+    idx_s, idx_t = ground_truth_pairs(shape_s, shape_t)
+    first = np.unique(idx_s, return_index=True)[1]  # one template row per vertex of s
+    idx_s, idx_t = idx_s[first], idx_t[first]
+    _, nearest = cKDTree(shape_s.vertices[idx_s]).query(shape_s.vertices)
+    return idx_t[nearest].astype(np.int64)
 
 
 def geodesic_errors(p2p_st: Any, shape_s: Shape, shape_t: Shape, *,
