@@ -16,6 +16,8 @@ Refinements (``--methods``, comma-separated):
 * ``zoomout:K:W``: the same, each conversion matching spectral embeddings and stage 2's
   features together, the features at RMS row norm ``W`` (:func:`ncpkit.fmaps.zoomout_refine`
   ``features=``, ``feature_weight=W``; the spectral rows' RMS norm is about ``sqrt(k)``);
+* ``zoomout:S-K``: ZoomOut from ``S`` (instead of 20) to ``K`` basis functions;
+  ``zoomout:K-K`` is one conversion, the map's projection onto ``K`` basis functions;
 * ``bzoomout:K``: bijective ZoomOut, both directions refined together
   (:func:`ncpkit.fmaps.zoomout` ``bijective=True``; about twice the cost);
 * a suffix ``@N`` iterates on ``N`` samples per shape instead of 2000, ``@dense`` on all
@@ -27,6 +29,8 @@ Refinements (``--methods``, comma-separated):
 each; ``exact_near``: exact MMP distances within a tenth of ``sqrt(area)``, heat beyond, see
 :class:`ncpkit.geometry.GeodesicSolver`; needs ``tvb-gdist``, the ``exact`` extra).
 
+With ``none`` listed first, every refinement's rows also count the pairs it made worse
+than the saved maps (``pairs_worse_than_input``) and give the median gain per pair.
 ``--per-pair F.npz`` also keeps every pair's error: arrays ``<group>|<method>|<geodesics>``
 of shape ``(n_pairs, 3)`` (source index, target index, error x100) and ``<group>|names`` (the
 shapes' names), for a look at which pairs a refinement helps.
@@ -69,6 +73,18 @@ def load_by_name(data: Path, key: str) -> dict:
             for sh in loader(data / key, split=split).shapes}
 
 
+def geodesic_methods(parser: argparse.ArgumentParser, text: str) -> list[str]:
+    """The methods of a ``--geodesics`` list, or a usage error naming the unknown ones."""
+    from ncpkit.geometry import GEODESIC_METHODS
+
+    methods = text.split(",")
+    unknown = sorted(set(methods) - set(GEODESIC_METHODS))
+    if unknown:
+        parser.error(f"--geodesics: unknown method(s) {unknown}; known: "
+                     f"{list(GEODESIC_METHODS)}")
+    return methods
+
+
 def refine(method: str, shapes, maps, feats):
     """The refined maps of one ``--methods`` entry."""
     from ncpkit.fmaps import zoomout_refine
@@ -84,15 +100,19 @@ def refine(method: str, shapes, maps, feats):
     if not bijective and (parts[0] != "zoomout" or len(parts) not in (2, 3)):
         raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K, zoomout:K:W or "
                          "bzoomout:K")
-    k_final = int(parts[1])
+    k_init, _, k_final = parts[1].rpartition("-")
+    k_init, k_final = int(k_init or 20), int(k_final)
+    if not 1 <= k_init <= k_final:
+        raise SystemExit(f"refinement {method!r}: ZoomOut's sizes must satisfy "
+                         f"1 <= start <= end, got {k_init}-{k_final}")
     extra = {"bijective": True} if bijective else {"sampling": sampling}
     out = {}
     for (s, t), p2p in maps.items():
         if len(parts) == 3:
             extra = {"features": (feats[s], feats[t]), "feature_weight": float(parts[2]),
                      "sampling": sampling}
-        out[(s, t)] = zoomout_refine(shapes[s], shapes[t], p2p, k_final=k_final,
-                                     k=max(128, k_final),
+        out[(s, t)] = zoomout_refine(shapes[s], shapes[t], p2p, k_init=k_init,
+                                     k_final=k_final, k=max(128, k_final),
                                      n_subsample=n_subsample, **extra)
     return out
 
@@ -113,12 +133,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--name", default=None)
     args = p.parse_args(argv)
-    from ncpkit.geometry import GEODESIC_METHODS
-
-    geodesics = args.geodesics.split(",")
-    unknown = sorted(set(geodesics) - set(GEODESIC_METHODS))
-    if unknown:
-        p.error(f"--geodesics: unknown method(s) {unknown}; known: {list(GEODESIC_METHODS)}")
+    geodesics = geodesic_methods(p, args.geodesics)
     if not start_run(args):
         return 2
     from ncpkit.metrics import GeodesicCache, pair_errors
@@ -130,6 +145,7 @@ def main(argv=None) -> int:
         groups = [g for g in groups if g in args.groups.split(",")]
     rows = []
     per_pair: dict = {}
+    inputs: dict = {}  # (group, geodesics) -> the errors of "none", when it is listed first
     by_name: dict = {}
     for dataset in groups:
         names, maps = saved[(dataset, args.source)]
@@ -150,6 +166,8 @@ def main(argv=None) -> int:
             for geodesic, cache in caches.items():
                 by_pair = pair_errors(refined, shapes, pairs=list(refined), cache=cache)
                 errs = np.array(list(by_pair.values()))
+                before = inputs.setdefault((dataset, geodesic), errs) if method == "none" \
+                    else inputs.get((dataset, geodesic))
                 per_pair[f"{dataset}|{method}|{geodesic}"] = np.array(
                     [(s, t, e) for (s, t), e in by_pair.items()], dtype=np.float64)
                 rows.append({"dataset": dataset, "method": f"{args.source} + {method}",
@@ -158,6 +176,9 @@ def main(argv=None) -> int:
                              "seconds": round(seconds, 1), "n_pairs": len(errs),
                              "median": round(float(np.median(errs)), 3),
                              "geodesics": geodesic, "maps": args.maps.name})
+                if before is not None and method != "none":  # against the maps as saved
+                    rows[-1].update(pairs_worse_than_input=int((errs > before).sum()),
+                                    median_gain=round(float(np.median(before - errs)), 3))
                 print(f"  {dataset:<34} {method:<16} {geodesic:<10} {errs.mean():7.3f}  "
                       f"({seconds:.0f} s)", flush=True)
     print_table(rows)

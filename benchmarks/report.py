@@ -56,7 +56,7 @@ _JOINT = ("; each test set aligned among itself first, then turned as a whole "
           "(`AxisAligner(joint_transform=True)`)")
 def _rounds(n: int, extra: str = "") -> str:
     """The configuration text of ``n`` rounds of stage 2 (``ncp_meshes.py --repeat-stage2``)."""
-    word = {2: "two", 3: "three", 4: "four"}[n]
+    word = {2: "two", 3: "three", 4: "four", 5: "five", 6: "six"}[n]
     return (f"; **{word} rounds of stage 2**, each a fresh network trained the same way on the "
             "previous round's maps of the training pairs (the paper's optional repetition, "
             f"label-free{extra})")
@@ -73,6 +73,9 @@ HEADLINES: list[dict] = [
               ("ncp_smal_steps_heading_rounds", "SMAL_r", _BEST + _HEADING
                + _rounds(4, "; rounds 1-3: 4.26 / 3.56 / 3.34") + "; seed 0",
                "stage 2 repeated x3 (NN)"),
+              ("ncp_smal_steps_heading_rounds6_seed1", "SMAL_r", _BEST + _HEADING
+               + _rounds(6, "; rounds 1-5: 4.05 / 3.52 / 3.25 / 3.18 / 3.09") + "; seed 1",
+               "stage 2 repeated x5 (NN)"),
               ("ncp_smal_steps_heading_couple1", "SMAL_r",
                _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
@@ -81,6 +84,8 @@ HEADLINES: list[dict] = [
               ("ncp_smal_steps_best_5000", "SMAL_r",
                _BEST.replace("2000 / 2500 steps", "2000 / 5000 steps") + "; seed 0"),
               ("ncp_smal_steps_nce", "SMAL_r", _BEST_RESOLVENT)],
+     "exact_from": {"ncp_smal_steps_heading_rounds6_seed1": (
+         "refine_smal_rounds6_seed1_exact", "stage 2 repeated x5 (NN) + none")},
      "note": "four rounds with seed 1: 5.23 / 4.05 / 3.83 / 3.48 / **3.09** "
              "(`ncp_smal_steps_heading_rounds_seed1`, 47.8 min). One round with seed 1: "
              "5.21 / 4.22 (`ncp_smal_steps_heading_seed1`). Without the "
@@ -99,10 +104,15 @@ HEADLINES: list[dict] = [
               ("ncp_faust_scape_a_joint_fitted_rounds", "FAUST_r",
                _BEST + _JOINT + "; `heading_check=\"fitted\"`" + _rounds(3) + "; seed 0",
                "stage 2 repeated x2 (NN)"),
+              ("ncp_faust_steps_rounds_maps_rerun", "FAUST_r", _BEST + _rounds(3)
+               + "; seed 0", "stage 2 repeated x2 (NN)"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
              "(`ncp_faust_steps_rounds_seed1`): under 2.0 with seed 0 only (two rounds "
-             "1.85, `ncp_faust_steps_repeat`; three rounds in another run 1.80)"},
+             "1.85, `ncp_faust_steps_repeat`; three rounds in other runs 1.80, 1.84 and "
+             "1.84). Re-scored with exact geodesics near the truth (`exact_near`), the "
+             "three-round maps of `ncp_faust_steps_rounds_maps_rerun` give 1.986 against "
+             "1.843 with the heat method (`refine_faust_rerun_test`)"},
     {"benchmark": "FAUST_r + ZoomOut 128 (2000 samples)", "paper": "1.9 / 1.9 (ZoomOut)",
      "method": "stage 2 + ZoomOut", "stage1_method": "stage 1 + ZoomOut",
      "faithful": [],
@@ -113,7 +123,8 @@ HEADLINES: list[dict] = [
              "of `ncp_faust_steps_tv2000` gives 1.74 (`refine_faust_tv2000_test_dense`)"},
     {"benchmark": "FAUST_r + a label-free refinement of stage 2 (ZoomOut 128 on saved maps)",
      "paper": "1.9 / 1.9 (ZoomOut)", "faithful": [],
-     "maps_from": {"refine_faust_rounds_test": "ncp_faust_steps_rounds_maps",
+     "maps_from": {"refine_faust_rerun_test": "ncp_faust_steps_rounds_maps_rerun",
+                   "refine_faust_rounds_test": "ncp_faust_steps_rounds_maps",
                    "refine_faust_rounds_test_dense": "ncp_faust_steps_rounds_maps",
                    "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000"},
      "best": [("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
@@ -127,12 +138,19 @@ HEADLINES: list[dict] = [
                "then dense ZoomOut 20 -> 128", "stage 2 repeated x2 (NN) + zoomout:128@dense"),
               ("refine_faust_tv2000_test_dense", "FAUST_r",
                _BEST.replace("train_vertices=1000", "train_vertices=2000")
-               + "; then dense ZoomOut 20 -> 128", "stage 2 (NN) + zoomout:128@dense")],
+               + "; then dense ZoomOut 20 -> 128", "stage 2 (NN) + zoomout:128@dense"),
+              ("refine_faust_rerun_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0 (a "
+               "rerun); then dense ZoomOut 20 -> 128",
+               "stage 2 repeated x2 (NN) + zoomout:128@dense")],
      "note": "the refinement chosen on the stage-2 training pairs (10 pairs of the three-round "
              "maps: none 1.87, ZoomOut 128 on 2000 samples of both 1.74, source sampling 1.56, "
              "dense 1.57; `refine_faust_rounds_trainpairs`); on the test pairs it gains much "
              "less (1.84 -> 1.76 with source sampling, 670 s; 1.74 dense, 1558 s; 1.80 two-sided, "
-             "968 s; `refine_faust_rounds_test{,_dense}`)"},
+             "968 s; `refine_faust_rounds_test{,_dense}`). A rerun's maps (1.843) give 1.750 "
+             "with source sampling and 1.744 dense, **1.905 and 1.898 with exact geodesics** "
+             "(`refine_faust_rerun_test`); ZoomOut makes 75 of the 190 pairs worse. Started "
+             "from the ground truth itself, ZoomOut 128 ends at CEILING_HEAT (CEILING_EXACT "
+             "exact; `zoomout_ceiling_faust_r`, an oracle): no start reaches 1.5 through it"},
     {"benchmark": "FAUST_r + ZoomOut 60", "paper": "1.9 / 1.9", "method": "stage 2 + ZoomOut",
      "stage1_method": "stage 1 + ZoomOut",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
@@ -177,9 +195,11 @@ def _rows(stem: str, cache: dict) -> list:
     return cache[stem]
 
 
-def _find(rows: list, dataset: str, method: str):
-    return next((r for r in rows if r.get("dataset") == dataset and r.get("method") == method),
-                None)
+def _find(rows: list, dataset: str, method: str, geodesics: str = "heat"):
+    """The row of ``method`` on ``dataset`` scored with ``geodesics`` (rows that do not say
+    were scored with the heat method)."""
+    return next((r for r in rows if r.get("dataset") == dataset and r.get("method") == method
+                 and r.get("geodesics", "heat") == geodesics), None)
 
 
 def headline_table() -> list[str]:
@@ -215,8 +235,13 @@ def headline_table() -> list[str]:
                 r1 = _find(run, r2["dataset"], method1)
                 wall = (f"{run[0].get('total_wall_minutes')} min + {r2['seconds'] / 60:.0f} "
                         f"min refinement" if run else wall)
+            # the same maps re-scored with exact geodesics near the truth, where measured
+            x_stem, x_method = h.get("exact_from", {}).get(stem, (stem, r2["method"]))
+            r2x = _find(_rows(x_stem, cache), r2["dataset"], x_method, "exact_near")
+            exact = (f"; with exact geodesics (`exact_near`) **{_fmt(r2x['value'])}**"
+                     if r2x is not None else "")
             cells.append(f"{_fmt(r1['value']) if r1 else '?'} / **{_fmt(r2['value'])}** "
-                         f"({r2.get('n_pairs')} pairs, {wall}, `{stem}`)")
+                         f"({r2.get('n_pairs')} pairs, {wall}, `{stem}`{exact})")
         note = f". **Note:** {h['note']}" if h.get("note") else ""
         out.append(f"| {h['benchmark']} | {h['paper']} | {cells[0]} | {cells[1]} | "
                    f"{best_config}{note} |")

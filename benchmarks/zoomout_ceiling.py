@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DEFAULT_DATA, print_table, start_run, write_results  # noqa: E402
-from refine_maps import LOADERS, refine  # noqa: E402
+from refine_maps import LOADERS, geodesic_methods, refine  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -42,12 +42,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--name", default=None)
     args = p.parse_args(argv)
-    from ncpkit.geometry import GEODESIC_METHODS
-
-    geodesics = args.geodesics.split(",")
-    unknown = sorted(set(geodesics) - set(GEODESIC_METHODS))
-    if unknown:
-        p.error(f"--geodesics: unknown method(s) {unknown}; known: {list(GEODESIC_METHODS)}")
+    geodesics = geodesic_methods(p, args.geodesics)
     if not start_run(args):
         return 2
     import ncpkit.datasets as ds
