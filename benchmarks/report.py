@@ -86,7 +86,10 @@ HEADLINES: list[dict] = [
               ("ncp_smal_steps_nce", "SMAL_r", _BEST_RESOLVENT)],
      "exact_from": {"ncp_smal_steps_heading_rounds6_seed1": (
          "refine_smal_rounds6_seed1_exact", "stage 2 repeated x5 (NN) + none")},
-     "note": "four rounds with seed 1: 5.23 / 4.05 / 3.83 / 3.48 / **3.09** "
+     "note": "six rounds are the best measured, not a default: 70.2 min beside other "
+             "runs, and rounds 5-6 gain under 0.1 each. Seed 0 in four rounds: 5.21 / 4.26 / "
+             "3.56 / 3.34 / **3.30** (`ncp_smal_steps_heading_rounds`, 44.0 min); seed 1 in "
+             "four rounds in an earlier session: 5.23 / 4.05 / 3.83 / 3.48 / **3.09** "
              "(`ncp_smal_steps_heading_rounds_seed1`, 47.8 min). One round with seed 1: "
              "5.21 / 4.22 (`ncp_smal_steps_heading_seed1`). Without the "
              "heading check seed 1 gave 13.68 / 12.96: the aligner leaves a test hippo "
@@ -149,8 +152,8 @@ HEADLINES: list[dict] = [
              "968 s; `refine_faust_rounds_test{,_dense}`). A rerun's maps (1.843) give 1.750 "
              "with source sampling and 1.744 dense, **1.905 and 1.898 with exact geodesics** "
              "(`refine_faust_rerun_test`); ZoomOut makes 75 of the 190 pairs worse. Started "
-             "from the ground truth itself, ZoomOut 128 ends at CEILING_HEAT (CEILING_EXACT "
-             "exact; `zoomout_ceiling_faust_r`, an oracle): no start reaches 1.5 through it"},
+             "from the ground truth itself, ZoomOut 128 ends at 1.755 (1.910 "
+             "exact; `zoomout_ceiling_faust_r`, an oracle): the maps already sit at its floor"},
     {"benchmark": "FAUST_r + ZoomOut 60", "paper": "1.9 / 1.9", "method": "stage 2 + ZoomOut",
      "stage1_method": "stage 1 + ZoomOut",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
