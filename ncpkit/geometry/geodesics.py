@@ -1,6 +1,6 @@
 """Geodesic distances on meshes and point clouds.
 
-Three methods, one interface (:class:`GeodesicSolver`):
+Four methods, one interface (:class:`GeodesicSolver`):
 
 ``"heat"`` (default)
     The heat method of Crane et al. (2013) through :mod:`potpourri3d`
@@ -21,10 +21,10 @@ Three methods, one interface (:class:`GeodesicSolver`):
     Exact (MMP) distances up to ``near_radius * sqrt(area)`` from every vertex, heat
     distances beyond; meshes only, ``tvb-gdist`` as for ``"exact"``. For scoring maps,
     whose errors are mostly a few edge lengths: there the heat method under-estimates
-    (by 7-9 % below two mean edge lengths on FAUST_r, see ``doc/operators.md``), while
-    beyond a tenth of ``sqrt(area)`` it is within about 1 % of exact. One local MMP
-    sweep per shape (``gdist.local_gdist_matrix``: about 15 s at 5k vertices), then rows
-    cost what heat rows cost.
+    (by 7-13 % below 0.02 * sqrt(area), about 1.4 mean edge lengths, on FAUST_r; see
+    ``doc/operators.md``), while beyond a tenth of ``sqrt(area)`` it is within 1-2 % of
+    exact. One local MMP sweep per shape (``gdist.local_gdist_matrix``: about 12 s at 5k
+    vertices), then rows cost what heat rows cost.
 
 Memory is bounded: :meth:`GeodesicSolver.pairwise` only keeps ``chunk_size`` distance
 rows at a time, and :meth:`GeodesicSolver.matrix` refuses shapes above
