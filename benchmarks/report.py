@@ -153,7 +153,8 @@ HEADLINES: list[dict] = [
              "with source sampling and 1.744 dense, **1.905 and 1.898 with exact geodesics** "
              "(`refine_faust_rerun_test`); ZoomOut makes 75 of the 190 pairs worse. Started "
              "from the ground truth itself, ZoomOut 128 ends at 1.755 (1.910 "
-             "exact; `zoomout_ceiling_faust_r`, an oracle): the maps already sit at its floor"},
+             "exact; dense 1.736 / 1.890; `zoomout_ceiling_faust_r{,_dense}`, an oracle): "
+             "the maps already sit at its floor"},
     {"benchmark": "FAUST_r + ZoomOut 60", "paper": "1.9 / 1.9", "method": "stage 2 + ZoomOut",
      "stage1_method": "stage 1 + ZoomOut",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
