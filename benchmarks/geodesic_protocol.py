@@ -36,8 +36,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DEFAULT_DATA, print_table, start_run, write_results  # noqa: E402
+from refine_maps import LOADERS  # noqa: E402
 
-LOADERS = {"FAUST_r": "load_faust_r", "SMAL_r": "load_smal_r", "SCAPE_r": "load_scape_r"}
 BINS = [(0, 1), (1, 2), (2, 3), (3, 5), (5, 10), (10, 30), (30, np.inf)]
 
 
@@ -51,8 +51,9 @@ def per_distance(label, shapes, n_shapes, n_sources, seed=0):
     for sh in shapes[:n_shapes]:
         src = rng.choice(sh.n_vertices, n_sources, replace=False)
         e = GeodesicSolver(sh, "exact").rows(src)
-        near = GeodesicSolver(sh, "exact_near").rows(src)
-        inside = e < 0.1 * np.sqrt(sh.area) * (1 - 1e-9)
+        near_solver = GeodesicSolver(sh, "exact_near")
+        near = near_solver.rows(src)
+        inside = e < near_solver.near_radius * np.sqrt(sh.area) * (1 - 1e-9)
         worst = max(worst, float(np.abs(near[inside] - e[inside]).max()))
         heat.append(GeodesicSolver(sh, "heat").rows(src).ravel() / np.sqrt(sh.area))
         exact.append(e.ravel() / np.sqrt(sh.area))

@@ -166,8 +166,8 @@ def main(argv=None) -> int:
             for geodesic, cache in caches.items():
                 by_pair = pair_errors(refined, shapes, pairs=list(refined), cache=cache)
                 errs = np.array(list(by_pair.values()))
-                before = inputs.setdefault((dataset, geodesic), errs) if method == "none" \
-                    else inputs.get((dataset, geodesic))
+                if method == "none":
+                    inputs[(dataset, geodesic)] = errs
                 per_pair[f"{dataset}|{method}|{geodesic}"] = np.array(
                     [(s, t, e) for (s, t), e in by_pair.items()], dtype=np.float64)
                 rows.append({"dataset": dataset, "method": f"{args.source} + {method}",
@@ -176,7 +176,8 @@ def main(argv=None) -> int:
                              "seconds": round(seconds, 1), "n_pairs": len(errs),
                              "median": round(float(np.median(errs)), 3),
                              "geodesics": geodesic, "maps": args.maps.name})
-                if before is not None and method != "none":  # against the maps as saved
+                before = inputs.get((dataset, geodesic))
+                if method != "none" and before is not None:  # against the maps as saved
                     rows[-1].update(pairs_worse_than_input=int((errs > before).sum()),
                                     median_gain=round(float(np.median(before - errs)), 3))
                 print(f"  {dataset:<34} {method:<16} {geodesic:<10} {errs.mean():7.3f}  "
