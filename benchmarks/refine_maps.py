@@ -20,6 +20,12 @@ Refinements (``--methods``, comma-separated):
   ``zoomout:K-K`` is one conversion, the map's projection onto ``K`` basis functions;
 * ``bzoomout:K``: bijective ZoomOut, both directions refined together
   (:func:`ncpkit.fmaps.zoomout` ``bijective=True``; about twice the cost);
+* ``consensus:R:V``: ``R`` rounds (default 1) of consensus over the group's shapes
+  (:func:`ncpkit.consensus.consensus_maps`, at most ``V`` intermediates, default all): every
+  map voted on by its compositions through the other shapes; the maps of all ordered pairs
+  are the nearest neighbours of the saved features (without features only the saved
+  maps vote). Transductive: it reads the maps among the group's own shapes;
+* ``A+B``: refinement ``B`` applied to the maps of ``A`` (``consensus:1+zoomout:128``);
 * a suffix ``@N`` iterates on ``N`` samples per shape instead of 2000, ``@dense`` on all
   vertices (about 20 s a pair at 5k vertices), ``@sourceN`` on ``N`` samples of the source
   shape only, searched against every target vertex and area-weighted
@@ -85,12 +91,36 @@ def geodesic_methods(parser: argparse.ArgumentParser, text: str) -> list[str]:
     return methods
 
 
+def all_ordered_maps(shapes, maps, feats) -> dict:
+    """The maps of every ordered pair of the shapes the saved pairs name: the saved maps,
+    and for the other pairs nearest neighbours of the saved features (what stage 2's
+    ``match_pair`` does; the features are saved in float16, so about 2-5 % of the vertices
+    of a saved map would go elsewhere); without features, the saved maps alone."""
+    from ncpkit.fmaps import features_to_p2p
+
+    used = sorted({i for p in maps for i in p})
+    if not feats or any(i not in feats for i in used):
+        return dict(maps)
+    return {(s, t): maps[(s, t)] if (s, t) in maps else features_to_p2p(feats[t], feats[s])
+            for s in used for t in used if s != t}
+
+
 def refine(method: str, shapes, maps, feats):
-    """The refined maps of one ``--methods`` entry."""
+    """The refined maps of one ``--methods`` entry (``A+B``: ``B`` refines ``A``'s maps)."""
+    from ncpkit.consensus import consensus_maps
     from ncpkit.fmaps import zoomout_refine
 
+    if "+" in method:
+        first, _, rest = method.partition("+")
+        return refine(rest, shapes, refine(first, shapes, maps, feats), feats)
     if method == "none":
         return dict(maps)
+    if method.split(":")[0] == "consensus":
+        parts = method.split(":")
+        rounds = int(parts[1]) if len(parts) > 1 else 1
+        max_via = int(parts[2]) if len(parts) > 2 else None
+        return consensus_maps(all_ordered_maps(shapes, maps, feats), shapes, list(maps),
+                              n_rounds=rounds, max_via=max_via)
     method, _, sub = method.partition("@")
     sampling = "source" if sub.startswith("source") else "both"
     sub = sub.removeprefix("source")
@@ -157,7 +187,8 @@ def main(argv=None) -> int:
         feats = {i: f.astype(np.float64) for i, f in
                  features.get((dataset, args.features), (None, {}))[1].items()}
         for method in args.methods.split(","):
-            if method.partition("@")[0].count(":") == 2 and not feats:
+            if not feats and any(m.startswith("zoomout") and m.partition("@")[0].count(":") == 2
+                                 for m in method.split("+")):
                 print(f"  {dataset}: no saved features, skipping {method}")
                 continue
             t0 = time.perf_counter()

@@ -112,8 +112,9 @@ HEADLINES: list[dict] = [
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
              "(`ncp_faust_steps_rounds_seed1`): under 2.0 with seed 0 only (two rounds "
-             "1.85, `ncp_faust_steps_repeat`; three rounds in other runs 1.80, 1.84 and "
-             "1.84). Re-scored with exact geodesics near the truth (`exact_near`), the "
+             "1.85, `ncp_faust_steps_repeat`; three rounds in other runs 1.80, 1.84, 1.84 "
+             "and 1.84, `ncp_faust_steps_rounds_maps_rerun2`). Re-scored with exact "
+             "geodesics near the truth (`exact_near`), the "
              "three-round maps of `ncp_faust_steps_rounds_maps_rerun` give 1.986 against "
              "1.843 with the heat method (`refine_faust_rerun_test`)"},
     {"benchmark": "FAUST_r + ZoomOut 128 (2000 samples)", "paper": "1.9 / 1.9 (ZoomOut)",

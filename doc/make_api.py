@@ -16,6 +16,7 @@ MODULES = [
     "ncpkit.validation",
     "ncpkit.maps",
     "ncpkit.transfer",
+    "ncpkit.consensus",
     "ncpkit.geometry",
     "ncpkit.fmaps",
     "ncpkit.nn",

@@ -1,0 +1,169 @@
+"""Map consensus over a collection: each map voted on by its compositions (numpy only).
+
+A map ``p2p_st`` of a collection has a second opinion in every other shape ``u``: the
+composition ``s -> u -> t``, ``p2p_ut[p2p_su]``. Where the maps' errors differ from pair to
+pair, the direct map and its compositions scatter around the true target of each vertex,
+and the *medoid* of those candidates (the candidate nearest to all the others, Euclidean
+on the target) is a better guess than any one of them. This is the simplest form of map
+synchronisation: label-free, training-free, and it keeps every map's fine detail (unlike
+a spectral refinement such as ZoomOut, whose own fixed point costs accuracy). It needs the
+maps of all ordered pairs through the intermediates, e.g. a matcher's
+:class:`~ncpkit.maps.MatchedShapes` ``.maps``.
+
+**It only helps where the maps' errors are independent from pair to pair** (the tests'
+randomly corrupted maps). The project's maps are not such: on FAUST_r and SMAL_r the errors
+of stage 1, stage 2 and the axiomatic WKS + fmap maps follow the shapes (a region of ``u``
+mapped wrongly is wrong in every composition through ``u``), and the vote makes them
+slightly worse (``doc/functional_maps.md``, "Consensus over a collection"). It stays a
+function, not an estimator.
+
+For vertex ``v`` of ``s`` with candidates ``c_0 = p2p_st[v]`` and ``c_u = p2p_ut[p2p_su[v]]``,
+
+    p2p_st'[v] = argmin_{c_i} sum_j w_j ||x^t_{c_i} - x^t_{c_j}||,
+
+with ``w_0 = self_weight`` (the direct map's votes) and ``w_u = 1``; ties go to the direct
+map. ``n_rounds > 1`` repeats it on the previous round's maps of every ordered pair.
+
+Conventions (``DEVELOPERS.md``): ``maps[(s, t)]`` is ``p2p_st``, sending each vertex of
+``s`` to a vertex of ``t``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, Optional
+
+import numpy as np
+
+from .shape import Shape
+
+__all__ = ["consensus_map", "consensus_maps", "intermediates"]
+
+_BLOCK = 4096  # vertices per block of the (block, U, U) distance tensor
+
+
+def intermediates(maps: Mapping, n_shapes: int, s: int, t: int,
+                  max_via: Optional[int] = None) -> list[int]:
+    """The shapes ``u`` through which ``maps`` compose ``s -> u -> t``.
+
+    Parameters
+    ----------
+    maps : Mapping {(s, t): p2p_st}
+    n_shapes : int
+    s, t : int
+    max_via : int, optional
+        Keep at most this many, evenly spread over the eligible indices (deterministic).
+
+    Returns
+    -------
+    list of int
+
+    Examples
+    --------
+    >>> maps = {(0, 1): None, (0, 2): None, (2, 1): None, (0, 3): None}
+    >>> intermediates(maps, 4, 0, 1)
+    [2]
+    """
+    via = [u for u in range(n_shapes)
+           if u not in (s, t) and (s, u) in maps and (u, t) in maps]
+    if max_via is not None and len(via) > max_via:
+        keep = np.linspace(0, len(via) - 1, int(max_via)).round().astype(int)
+        via = [via[i] for i in keep]
+    return via
+
+
+def consensus_map(maps: Mapping, shapes: Sequence[Shape], s: int, t: int, *,
+                  max_via: Optional[int] = None, self_weight: float = 1.0) -> np.ndarray:
+    """One map ``p2p_st`` voted on by its compositions through the other shapes.
+
+    Parameters
+    ----------
+    maps : Mapping {(s, t): p2p_st}
+        Must hold ``(s, t)``; every ``u`` with both ``(s, u)`` and ``(u, t)`` votes.
+    shapes : sequence of Shape
+        The collection the indices refer to (only the target's vertices are read).
+    s, t : int
+    max_via : int, optional
+        At most this many intermediates (:func:`intermediates`); all by default.
+    self_weight : float, default=1.0
+        Votes of the direct map (each composition has one).
+
+    Returns
+    -------
+    p2p_st : ndarray of shape (n_s,), int64
+        The direct map itself when no shape composes.
+
+    Examples
+    --------
+    Four copies of a shape with exact maps, one of them corrupted on vertex 0: the
+    compositions outvote it.
+
+    >>> from ncpkit.datasets import make_creatures
+    >>> shapes = make_creatures(1, 200, random_state=0) * 4
+    >>> ident = np.arange(shapes[0].n_vertices)
+    >>> maps = {(s, t): ident.copy() for s in range(4) for t in range(4) if s != t}
+    >>> maps[(0, 1)][0] = 150
+    >>> int(consensus_map(maps, shapes, 0, 1)[0])
+    0
+    """
+    direct = np.asarray(maps[(s, t)], dtype=np.int64)
+    via = intermediates(maps, len(shapes), s, t, max_via)
+    if not via:
+        return direct.copy()
+    cands = np.stack([direct] + [np.asarray(maps[(u, t)], dtype=np.int64)[
+        np.asarray(maps[(s, u)], dtype=np.int64)] for u in via], axis=1)   # (n_s, 1 + U)
+    weights = np.ones(cands.shape[1])
+    weights[0] = float(self_weight)
+    points = np.asarray(shapes[t].vertices, dtype=float)
+    out = np.empty(len(direct), dtype=np.int64)
+    for lo in range(0, len(direct), _BLOCK):
+        c = cands[lo:lo + _BLOCK]
+        p = points[c]                                                        # (b, U, 3)
+        dist = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)  # (b, U, U)
+        out[lo:lo + _BLOCK] = c[np.arange(len(c)), (dist @ weights).argmin(axis=1)]
+    return out
+
+
+def consensus_maps(maps: Mapping, shapes: Sequence[Shape], pairs: Any = None, *,
+                   n_rounds: int = 1, max_via: Optional[int] = None,
+                   self_weight: float = 1.0) -> dict[tuple[int, int], np.ndarray]:
+    """:func:`consensus_map` of many pairs, optionally repeated.
+
+    Parameters
+    ----------
+    maps : Mapping {(s, t): p2p_st}
+        Ideally all ordered pairs ``s != t`` (every missing map is a missing vote).
+    shapes : sequence of Shape
+    pairs : iterable of (s, t), optional
+        The pairs to return (default: those of ``maps``).
+    n_rounds : int, default=1
+        Rounds of consensus; each round after the first votes with the previous round's
+        maps of every pair of ``maps`` (so it costs ``len(maps)`` consensus maps).
+    max_via, self_weight
+        See :func:`consensus_map`.
+
+    Returns
+    -------
+    dict {(s, t): p2p_st}
+
+    Examples
+    --------
+    >>> from ncpkit.datasets import make_creatures
+    >>> shapes = make_creatures(1, 100, random_state=0) * 3
+    >>> n = shapes[0].n_vertices
+    >>> maps = {(s, t): np.arange(n) for s in range(3) for t in range(3) if s != t}
+    >>> sorted(consensus_maps(maps, shapes, [(0, 1)], n_rounds=2))
+    [(0, 1)]
+    """
+    if int(n_rounds) < 1:
+        raise ValueError(f"n_rounds must be >= 1, got {n_rounds}")
+    wanted = list(maps) if pairs is None else [(int(s), int(t)) for s, t in pairs]
+    missing = [p for p in wanted if p not in maps]
+    if missing:
+        raise KeyError(f"no input map for pairs {missing[:3]}")
+    current: Mapping = maps
+    for r in range(int(n_rounds)):
+        todo = wanted if r == int(n_rounds) - 1 else list(maps)
+        current = {p: consensus_map(current, shapes, *p, max_via=max_via,
+                                    self_weight=self_weight) for p in todo}
+    return dict(current)

@@ -1,0 +1,63 @@
+"""Map consensus over a collection (ncpkit.consensus)."""
+
+import numpy as np
+import pytest
+
+from ncpkit.consensus import consensus_map, consensus_maps, intermediates
+from ncpkit.datasets import make_creatures
+from ncpkit.metrics import ground_truth_map
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    """Six creatures, exact maps between all ordered pairs, 30 % of each map's vertices
+    sent to random vertices (independently per pair)."""
+    shapes = make_creatures(6, 300, random_state=0)
+    rng = np.random.default_rng(0)
+    truth, maps = {}, {}
+    for s in range(6):
+        for t in range(6):
+            if s != t:
+                truth[(s, t)] = ground_truth_map(shapes[s], shapes[t])
+                m = truth[(s, t)].copy()
+                wrong = rng.random(len(m)) < 0.3
+                m[wrong] = rng.integers(0, shapes[t].n_vertices, wrong.sum())
+                maps[(s, t)] = m
+    return shapes, truth, maps
+
+
+def _error(maps, truth, shapes, pairs):
+    """Mean Euclidean distance between each vertex's image and its true image."""
+    return np.mean([np.linalg.norm(shapes[p[1]].vertices[maps[p]]
+                                   - shapes[p[1]].vertices[truth[p]], axis=1).mean()
+                    for p in pairs])
+
+
+def test_consensus_outvotes_independent_errors(noisy):
+    shapes, truth, maps = noisy
+    pairs = [(0, 1), (2, 5), (4, 3)]
+    before = _error(maps, truth, shapes, pairs)
+    voted = consensus_maps(maps, shapes, pairs)
+    assert sorted(voted) == sorted(pairs)
+    after = _error(voted, truth, shapes, pairs)
+    assert after < before / 1.5
+    twice = consensus_maps(maps, shapes, pairs, n_rounds=2)
+    assert _error(twice, truth, shapes, pairs) < before / 1.5
+
+
+def test_self_weight_and_missing_intermediates_keep_the_direct_map(noisy):
+    shapes, _, maps = noisy
+    heavy = consensus_map(maps, shapes, 0, 1, self_weight=1e6)
+    np.testing.assert_array_equal(heavy, maps[(0, 1)])
+    alone = consensus_map({(0, 1): maps[(0, 1)]}, shapes, 0, 1)
+    np.testing.assert_array_equal(alone, maps[(0, 1)])
+    assert intermediates(maps, 6, 0, 1) == [2, 3, 4, 5]
+    assert intermediates(maps, 6, 0, 1, max_via=2) == [2, 5]
+
+
+def test_consensus_maps_refuses_what_it_cannot_do(noisy):
+    shapes, _, maps = noisy
+    with pytest.raises(ValueError, match="n_rounds"):
+        consensus_maps(maps, shapes, n_rounds=0)
+    with pytest.raises(KeyError, match="no input map"):
+        consensus_maps({(0, 1): maps[(0, 1)]}, shapes, [(1, 0)])
