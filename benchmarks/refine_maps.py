@@ -22,9 +22,9 @@ Refinements (``--methods``, comma-separated):
   (:func:`ncpkit.fmaps.zoomout` ``bijective=True``; about twice the cost);
 * ``consensus:R:V``: ``R`` rounds (default 1) of consensus over the group's shapes
   (:func:`ncpkit.consensus.consensus_maps`, at most ``V`` intermediates, default all): every
-  map voted on by its compositions through the other shapes; the maps of all ordered pairs
-  are the nearest neighbours of the saved features (without features only the saved
-  maps vote). Transductive: it reads the maps among the group's own shapes;
+  map voted on by its compositions through the other shapes; the pairs not saved get the
+  nearest neighbours of the saved features (:func:`all_ordered_maps`; without features
+  only the saved maps vote). Transductive: it reads the maps among the group's own shapes;
 * ``A+B``: refinement ``B`` applied to the maps of ``A`` (``consensus:1+zoomout:128``);
 * a suffix ``@N`` iterates on ``N`` samples per shape instead of 2000, ``@dense`` on all
   vertices (about 20 s a pair at 5k vertices), ``@sourceN`` on ``N`` samples of the source
@@ -128,8 +128,8 @@ def refine(method: str, shapes, maps, feats):
     parts = method.split(":")
     bijective = parts[0] == "bzoomout" and len(parts) == 2
     if not bijective and (parts[0] != "zoomout" or len(parts) not in (2, 3)):
-        raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K, zoomout:K:W or "
-                         "bzoomout:K")
+        raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K, zoomout:K:W, "
+                         "bzoomout:K, consensus:R:V or A+B")
     k_init, _, k_final = parts[1].rpartition("-")
     k_init, k_final = int(k_init or 20), int(k_final)
     if not 1 <= k_init <= k_final:
