@@ -91,7 +91,7 @@ def geodesic_methods(parser: argparse.ArgumentParser, text: str) -> list[str]:
     return methods
 
 
-def all_ordered_maps(shapes, maps, feats) -> dict:
+def all_ordered_maps(maps, feats) -> dict:
     """The maps of every ordered pair of the shapes the saved pairs name: the saved maps,
     and for the other pairs nearest neighbours of the saved features (what stage 2's
     ``match_pair`` does; the features are saved in float16, so about 2-5 % of the vertices
@@ -119,7 +119,7 @@ def refine(method: str, shapes, maps, feats):
         parts = method.split(":")
         rounds = int(parts[1]) if len(parts) > 1 else 1
         max_via = int(parts[2]) if len(parts) > 2 else None
-        return consensus_maps(all_ordered_maps(shapes, maps, feats), shapes, list(maps),
+        return consensus_maps(all_ordered_maps(maps, feats), shapes, list(maps),
                               n_rounds=rounds, max_via=max_via)
     method, _, sub = method.partition("@")
     sampling = "source" if sub.startswith("source") else "both"

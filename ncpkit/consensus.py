@@ -35,7 +35,9 @@ from typing import Any, Optional
 
 import numpy as np
 
+from .maps import evenly_spread
 from .shape import Shape
+from .validation import check_pairs
 
 __all__ = ["consensus_map", "consensus_maps", "intermediates"]
 
@@ -66,10 +68,7 @@ def intermediates(maps: Mapping, n_shapes: int, s: int, t: int,
     """
     via = [u for u in range(n_shapes)
            if u not in (s, t) and (s, u) in maps and (u, t) in maps]
-    if max_via is not None and len(via) > max_via:
-        keep = np.linspace(0, len(via) - 1, int(max_via)).round().astype(int)
-        via = [via[i] for i in keep]
-    return via
+    return via if max_via is None else evenly_spread(via, int(max_via))
 
 
 def consensus_map(maps: Mapping, shapes: Sequence[Shape], s: int, t: int, *,
@@ -157,7 +156,7 @@ def consensus_maps(maps: Mapping, shapes: Sequence[Shape], pairs: Any = None, *,
     """
     if int(n_rounds) < 1:
         raise ValueError(f"n_rounds must be >= 1, got {n_rounds}")
-    wanted = list(maps) if pairs is None else [(int(s), int(t)) for s, t in pairs]
+    wanted = list(maps) if pairs is None else check_pairs(pairs, len(shapes))
     missing = [p for p in wanted if p not in maps]
     if missing:
         raise KeyError(f"no input map for pairs {missing[:3]}")
