@@ -82,7 +82,8 @@ def _gt(a, b) -> float:
 def _row(dataset, solver, setting, err_deg, names, seconds, tol):
     err_deg = np.abs(err_deg)
     return {"dataset": dataset, "method": f"AxisAligner ({solver})", "setting": setting,
-            "metric": f"share within {tol:g} degrees", "value": round(float(np.mean(err_deg < tol)), 3),
+            "metric": f"share within {tol:g} degrees",
+            "value": round(float(np.mean(err_deg < tol)), 3),
             "seconds": round(seconds, 1), "n_shapes": len(names),
             "median_deg": round(float(np.median(err_deg)), 1),
             "max_deg": round(float(err_deg.max()), 1),

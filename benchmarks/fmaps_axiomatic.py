@@ -95,7 +95,8 @@ def run_dataset(label, shapes, pairs, args):
                     errs.append(mean_geodesic_error(p2p, shapes[s], shapes[t], solver=cache))
                 row = dict(dataset=label, method=name, metric="mean geodesic error x100",
                            value=round(float(np.mean(errs)), 2), seconds=round(secs, 1),
-                           paper=PAPER.get((label, name.replace(" (energy)", ""))), median=round(float(np.median(errs)), 2),
+                           paper=PAPER.get((label, name.replace(" (energy)", ""))),
+                           median=round(float(np.median(errs)), 2),
                            n_pairs=len(pairs), descriptor_seconds=round(t_descr, 1))
                 rows.append(row)
                 print(f"  {name:<24} {row['value']:6.2f}  (paper {row['paper']})  "

@@ -44,7 +44,8 @@ unsupervised fmap network, stage 2 LIE, maps by nearest neighbours), ``--n-iter1
 recipe (slim PointMLP, ``lam=0``, bijectivity + spectral chamfer loss, ``doc/networks.md``).
 ``wks``: WKS + functional map + ZoomOut (``DescriptorMatcher``, nothing trained; the smoke
 run's). ``xyz``: nearest neighbours in coordinates + ZoomOut (the paper notes this baseline
-is strong on aligned data; a full run adds its rows, ``--also-matchers``). With ``ncp`` or ``xyz`` the
+is strong on aligned data; a full run adds its rows, ``--also-matchers``). With ``ncp`` or
+``xyz`` the
 meshes are first turned to one heading about the up axis (``AxisAligner``, label-free, fit
 on the training shapes, ``--align``; ``--align-partners 4`` and ``--align-references 8``
 maps a shape, fewer than the library's 8 / 12, for time); KeypointNet is in ShapeNet's

@@ -360,8 +360,12 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         t_again = time.perf_counter() - t0
         print(f"{label}: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
         if a.supervision_pairs and used:  # against the maps it learned from
-            run.evaluate(f"{a.train_name} (stage-2 training pairs)", f"{label} (NN)",
+            run.evaluate(train_label, f"{label} (NN)",
                          again, collection, t_again, pairs=used, supervision=previous_name)
+            if a.save_maps:  # a screen on training shapes: refine_maps.py --all-pairs
+                run.features[(train_label, label)] = (
+                    [sh.name for sh in collection],
+                    _features_of(again, collection, sorted({i for p in used for i in p})))
         for name, shapes in tests.items():
             run.evaluate(name, f"{label} (NN)", again, shapes, t_again, **ref,
                          n_iter=again.n_iter_, supervision=previous_name, round=r + 1)

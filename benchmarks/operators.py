@@ -9,7 +9,8 @@ a bumpy icosphere decimated to those sizes):
 * ``compute_operators`` cold (empty disk and memory cache), from the in-process cache
   (second call) and from the disk cache (memory cleared);
 * peak memory of a cold ``compute_operators`` in a fresh process (peak resident set,
-  ``VmHWM``, and its growth over the process after imports) and the peak of Python/numpy allocations (tracemalloc);
+  ``VmHWM``, and its growth over the process after imports) and the peak of Python/numpy
+  allocations (tracemalloc);
 * the gradient operators built with a naive per-vertex Python loop vs the vectorised
   build, at ~5k vertices (same matrices, checked);
 * the median / 95th-percentile relative error of each geodesic method against

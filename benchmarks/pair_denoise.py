@@ -95,7 +95,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1, help="torch threads per process")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--verbose", action="store_true")
-    p.add_argument("--name", default=None, help="results file stem (default pair_denoise_<experiment>)")
+    p.add_argument("--name", default=None,
+                   help="results file stem (default pair_denoise_<experiment>)")
     args = p.parse_args(argv)
     args.align_joint = False  # what ncp_meshes.align reads
     if not start_run(args):

@@ -18,6 +18,8 @@ Refinements (``--methods``, comma-separated):
   ``features=``, ``feature_weight=W``; the spectral rows' RMS norm is about ``sqrt(k)``);
 * ``zoomout:S-K``: ZoomOut from ``S`` (instead of 20) to ``K`` basis functions;
   ``zoomout:K-K`` is one conversion, the map's projection onto ``K`` basis functions;
+* ``zoomout:S-K/N``: then ``N`` more iterations at ``K`` (``n_final_iter=N``):
+  ``zoomout:128-128/7@dense`` projects the map eight times onto 128 functions;
 * ``bzoomout:K``: bijective ZoomOut, both directions refined together
   (:func:`ncpkit.fmaps.zoomout` ``bijective=True``; about twice the cost);
 * ``consensus:R:V``: ``R`` rounds (default 1) of consensus over the group's shapes
@@ -26,10 +28,18 @@ Refinements (``--methods``, comma-separated):
   nearest neighbours of the saved features (:func:`all_ordered_maps`; without features
   only the saved maps vote). Transductive: it reads the maps among the group's own shapes;
 * ``A+B``: refinement ``B`` applied to the maps of ``A`` (``consensus:1+zoomout:128``);
+  a chain whose head ``A`` is listed before it reuses ``A``'s maps (``P,P+P,P+P+P+P``
+  costs four refinements, not seven), its ``seconds`` count the whole chain;
 * a suffix ``@N`` iterates on ``N`` samples per shape instead of 2000, ``@dense`` on all
   vertices (about 20 s a pair at 5k vertices), ``@sourceN`` on ``N`` samples of the source
   shape only, searched against every target vertex and area-weighted
   (:func:`ncpkit.fmaps.zoomout` ``sampling="source"``).
+
+``--all-pairs`` screens every ordered pair of the group's shapes instead of the saved
+pairs alone (the others read off the saved features, :func:`all_ordered_maps`): on the
+stage-2 training group, a screen of a few hundred pairs of training shapes, most of them
+not among the pairs stage 2 was fitted on (``--max-pairs N`` keeps ``N`` of them, evenly
+spread).
 
 ``--geodesics heat,exact_near`` scores every refinement with each geodesic method (a row
 each; ``exact_near``: exact MMP distances within a tenth of ``sqrt(area)``, heat beyond, see
@@ -105,14 +115,17 @@ def all_ordered_maps(maps, feats) -> dict:
             for s in used for t in used if s != t}
 
 
-def refine(method: str, shapes, maps, feats):
-    """The refined maps of one ``--methods`` entry (``A+B``: ``B`` refines ``A``'s maps)."""
+def refine(method: str, shapes, maps, feats, memo: dict | None = None):
+    """The refined maps of one ``--methods`` entry (``A+B``: ``B`` refines ``A``'s maps;
+    ``memo`` holds the maps of the entries refined before, which a chain's head reuses)."""
     from ncpkit.consensus import consensus_maps
     from ncpkit.fmaps import zoomout_refine
 
+    if memo is not None and method in memo:
+        return memo[method]
     if "+" in method:
-        first, _, rest = method.partition("+")
-        return refine(rest, shapes, refine(first, shapes, maps, feats), feats)
+        head, _, last = method.rpartition("+")
+        return refine(last, shapes, refine(head, shapes, maps, feats, memo), feats)
     if method == "none":
         return dict(maps)
     if method.split(":")[0] == "consensus":
@@ -128,10 +141,11 @@ def refine(method: str, shapes, maps, feats):
     parts = method.split(":")
     bijective = parts[0] == "bzoomout" and len(parts) == 2
     if not bijective and (parts[0] != "zoomout" or len(parts) not in (2, 3)):
-        raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K, zoomout:K:W, "
-                         "bzoomout:K, consensus:R:V or A+B")
-    k_init, _, k_final = parts[1].rpartition("-")
-    k_init, k_final = int(k_init or 20), int(k_final)
+        raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K, zoomout:S-K/N, "
+                         "zoomout:K:W, bzoomout:K, consensus:R:V or A+B")
+    sizes, _, n_final_iter = parts[1].partition("/")
+    k_init, _, k_final = sizes.rpartition("-")
+    k_init, k_final, n_final_iter = int(k_init or 20), int(k_final), int(n_final_iter or 0)
     if not 1 <= k_init <= k_final:
         raise SystemExit(f"refinement {method!r}: ZoomOut's sizes must satisfy "
                          f"1 <= start <= end, got {k_init}-{k_final}")
@@ -143,8 +157,22 @@ def refine(method: str, shapes, maps, feats):
                      "sampling": sampling}
         out[(s, t)] = zoomout_refine(shapes[s], shapes[t], p2p, k_init=k_init,
                                      k_final=k_final, k=max(128, k_final),
-                                     n_subsample=n_subsample, **extra)
+                                     n_subsample=n_subsample, n_final_iter=n_final_iter,
+                                     **extra)
     return out
+
+
+def refine_each(methods, shapes, maps, feats):
+    """``(method, refined maps, seconds)`` for each of ``methods`` in turn; a chain ``A+B``
+    whose head ``A`` came before reuses ``A``'s maps, and its seconds count the chain."""
+    memo: dict = {}  # method -> (maps, seconds)
+    for method in methods:
+        head = method.rpartition("+")[0]
+        t0 = time.perf_counter()
+        refined = refine(method, shapes, maps, feats, {m: out for m, (out, _) in memo.items()})
+        seconds = time.perf_counter() - t0 + (memo[head][1] if head in memo else 0.0)
+        memo[method] = (refined, seconds)
+        yield method, refined, seconds
 
 
 def main(argv=None) -> int:
@@ -160,12 +188,17 @@ def main(argv=None) -> int:
                    help="comma-separated geodesic methods to score with (heat, exact_near, ...)")
     p.add_argument("--per-pair", type=Path, default=None,
                    help="also save every pair's error to this .npz")
+    p.add_argument("--all-pairs", action="store_true",
+                   help="every ordered pair of the group's shapes, not the saved pairs alone")
+    p.add_argument("--max-pairs", type=int, default=None,
+                   help="at most this many of the pairs, evenly spread (ncpkit.maps.evenly_spread)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--name", default=None)
     args = p.parse_args(argv)
     geodesics = geodesic_methods(p, args.geodesics)
     if not start_run(args):
         return 2
+    from ncpkit.maps import evenly_spread
     from ncpkit.metrics import GeodesicCache, pair_errors
 
     saved, features = load_maps(args.maps)
@@ -186,14 +219,21 @@ def main(argv=None) -> int:
         per_pair[f"{dataset}|names"] = np.asarray(names)
         feats = {i: f.astype(np.float64) for i, f in
                  features.get((dataset, args.features), (None, {}))[1].items()}
+        if args.all_pairs:
+            if not feats:
+                raise SystemExit(f"--all-pairs: no saved features {args.features!r} for "
+                                 f"{dataset!r}")
+            maps = all_ordered_maps(maps, feats)
+        if args.max_pairs:
+            maps = {pair: maps[pair] for pair in evenly_spread(list(maps), args.max_pairs)}
+        methods = []
         for method in args.methods.split(","):
             if not feats and any(m.startswith("zoomout") and m.partition("@")[0].count(":") == 2
                                  for m in method.split("+")):
                 print(f"  {dataset}: no saved features, skipping {method}")
-                continue
-            t0 = time.perf_counter()
-            refined = refine(method, shapes, maps, feats)
-            seconds = time.perf_counter() - t0
+            else:
+                methods.append(method)
+        for method, refined, seconds in refine_each(methods, shapes, maps, feats):
             for geodesic, cache in caches.items():
                 by_pair = pair_errors(refined, shapes, pairs=list(refined), cache=cache)
                 errs = np.array(list(by_pair.values()))
@@ -206,7 +246,8 @@ def main(argv=None) -> int:
                              "value": round(float(errs.mean()), 3),
                              "seconds": round(seconds, 1), "n_pairs": len(errs),
                              "median": round(float(np.median(errs)), 3),
-                             "geodesics": geodesic, "maps": args.maps.name})
+                             "geodesics": geodesic, "maps": args.maps.name,
+                             "pairs": "all ordered" if args.all_pairs else "saved"})
                 before = inputs.get((dataset, geodesic))
                 if method != "none" and before is not None:  # against the maps as saved
                     rows[-1].update(pairs_worse_than_input=int((errs > before).sum()),

@@ -22,7 +22,8 @@ runs, no warm-up).
    ``SpectralDescriptorPreservation + LBCommutativityEnforcing`` (its mask is normalised
    to sum 1, so its weight is ``lam * sum(mask)``) minimised with L-BFGS-B from zeros
    as its ``ScipyMinimize`` does (called through scipy directly: geomfum's optimisation
-   module imports geomstats, which does not import with numpy >= 2.4). Reported: both energies, ``||C_gf - C_ncp|| / ||C_ncp||`` and
+   module imports geomstats, which does not import with numpy >= 2.4). Reported: both
+   energies, ``||C_gf - C_ncp|| / ||C_ncp||`` and
    the geodesic errors of both maps (ncpkit's conversion for both).
 4. **ZoomOut 30 -> 100**, step 1, dense, from ncpkit's k=30 map, final p2p included:
    ``ncpkit.fmaps.zoomout`` against geomfum's ``ZoomOut`` (its defaults: least-squares

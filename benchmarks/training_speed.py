@@ -48,7 +48,6 @@ sys.path.insert(0, str(HERE.parent))
 import ncpkit  # noqa: E402
 from ncpkit.nn import (DiffusionNet, ShapeTensors, bijectivity_loss, lie_loss,  # noqa: E402
                        orthogonality_loss, point_info_nce_loss, solve_fmap_torch)
-from ncpkit.nn.tensors import SparseOperator  # noqa: E402
 
 
 # ---------------------------------------------------------------------- data
@@ -265,7 +264,8 @@ def write_results(name, rows, argv):
         out = HERE / "results" / f"{name}.json"
         out.parent.mkdir(exist_ok=True)
         out.write_text(json.dumps({
-            "command": " ".join(["python"] + [os.path.relpath(a, HERE.parent) if a.endswith(".py") else a for a in argv]),
+            "command": " ".join(["python"] + [os.path.relpath(a, HERE.parent)
+                                               if a.endswith(".py") else a for a in argv]),
             "machine": machine_info(), "date": _dt.datetime.now().isoformat(timespec="seconds"),
             "rows": rows}, indent=1))
         return out
@@ -317,7 +317,8 @@ def main(argv=None):
         log(f"      (load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores)")
         for cfg, r in zip(cfgs, results):
             log(f"{n:>5} {src:<20} {cfg['sparse']:<6} {cfg['loss']:<12} {cfg['threads']:>3} "
-                f"{cfg['batch']:<5} {r['step']:>8.0f} {r['step_cpu']:>7.0f} {r['forward']:>7.0f} {r['loss']:>7.0f} "
+                f"{cfg['batch']:<5} {r['step']:>8.0f} {r['step_cpu']:>7.0f} {r['forward']:>7.0f} "
+                f"{r['loss']:>7.0f} "
                 f"{r['backward']:>7.0f} {r['optimizer']:>6.1f}")
             method = f"diffusionnet-w128-b4-k128 sparse={cfg['sparse']} loss={cfg['loss']} " \
                      f"threads={cfg['threads']} batch={cfg['batch']}"

@@ -21,14 +21,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DEFAULT_DATA, print_table, start_run, write_results  # noqa: E402
-from refine_maps import LOADERS, geodesic_methods, refine  # noqa: E402
+from refine_maps import LOADERS, geodesic_methods, refine_each  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -56,10 +55,7 @@ def main(argv=None) -> int:
     caches = {g: GeodesicCache(g, max_bytes=4 * 2**30, disk=True) for g in geodesics}
     label = f"{args.dataset} {args.split} pairs"
     rows = []
-    for method in args.methods.split(","):
-        t0 = time.perf_counter()
-        refined = refine(method, shapes, truth, {})
-        seconds = time.perf_counter() - t0
+    for method, refined, seconds in refine_each(args.methods.split(","), shapes, truth, {}):
         for geodesic, cache in caches.items():
             errs = np.array(list(pair_errors(refined, shapes, pairs=pairs,
                                              cache=cache).values()))

@@ -7,6 +7,7 @@ from sklearn.exceptions import NotFittedError
 from sklearn.pipeline import make_pipeline
 
 from ncpkit import Shape
+from ncpkit.datasets import make_creatures
 from ncpkit.estimators.baselines import DescriptorMatcher
 from ncpkit.estimators import ZoomOutRefiner
 from ncpkit.fmaps import zoomout_refine
@@ -59,6 +60,17 @@ def test_descriptor_nn_and_commutativity_variants(twins):
     np.testing.assert_array_equal(dc.match(shapes, [(1, 0)])[(1, 0)], perm)
 
 
+def test_descriptor_zoomout_final_iter_iterates_the_projection():
+    """A poor nn start on a non-isometric pair: more projections at a fixed size move the
+    maps, here towards the truth (``score`` is minus the mean geodesic error)."""
+    shapes = make_creatures(2, 400, random_state=0)
+    kw = dict(k=40, method="nn", n_descr=8, zoomout=10, zoomout_init=10)
+    once = DescriptorMatcher("wks", **kw).fit(shapes)
+    more = DescriptorMatcher("wks", **kw, zoomout_final_iter=4).fit(shapes)
+    assert not np.array_equal(once.match(shapes)[(0, 1)], more.match(shapes)[(0, 1)])
+    assert more.score(shapes) > once.score(shapes)
+
+
 def test_predict_is_permutation_equivariant_and_clone(twins):
     shapes, perm = twins
     m = DescriptorMatcher("hks", n_descr=16, k=30, n_fmap=20)
@@ -76,6 +88,7 @@ def test_predict_is_permutation_equivariant_and_clone(twins):
     (dict(zoomout=300), "zoomout"),
     (dict(n_descr=0), "n_descr"),
     (dict(lam=-1.0), "lam"),
+    (dict(zoomout=40, zoomout_final_iter=-1), "zoomout_final_iter"),
 ])
 def test_bad_parameters(twins, kw, match):
     with pytest.raises(ValueError, match=match):

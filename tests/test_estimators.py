@@ -14,7 +14,8 @@ from sklearn.pipeline import Pipeline
 from sklearn.utils._param_validation import InvalidParameterError
 
 from ncpkit.datasets import make_creatures
-from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher
+from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher, ZoomOutRefiner
+from ncpkit.fmaps import zoomout_refine
 from ncpkit.metrics import evaluate_maps
 
 TINY = dict(k=30, width=32, n_blocks=2, out_channels=32, random_state=0)
@@ -71,6 +72,28 @@ def test_zoomout_sampling_reaches_the_maps(creatures):
     assert not np.array_equal(both, source)
     with pytest.raises(ValueError, match="zoomout_sampling"):
         NCPRefiner(zoomout_sampling="dense", **TINY).fit(creatures[:3], maps)
+
+
+def test_zoomout_final_iter_reaches_the_maps(creatures):
+    """``zoomout_final_iter`` iterates the projection at ``zoomout``: other maps, a
+    validated parameter, kept by ``clone``."""
+    maps = noisy_maps(creatures[:3], 0.4)
+    ncp = NCPRefiner(n_iter=3, zoomout=20, zoomout_init=20, zoomout_subsample=None,
+                     **TINY).fit(creatures[:3], maps)
+    once = ncp.match(creatures[:3], [(0, 1)])[(0, 1)]
+    ncp.set_params(zoomout_final_iter=3)
+    four = ncp.match(creatures[:3], [(0, 1)])[(0, 1)]
+    assert not np.array_equal(once, four)
+    assert clone(ncp).get_params()["zoomout_final_iter"] == 3
+    with pytest.raises(ValueError, match="zoomout_final_iter"):
+        NCPRefiner(zoomout_final_iter=-1, **TINY).fit(creatures[:3], maps)
+    refiner = ZoomOutRefiner(k_init=20, k_final=20, k=30, n_final_iter=3).fit(creatures[:3])
+    np.testing.assert_array_equal(refiner.refine(creatures[0], creatures[1], maps[(0, 1)]),
+                                  zoomout_refine(creatures[0], creatures[1], maps[(0, 1)],
+                                                 k_init=20, k_final=20, k=30,
+                                                 n_final_iter=3))
+    with pytest.raises(ValueError, match="n_final_iter"):
+        ZoomOutRefiner(n_final_iter=-2).fit(creatures[:3])
 
 
 def test_fit_predict_reads_like_the_docs(creatures):

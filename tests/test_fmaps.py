@@ -179,6 +179,31 @@ def test_zoomout_refine_features(pair):
         zoomout_refine(s1, s2, bad, k_final=20, k=K, features=(X1, X1[p["perm"], :2]))
 
 
+def test_iterated_projections_at_a_fixed_size(pair):
+    """``n_final_iter`` repeats the projection at ``k_final``: the same as chaining single
+    projections (dense), and more of them repair a start that one projection cannot."""
+    p = pair
+    noisy = noisy_start(p, 0.7)
+    one = zoomout(noisy, p["P1"], p["P2"], k_init=20, k_final=20, mass2=p["M2"])[1]
+    chained = zoomout(one, p["P1"], p["P2"], k_init=20, k_final=20, mass2=p["M2"])[1]
+    C, two, hist = zoomout(noisy, p["P1"], p["P2"], k_init=20, k_final=20, mass2=p["M2"],
+                           n_final_iter=1, return_history=True)
+    np.testing.assert_array_equal(two, chained)
+    assert [h.shape[0] for h in hist] == [20, 20]
+    four = zoomout(noisy, p["P1"], p["P2"], k_init=20, k_final=20, mass2=p["M2"],
+                   n_final_iter=3)[1]
+    assert np.mean(four == p["perm"]) == 1.0 > 0.9 > np.mean(one == p["perm"])
+    # after a ladder: n_final_iter more steps at k_final, in every mode
+    hist = zoomout(noisy, p["P1"], p["P2"], k_init=10, k_final=20, step=5, n_final_iter=2,
+                   mass2=p["M2"], return_history=True)[2]
+    assert [h.shape[0] for h in hist] == [10, 15, 20, 20, 20]
+    hist = zoomout(noisy, p["P1"], p["P2"], k_init=10, k_final=20, step=5, n_final_iter=2,
+                   mass2=p["M2"], mass1=p["M1"], bijective=True, return_history=True)[2]
+    assert [h.shape[0] for h in hist] == [10, 15, 20, 20, 20]
+    with pytest.raises(ValueError, match="n_final_iter"):
+        zoomout(noisy, p["P1"], p["P2"], k_final=20, n_final_iter=-1)
+
+
 def test_zoomout_bad_input(pair):
     p = pair
     with pytest.raises(ValueError, match="k_final"):

@@ -157,6 +157,10 @@ zoomout_sampling : {"both", "source"}, default="both"
     weights the fit by the samples' areas, close to dense ZoomOut at a fraction of its
     cost (10 FAUST_r stage-2 maps, ZoomOut 128: 1.74 ``"both"``, 1.56 ``"source"`` at
     1000 samples, 1.57 dense).
+zoomout_final_iter : int, default=0
+    More ZoomOut iterations at ``zoomout`` once there (:func:`ncpkit.fmaps.zoomout`'s
+    ``n_final_iter``); with ``zoomout_init == zoomout`` the map is projected
+    ``zoomout_final_iter + 1`` times on that basis (iterated projections).
 device : str, default="cpu"
 random_state : int, RandomState or None, default=None
 verbose : bool, default=False
@@ -246,6 +250,7 @@ class NetworkMatcher(BaseMatcher):
     zoomout_init: int = 20
     zoomout_subsample: Optional[int] = 2000
     zoomout_sampling: str = "both"
+    zoomout_final_iter: int = 0
     device: str = "cpu"
     random_state: Any = None
     verbose: bool = False
@@ -285,6 +290,7 @@ class NetworkMatcher(BaseMatcher):
         "zoomout_init": _positive_int,
         "zoomout_subsample": _optional_positive_int,
         "zoomout_sampling": [StrOptions({"both", "source"})],
+        "zoomout_final_iter": [Interval(Integral, 0, None, closed="left")],
         "device": [str],
         "random_state": ["random_state"],
         "verbose": ["verbose"],
@@ -573,7 +579,8 @@ class NetworkMatcher(BaseMatcher):
             p2p_st = zoomout_refine(shape_s, shape_t, p2p_st,
                                     k_init=min(self.zoomout_init, self.zoomout),
                                     k_final=self.zoomout, n_subsample=self.zoomout_subsample,
-                                    k=self.k, sampling=self.zoomout_sampling)
+                                    k=self.k, sampling=self.zoomout_sampling,
+                                    n_final_iter=self.zoomout_final_iter)
         return p2p_st
 
     # ---------------------------------------------------------------- persistence

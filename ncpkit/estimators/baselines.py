@@ -98,6 +98,9 @@ class DescriptorMatcher(BaseMatcher):
     zoomout_step : int, default=1
     zoomout_subsample : int, optional
         Run ZoomOut on this many farthest-point samples of each shape (faster).
+    zoomout_final_iter : int, default=0
+        More ZoomOut iterations at its final size (iterated projections:
+        :func:`ncpkit.fmaps.zoomout`'s ``n_final_iter``).
     random_state : int or None, default=0
         Seed of the ZoomOut subsampling.
 
@@ -124,7 +127,8 @@ class DescriptorMatcher(BaseMatcher):
                  lam_orient: float = 0.0, orient_reversing: bool = False,
                  optimizer: str = "exact", zoomout: Optional[int] = None,
                  zoomout_init: int = 20, zoomout_step: int = 1,
-                 zoomout_subsample: Optional[int] = None, random_state: Any = 0) -> None:
+                 zoomout_subsample: Optional[int] = None, zoomout_final_iter: int = 0,
+                 random_state: Any = 0) -> None:
         self.descriptor = descriptor
         self.n_descr = n_descr
         self.k = k
@@ -143,6 +147,7 @@ class DescriptorMatcher(BaseMatcher):
         self.zoomout_init = zoomout_init
         self.zoomout_step = zoomout_step
         self.zoomout_subsample = zoomout_subsample
+        self.zoomout_final_iter = zoomout_final_iter
         self.random_state = random_state
 
     _parameter_constraints: dict = {
@@ -164,6 +169,7 @@ class DescriptorMatcher(BaseMatcher):
         "zoomout_init": _positive_int,
         "zoomout_step": _positive_int,
         "zoomout_subsample": [Interval(Integral, 1, None, closed="left"), None],
+        "zoomout_final_iter": [Interval(Integral, 0, None, closed="left")],
         "random_state": [Interval(Integral, 0, None, closed="left"), None],
     }
 
@@ -257,7 +263,8 @@ class DescriptorMatcher(BaseMatcher):
         _, p2p_st = zoomout(init, ops_t.evecs, ops_s.evecs, k_init=(
             None if C_ts is not None else min(int(self.zoomout_init), k_final)),
             k_final=k_final, step=int(self.zoomout_step), mass2=ops_s.mass,
-            n_subsample=sub, random_state=self.random_state)
+            n_subsample=sub, random_state=self.random_state,
+            n_final_iter=int(self.zoomout_final_iter))
         return p2p_st
 
     def _per_shape(self, kind: Any, shape: Shape, compute):

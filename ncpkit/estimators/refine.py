@@ -50,6 +50,10 @@ class ZoomOutRefiner(BaseMapRefiner):
     k : int, optional
         Eigenpairs to compute (default ``k_final``).
     random_state : int or None, default=0
+    n_final_iter : int, default=0
+        More iterations at ``k_final`` once there. With ``k_init == k_final`` the map is
+        projected ``n_final_iter + 1`` times on that basis (iterated projections, which
+        pass ZoomOut's floor on NCP-UN's FAUST_r maps: :func:`ncpkit.fmaps.zoomout`).
 
     Attributes
     ----------
@@ -65,11 +69,13 @@ class ZoomOutRefiner(BaseMapRefiner):
         "sampling": [StrOptions({"both", "source"})],
         "k": [Interval(Integral, 1, None, closed="left"), None],
         "random_state": [Interval(Integral, 0, None, closed="left"), None],
+        "n_final_iter": [Interval(Integral, 0, None, closed="left")],
     }
 
     def __init__(self, k_init: int = 20, k_final: int = 100, step: int = 1,
                  n_subsample: Optional[int] = None, k: Optional[int] = None,
-                 random_state: Any = 0, sampling: str = "both") -> None:
+                 random_state: Any = 0, sampling: str = "both",
+                 n_final_iter: int = 0) -> None:
         self.k_init = k_init
         self.k_final = k_final
         self.step = step
@@ -77,6 +83,7 @@ class ZoomOutRefiner(BaseMapRefiner):
         self.k = k
         self.random_state = random_state
         self.sampling = sampling
+        self.n_final_iter = n_final_iter
 
     def _check_consistency(self) -> None:
         if self.k_init > self.k_final:
@@ -95,4 +102,5 @@ class ZoomOutRefiner(BaseMapRefiner):
         return zoomout_refine(shape_s, shape_t, p2p_st, k_init=self.k_init,
                               k_final=self.k_final, step=self.step,
                               n_subsample=self.n_subsample, random_state=self.random_state,
-                              k=self.k, sampling=self.sampling)
+                              k=self.k, sampling=self.sampling,
+                              n_final_iter=self.n_final_iter)

@@ -2,9 +2,11 @@
 
 Starting from a small ``C_12`` (or a point-to-point map), alternate a conversion to a
 point-to-point map and a projection back on a basis larger by ``step`` functions, until
-``k_final``. Optionally the iterations run on a vertex subsample of both shapes (the
-projection is then a least-squares fit, since the subsampled basis is no longer
-M-orthonormal), and one final dense conversion gives the full map.
+``k_final``; ``n_final_iter`` more iterations at ``k_final`` then iterate the projection
+(with ``k_init == k_final`` that is all there is: iterated projections). Optionally the
+iterations run on a vertex subsample of both shapes (the projection is then a
+least-squares fit, since the subsampled basis is no longer M-orthonormal), and one final
+dense conversion gives the full map.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
             return_history: bool = False, n_jobs: int = 1,
             descr1: Optional[np.ndarray] = None, descr2: Optional[np.ndarray] = None,
             bijective: bool = False, mass1: Optional[np.ndarray] = None,
-            sampling: str = "both"):
+            sampling: str = "both", n_final_iter: int = 0):
     """Refine a map by ZoomOut; returns ``(C_12, p2p_21)``.
 
     Parameters
@@ -110,6 +112,14 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         1.57 in about twice the time; on 190 test pairs 1.80 / 1.76 (``doc/
         functional_maps.md``). Not with ``bijective`` or
         descriptors.
+    n_final_iter : int, default=0
+        Iterations at ``k_final`` after the ladder has reached it, each a conversion to a
+        point map and a projection back on ``k_final`` functions. ZoomOut's result is set
+        by its small start (from the true map, 20 -> 128 ends near 1.34 on FAUST_r pairs,
+        128 -> 256 near 1.06); a projection at a fixed size keeps what the map knew, and
+        repeating it still denoises: with a ``p2p_21`` start and ``k_init == k_final``,
+        ``n_final_iter=7`` is eight projections (NCP-UN's FAUST_r maps, 190 test pairs at
+        128: 1.84 -> 1.71 with one, 1.60 with eight; ``doc/functional_maps.md``).
 
     Returns
     -------
@@ -138,6 +148,11 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
     k = C.shape[0]
     if k > k_final:
         raise ValueError(f"the starting map has size {k} > k_final={k_final}")
+    if n_final_iter < 0:
+        raise ValueError(f"n_final_iter must be >= 0, got {n_final_iter}")
+    # the size each iteration projects onto: the ladder, then n_final_iter at k_final
+    sizes = list(range(k + step, k_final, step)) + [k_final] * (k < k_final)
+    sizes += [k_final] * int(n_final_iter)
 
     rng = np.random.default_rng(random_state)
     if sampling not in ("both", "source"):
@@ -183,11 +198,10 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
     if bijective:
         if descr1 is not None:
             raise ValueError("bijective=True does not take descr1/descr2")
-        return _zoomout_bijective(C, k, k_final, step, E1, E2, evecs1, evecs2, m2,
+        return _zoomout_bijective(C, k, sizes, E1, E2, evecs1, evecs2, m2,
                                   None if sub1 is not None else mass1, n_jobs, return_history)
     history = [C]
-    while k < k_final:
-        new_k = min(k + step, k_final)
+    for new_k in sizes:
         p2p = fmap_to_p2p(C, E1[:, :k], E2[:, :k], n_jobs=n_jobs, descr1=D1, descr2=D2)
         if weights2 is None:
             C = p2p_to_fmap(p2p, E1[:, :new_k], E2[:, :new_k], mass2=m2)
@@ -230,7 +244,7 @@ def sample_areas(points: np.ndarray, mass: np.ndarray, samples: np.ndarray) -> n
                        minlength=len(samples))
 
 
-def _zoomout_bijective(C_12, k, k_final, step, E1, E2, evecs1, evecs2, m2, m1, n_jobs,
+def _zoomout_bijective(C_12, k, sizes, E1, E2, evecs1, evecs2, m2, m1, n_jobs,
                        return_history):
     """:func:`zoomout` with ``bijective=True`` (both directions, each pulled back through
     the mean of its map and the other's adjoint)."""
@@ -243,8 +257,7 @@ def _zoomout_bijective(C_12, k, k_final, step, E1, E2, evecs1, evecs2, m2, m1, n
         p2p_12 = fmap_to_p2p(mean_12.T, A2[:, :k], A1[:, :k], n_jobs=n_jobs)
         return p2p_21, p2p_12
 
-    while k < k_final:
-        new_k = min(k + step, k_final)
+    for new_k in sizes:
         p2p_21, p2p_12 = both(C_12, C_21, k, E1, E2)
         C_12 = p2p_to_fmap(p2p_21, E1[:, :new_k], E2[:, :new_k], mass2=m2)
         C_21 = p2p_to_fmap(p2p_12, E2[:, :new_k], E1[:, :new_k], mass2=m1)
@@ -260,7 +273,7 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
                    random_state: Any = 0, k: Optional[int] = None,
                    features: Optional[tuple[np.ndarray, np.ndarray]] = None,
                    feature_weight: float = 1.0, bijective: bool = False,
-                   sampling: str = "both") -> np.ndarray:
+                   sampling: str = "both", n_final_iter: int = 0) -> np.ndarray:
     """Refine a map from ``shape_s`` to ``shape_t`` with ZoomOut.
 
     Parameters
@@ -295,6 +308,9 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
         With ``n_subsample``: :func:`zoomout`'s ``sampling`` (``"source"``: samples of
         ``shape_s`` only, searched against every vertex of ``shape_t``, area-weighted; close
         to a dense ZoomOut at a fraction of its cost).
+    n_final_iter : int, default=0
+        More iterations at ``k_final`` (:func:`zoomout`'s ``n_final_iter``): with
+        ``k_init == k_final``, ``n_final_iter + 1`` projections of the map on that basis.
 
     Returns
     -------
@@ -342,5 +358,5 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
                      step=int(step), mass2=ops_s.mass, n_subsample=n_subsample,
                      points1=shape_t.vertices, points2=shape_s.vertices,
                      random_state=random_state, bijective=bijective, mass1=ops_t.mass,
-                     sampling=sampling, **descr)
+                     sampling=sampling, n_final_iter=int(n_final_iter), **descr)
     return out
