@@ -375,6 +375,30 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             check_input(run, name, previous, again, shapes, given_by=previous_name,
                         fitted=label)
         previous, previous_name = again, label
+    if a.projections:  # the last round's maps, refined by iterated projections
+        k, n, both = a.projections
+        previous.set_params(zoomout=k, zoomout_init=k, zoomout_final_iter=n - 1,
+                            zoomout_subsample=None, zoomout_bijective=both)
+        label = f"{previous_name} + {n} {'bijective ' if both else ''}projections at {k}"
+        for name, shapes in tests.items():
+            run.evaluate(name, label, previous, shapes, 0.0, **ref,
+                         refinement=f"{'b' if both else ''}zoomout:{k}-{k}/{n - 1}@dense")
+        previous.set_params(zoomout=None, zoomout_final_iter=0, zoomout_subsample=2000,
+                            zoomout_bijective=False)
+
+
+def _projections(text: str) -> tuple[int, int, bool]:
+    """``--projections K:N[:b]``: the basis size, the number of projections, and whether
+    both directions are refined together (``b``: bijective)."""
+    parts = text.split(":")
+    try:
+        k, n = int(parts[0]), int(parts[1])
+    except (ValueError, IndexError):
+        raise argparse.ArgumentTypeError(f"expected K:N or K:N:b, got {text!r}")
+    if k < 1 or n < 1 or len(parts) > 3 or parts[2:] not in ([], ["b"]):
+        raise argparse.ArgumentTypeError(f"expected K:N or K:N:b with K, N >= 1, got "
+                                         f"{text!r}")
+    return k, n, len(parts) == 3
 
 
 def check_input(run: Runner, dataset: str, stage1, stage2, shapes, *,
@@ -454,6 +478,12 @@ def main(argv=None) -> int:
                    help="align each test set among itself first, then turn it as a whole "
                         "(AxisAligner(joint_transform=True); for SCAPE_a)")
     p.add_argument("--zoomout", type=int, default=100, help="0: no ZoomOut rows")
+    p.add_argument("--projections", type=_projections, default=None, metavar="K:N[:b]",
+                   help="also score the last round's maps projected N times on K basis "
+                        "functions (dense; the network matchers' zoomout=K, zoomout_init=K, "
+                        "zoomout_final_iter=N-1; ':b' both directions together, "
+                        "zoomout_bijective=True): a label-free refinement, to be chosen on "
+                        "the training pairs (refine_maps.py --all-pairs)")
     p.add_argument("--supervision-pairs", type=int, default=20,
                    help="score the stage-1 maps stage 2 was trained on, and stage 2, on this "
                         "many of its training pairs (evenly spread; 0: skip)")

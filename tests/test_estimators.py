@@ -94,6 +94,21 @@ def test_zoomout_final_iter_reaches_the_maps(creatures):
                                                  n_final_iter=3))
     with pytest.raises(ValueError, match="n_final_iter"):
         ZoomOutRefiner(n_final_iter=-2).fit(creatures[:3])
+    # both directions together: other maps, the function's
+    ncp.set_params(zoomout_bijective=True)
+    assert not np.array_equal(ncp.match(creatures[:3], [(0, 1)])[(0, 1)], four)
+    refiner.set_params(bijective=True)
+    np.testing.assert_array_equal(refiner.refine(creatures[0], creatures[1], maps[(0, 1)]),
+                                  zoomout_refine(creatures[0], creatures[1], maps[(0, 1)],
+                                                 k_init=20, k_final=20, k=30,
+                                                 n_final_iter=3, bijective=True))
+    with pytest.raises(ValueError, match="zoomout_sampling='source'"):
+        ncp.set_params(zoomout_subsample=60, zoomout_sampling="source").fit(creatures[:3],
+                                                                             maps)
+    # a refinement larger than the network's k computes its own eigenpairs
+    ncp.set_params(zoomout=40, zoomout_init=40, zoomout_sampling="both",
+                   zoomout_subsample=None).fit(creatures[:3], maps)
+    assert ncp.match(creatures[:3], [(0, 1)])[(0, 1)].shape == (creatures[0].n_vertices,)
 
 
 def test_fit_predict_reads_like_the_docs(creatures):

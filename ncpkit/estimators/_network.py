@@ -142,7 +142,8 @@ mask : {"squared_difference", "resolvent"}, default="squared_difference"
     and ``doc/functional_maps.md``). The paper's is the default since issue 11: it wins on
     every real benchmark measured (FAUST_r validation, SMAL_r), not on the generated demo.
 zoomout : int, optional
-    Refine every predicted map with ZoomOut up to this spectral size (``<= k``). On
+    Refine every predicted map with ZoomOut up to this spectral size (more than ``k``
+    computes that many eigenpairs for the refinement alone). On
     FAUST_r's stage-2 maps (2.10), 60 is a fixed point (2.10), ``k`` (128) gives 1.80 and,
     dense (``zoomout_subsample=None``), 1.74; on SMAL_r (non-isometric) ZoomOut makes
     the maps worse (``doc/functional_maps.md``).
@@ -161,6 +162,9 @@ zoomout_final_iter : int, default=0
     More ZoomOut iterations at ``zoomout`` once there (:func:`ncpkit.fmaps.zoomout`'s
     ``n_final_iter``); with ``zoomout_init == zoomout`` the map is projected
     ``zoomout_final_iter + 1`` times on that basis (iterated projections).
+zoomout_bijective : bool, default=False
+    Refine both directions of each pair together (:func:`ncpkit.fmaps.zoomout`'s
+    ``bijective``; about twice the cost; not with ``zoomout_sampling="source"``).
 device : str, default="cpu"
 random_state : int, RandomState or None, default=None
 verbose : bool, default=False
@@ -251,6 +255,7 @@ class NetworkMatcher(BaseMatcher):
     zoomout_subsample: Optional[int] = 2000
     zoomout_sampling: str = "both"
     zoomout_final_iter: int = 0
+    zoomout_bijective: bool = False
     device: str = "cpu"
     random_state: Any = None
     verbose: bool = False
@@ -291,6 +296,7 @@ class NetworkMatcher(BaseMatcher):
         "zoomout_subsample": _optional_positive_int,
         "zoomout_sampling": [StrOptions({"both", "source"})],
         "zoomout_final_iter": [Interval(Integral, 0, None, closed="left")],
+        "zoomout_bijective": ["boolean"],
         "device": [str],
         "random_state": ["random_state"],
         "verbose": ["verbose"],
@@ -334,9 +340,12 @@ class NetworkMatcher(BaseMatcher):
                 f"max_angle < 90 (got input_features={self.input_features!r}, rotate="
                 f"{self.rotate!r}, max_angle={self.max_angle}), whose networks do not learn "
                 "a heading")
-        if self.zoomout is not None and not self.zoomout_init <= self.zoomout <= self.k:
-            raise ValueError(f"zoomout={self.zoomout} must lie in [zoomout_init="
-                             f"{self.zoomout_init}, k={self.k}]")
+        if self.zoomout is not None and self.zoomout < self.zoomout_init:
+            raise ValueError(f"zoomout={self.zoomout} must be >= zoomout_init="
+                             f"{self.zoomout_init}")
+        if (self.zoomout_bijective and self.zoomout_sampling == "source"
+                and self.zoomout_subsample is not None):
+            raise ValueError("zoomout_bijective=True does not take zoomout_sampling='source'")
 
     # ---------------------------------------------------------------- building
     def _make_network(self, seed: Optional[int]):
@@ -579,8 +588,10 @@ class NetworkMatcher(BaseMatcher):
             p2p_st = zoomout_refine(shape_s, shape_t, p2p_st,
                                     k_init=min(self.zoomout_init, self.zoomout),
                                     k_final=self.zoomout, n_subsample=self.zoomout_subsample,
-                                    k=self.k, sampling=self.zoomout_sampling,
-                                    n_final_iter=self.zoomout_final_iter)
+                                    k=max(self.k, self.zoomout),
+                                    sampling=self.zoomout_sampling,
+                                    n_final_iter=self.zoomout_final_iter,
+                                    bijective=self.zoomout_bijective)
         return p2p_st
 
     # ---------------------------------------------------------------- persistence

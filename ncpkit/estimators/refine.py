@@ -54,6 +54,9 @@ class ZoomOutRefiner(BaseMapRefiner):
         More iterations at ``k_final`` once there. With ``k_init == k_final`` the map is
         projected ``n_final_iter + 1`` times on that basis (iterated projections, which
         pass ZoomOut's floor on NCP-UN's FAUST_r maps: :func:`ncpkit.fmaps.zoomout`).
+    bijective : bool, default=False
+        Refine both directions of each pair together (:func:`ncpkit.fmaps.zoomout`'s
+        ``bijective``; about twice the cost). Not with ``sampling="source"``.
 
     Attributes
     ----------
@@ -70,12 +73,13 @@ class ZoomOutRefiner(BaseMapRefiner):
         "k": [Interval(Integral, 1, None, closed="left"), None],
         "random_state": [Interval(Integral, 0, None, closed="left"), None],
         "n_final_iter": [Interval(Integral, 0, None, closed="left")],
+        "bijective": ["boolean"],
     }
 
     def __init__(self, k_init: int = 20, k_final: int = 100, step: int = 1,
                  n_subsample: Optional[int] = None, k: Optional[int] = None,
                  random_state: Any = 0, sampling: str = "both",
-                 n_final_iter: int = 0) -> None:
+                 n_final_iter: int = 0, bijective: bool = False) -> None:
         self.k_init = k_init
         self.k_final = k_final
         self.step = step
@@ -84,12 +88,15 @@ class ZoomOutRefiner(BaseMapRefiner):
         self.random_state = random_state
         self.sampling = sampling
         self.n_final_iter = n_final_iter
+        self.bijective = bijective
 
     def _check_consistency(self) -> None:
         if self.k_init > self.k_final:
             raise ValueError(f"k_init={self.k_init} must be <= k_final={self.k_final}")
         if self.k is not None and self.k < self.k_final:
             raise ValueError(f"k={self.k} must be >= k_final={self.k_final}")
+        if self.bijective and self.sampling == "source" and self.n_subsample is not None:
+            raise ValueError("bijective=True does not take sampling='source'")
 
     @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, shapes: Sequence[Shape], y: Any = None) -> "ZoomOutRefiner":
@@ -103,4 +110,4 @@ class ZoomOutRefiner(BaseMapRefiner):
                               k_final=self.k_final, step=self.step,
                               n_subsample=self.n_subsample, random_state=self.random_state,
                               k=self.k, sampling=self.sampling,
-                              n_final_iter=self.n_final_iter)
+                              n_final_iter=self.n_final_iter, bijective=self.bijective)
