@@ -95,6 +95,23 @@ HEADLINES: list[dict] = [
              "heading check seed 1 gave 13.68 / 12.96: the aligner leaves a test hippo "
              "reversed (its 16 pairs near 80), `ncp_smal_steps_best_seed1`; the check turns "
              "it, and the 4 training hippos the aligner reverses with every seed"},
+    {"benchmark": "SMAL_r + a label-free refinement of stage 2 (iterated projections, chosen "
+                  "on 200 training pairs)", "paper": "none (ZoomOut is worse on SMAL_r)",
+     "faithful": [],
+     "maps_from": {"refine_smal_rerun_bijective_test":
+                   "ncp_smal_steps_heading_rounds2_maps_rerun"},
+     "best": [("refine_smal_rerun_bijective_test", "SMAL_r", _BEST + _HEADING + _rounds(2)
+               + "; seed 0; then 2 bijective projections at 200 (dense), chosen on 200 "
+               "training pairs", "stage 2 repeated (NN) + bzoomout:200-200/1@dense"),
+              ("ncp_smal_steps_heading_rounds2_projections_seed1", "SMAL_r",
+               _BEST + _HEADING + _rounds(2) + "; seed 1; then 2 bijective projections at "
+               "200 (dense; the choice made on seed 0's training pairs), in the same run",
+               "stage 2 repeated + 2 bijective projections at 200")],
+     "note": "the screen (`refine_smal_rerun_{projections,bijective}_train`, 200 ordered "
+             "pairs of 23 training shapes): none 6.33, ZoomOut 128 8.13, 2 projections at 200 "
+             "6.19, bijective 6.11 (chosen), 4 bijective 6.53; on the test pairs 3.51, 4.97, "
+             "3.20, **3.00**, 3.41. The maps were not refined: stage 2 alone (NN) is the "
+             "SMAL_r row above"},
     {"benchmark": "FAUST_r (190 pairs)", "paper": "3.8 / 3.0",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
      "best": [("ncp_faust_steps_best", "FAUST_r", _BEST),
@@ -125,9 +142,11 @@ HEADLINES: list[dict] = [
      "note": "ZoomOut's size chosen on stage 2's training pairs (60: 2.19, 100: 1.88, 128: "
              "1.73; `refine_faust_tv2000_trainpairs*.json`); dense ZoomOut 128 on the maps "
              "of `ncp_faust_steps_tv2000` gives 1.74 (`refine_faust_tv2000_test_dense`)"},
-    {"benchmark": "FAUST_r + a label-free refinement of stage 2 (ZoomOut 128 on saved maps)",
+    {"benchmark": "FAUST_r + a label-free refinement of stage 2 (ZoomOut or iterated "
+                  "projections, chosen on training pairs)",
      "paper": "1.9 / 1.9 (ZoomOut)", "faithful": [],
-     "maps_from": {"refine_faust_rerun_test": "ncp_faust_steps_rounds_maps_rerun",
+     "maps_from": {"refine_faust_rerun3_projections_test": "ncp_faust_steps_rounds_maps_rerun3",
+                   "refine_faust_rerun_test": "ncp_faust_steps_rounds_maps_rerun",
                    "refine_faust_rounds_test": "ncp_faust_steps_rounds_maps",
                    "refine_faust_rounds_test_dense": "ncp_faust_steps_rounds_maps",
                    "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000"},
@@ -145,17 +164,30 @@ HEADLINES: list[dict] = [
                + "; then dense ZoomOut 20 -> 128", "stage 2 (NN) + zoomout:128@dense"),
               ("refine_faust_rerun_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0 (a "
                "rerun); then dense ZoomOut 20 -> 128",
-               "stage 2 repeated x2 (NN) + zoomout:128@dense")],
-     "note": "the refinement chosen on the stage-2 training pairs (10 pairs of the three-round "
-             "maps: none 1.87, ZoomOut 128 on 2000 samples of both 1.74, source sampling 1.56, "
-             "dense 1.57; `refine_faust_rounds_trainpairs`); on the test pairs it gains much "
-             "less (1.84 -> 1.76 with source sampling, 670 s; 1.74 dense, 1558 s; 1.80 two-sided, "
-             "968 s; `refine_faust_rounds_test{,_dense}`). A rerun's maps (1.843) give 1.750 "
-             "with source sampling and 1.744 dense, **1.905 and 1.898 with exact geodesics** "
-             "(`refine_faust_rerun_test`); ZoomOut makes 75 of the 190 pairs worse. Started "
-             "from the ground truth itself, ZoomOut 128 ends at 1.755 (1.910 "
-             "exact; dense 1.736 / 1.890; `zoomout_ceiling_faust_r{,_dense}`, an oracle): "
-             "the maps already sit at its floor"},
+               "stage 2 repeated x2 (NN) + zoomout:128@dense"),
+              ("refine_faust_rerun3_projections_test", "FAUST_r", _BEST + _rounds(3)
+               + "; seed 0 (a fourth run); then 8 bijective projections at 128 (dense), "
+               "chosen on 200 training pairs (`refine_faust_rerun3_projections_train`: none "
+               "2.00, ZoomOut 128 1.84, 8 projections 1.77, bijective 1.74)",
+               "stage 2 repeated x2 (NN) + bzoomout:128-128/7@dense"),
+              ("ncp_faust_steps_rounds_projections_seed1", "FAUST_r", _BEST + _rounds(3)
+               + "; seed 1; then 8 bijective projections at 128 (dense; the choice made on "
+               "seed 0's training pairs), in the same run",
+               "stage 2 repeated x2 + 8 bijective projections at 128")],
+     "note": "iterated projections at a fixed size pass ZoomOut's floor: chosen on 200 ordered "
+             "training pairs, 8 bijective projections at 128 take a fourth run's maps from 1.843 "
+             "to 1.639 (ZoomOut 1.750 on the same maps; "
+             "`refine_faust_rerun3_projections_{train,test}`, `doc/functional_maps.md`). Earlier, "
+             "ZoomOut was chosen on the stage-2 training pairs (10 pairs of the three-round maps: "
+             "none 1.87, ZoomOut 128 on 2000 samples of both 1.74, source sampling 1.56, dense "
+             "1.57; `refine_faust_rounds_trainpairs`); on the test pairs it gains much less (1.84 "
+             "-> 1.76 with source sampling, 670 s; 1.74 dense, 1558 s; 1.80 two-sided, 968 s; "
+             "`refine_faust_rounds_test{,_dense}`). A rerun's maps (1.843) give 1.750 with source "
+             "sampling and 1.744 dense, **1.905 and 1.898 with exact geodesics** "
+             "(`refine_faust_rerun_test`); ZoomOut makes 75 of the 190 pairs worse. Started from "
+             "the ground truth itself, ZoomOut 128 ends at 1.755 (1.910 exact; dense 1.736 / "
+             "1.890; `zoomout_ceiling_faust_r{,_dense}`, an oracle): the maps already sit at its "
+             "floor"},
     {"benchmark": "FAUST_r + ZoomOut 60", "paper": "1.9 / 1.9", "method": "stage 2 + ZoomOut",
      "stage1_method": "stage 1 + ZoomOut",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
