@@ -111,7 +111,7 @@ HEADLINES: list[dict] = [
              "pairs of 23 training shapes): none 6.33, ZoomOut 128 8.13, 2 projections at 200 "
              "6.19, bijective 6.11 (chosen), 4 bijective 6.53; on the test pairs 3.51, 4.97, "
              "3.20, **3.00**, 3.41. The maps were not refined: stage 2 alone (NN) is the "
-             "SMAL_r row above"},
+             "SMAL_r row above (seed 1, two rounds: 5.11 / 4.05 / 3.52)"},
     {"benchmark": "FAUST_r (190 pairs)", "paper": "3.8 / 3.0",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
      "best": [("ncp_faust_steps_best", "FAUST_r", _BEST),
@@ -128,10 +128,12 @@ HEADLINES: list[dict] = [
                + "; seed 0", "stage 2 repeated x2 (NN)"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
-             "(`ncp_faust_steps_rounds_seed1`): under 2.0 with seed 0 only (two rounds "
-             "1.85, `ncp_faust_steps_repeat`; three rounds in other runs 1.80, 1.84, 1.84 "
-             "and 1.84, `ncp_faust_steps_rounds_maps_rerun2`). Re-scored with exact "
-             "geodesics near the truth (`exact_near`), the "
+             "(`ncp_faust_steps_rounds_seed1`); seed 1 again in session 17 (a faster machine "
+             "of the same label): 3.17 / 2.18 / 1.88 / **1.86** "
+             "(`ncp_faust_steps_rounds_projections_seed1`, 32.3 min with the refinement). "
+             "Seed 0: two rounds 1.85 (`ncp_faust_steps_repeat`); three rounds in other "
+             "runs 1.80, 1.84, 1.84, 1.84 and 1.84 (`ncp_faust_steps_rounds_maps_rerun3`). "
+             "Re-scored with exact geodesics near the truth (`exact_near`), the "
              "three-round maps of `ncp_faust_steps_rounds_maps_rerun` give 1.986 against "
              "1.843 with the heat method (`refine_faust_rerun_test`)"},
     {"benchmark": "FAUST_r + ZoomOut 128 (2000 samples)", "paper": "1.9 / 1.9 (ZoomOut)",

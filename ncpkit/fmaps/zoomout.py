@@ -118,8 +118,11 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         by its small start (from the true map, 20 -> 128 ends near 1.34 on FAUST_r pairs,
         128 -> 256 near 1.06); a projection at a fixed size keeps what the map knew, and
         repeating it still denoises: with a ``p2p_21`` start and ``k_init == k_final``,
-        ``n_final_iter=7`` is eight projections (NCP-UN's FAUST_r maps, 190 test pairs at
-        128: 1.84 -> 1.71 with one, 1.60 with eight; ``doc/functional_maps.md``).
+        ``n_final_iter=7`` is eight projections. Chosen on 200 training pairs of NCP-UN's
+        maps, with ``bijective``: FAUST_r eight at 128, 1.84 -> 1.64 on its 190 test pairs
+        (ZoomOut 1.75); SMAL_r two at 200, 3.51 -> 3.00 (ZoomOut 4.97;
+        ``doc/functional_maps.md``). The best count and size depend on the maps: choose
+        them on training pairs.
 
     Returns
     -------
