@@ -20,8 +20,8 @@ Refinements (``--methods``, comma-separated):
   ``zoomout:K-K`` is one conversion, the map's projection onto ``K`` basis functions;
 * ``zoomout:S-K/N``: then ``N`` more iterations at ``K`` (``n_final_iter=N``):
   ``zoomout:128-128/7@dense`` projects the map eight times onto 128 functions;
-* ``bzoomout:K``: bijective ZoomOut, both directions refined together
-  (:func:`ncpkit.fmaps.zoomout` ``bijective=True``; about twice the cost);
+* ``bzoomout:K`` (and ``bzoomout:S-K/N``): bijective ZoomOut, both directions refined
+  together (:func:`ncpkit.fmaps.zoomout` ``bijective=True``; about twice the cost);
 * ``consensus:R:V``: ``R`` rounds (default 1) of consensus over the group's shapes
   (:func:`ncpkit.consensus.consensus_maps`, at most ``V`` intermediates, default all): every
   map voted on by its compositions through the other shapes; the pairs not saved get the

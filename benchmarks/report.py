@@ -100,6 +100,9 @@ HEADLINES: list[dict] = [
      "faithful": [],
      "maps_from": {"refine_smal_rerun_bijective_test":
                    "ncp_smal_steps_heading_rounds2_maps_rerun"},
+     "exact_from": {"refine_smal_rerun_bijective_test": (
+         "refine_smal_rerun_bijective_test_exact",
+         "stage 2 repeated (NN) + bzoomout:200-200/1@dense")},
      "best": [("refine_smal_rerun_bijective_test", "SMAL_r", _BEST + _HEADING + _rounds(2)
                + "; seed 0; then 2 bijective projections at 200 (dense), chosen on 200 "
                "training pairs", "stage 2 repeated (NN) + bzoomout:200-200/1@dense"),
@@ -147,6 +150,9 @@ HEADLINES: list[dict] = [
     {"benchmark": "FAUST_r + a label-free refinement of stage 2 (ZoomOut or iterated "
                   "projections, chosen on training pairs)",
      "paper": "1.9 / 1.9 (ZoomOut)", "faithful": [],
+     "exact_from": {"refine_faust_rerun3_projections_test": (
+         "refine_faust_rerun3_projections_test_exact",
+         "stage 2 repeated x2 (NN) + bzoomout:128-128/7@dense")},
      "maps_from": {"refine_faust_rerun3_projections_test": "ncp_faust_steps_rounds_maps_rerun3",
                    "refine_faust_rerun_test": "ncp_faust_steps_rounds_maps_rerun",
                    "refine_faust_rounds_test": "ncp_faust_steps_rounds_maps",
