@@ -49,7 +49,10 @@ _BEST = _ALIGNED + "the paper's regulariser; " + _COMMON
 _BEST_RESOLVENT = _ALIGNED + "the resolvent regulariser at 1e-3; " + _COMMON
 _WKS = ("WKS input (128 energies, intrinsic: SCAPE_r's shapes carry axis permutations and "
         "tilts an up-axis aligner cannot undo), no aligner, the paper's regulariser, stage 2 "
-        "NCE; " + _COMMON + "; 10 test shapes of each set (45 pairs)")
+        "NCE; " + _COMMON + "; all 20 test shapes of each set (190 pairs)")
+_SCAPE_NOTE = ("the same command on 10 test shapes of each set (45 pairs, "
+               "`ncp_scape_steps_wks`) gave SCAPE_r 13.73 / 18.94 and FAUST_r 28.06 / 21.35; "
+               "the headline is on every pair")
 _F_ON_S = "; SCAPE_r test shapes turned through their maps to the aligned FAUST_r shapes"
 _COUPLE = "; stage 1 `w_couple=1` (ULRSSM's fmap / soft-map coupling loss)"
 _JOINT = ("; each test set aligned among itself first, then turned as a whole "
@@ -227,9 +230,11 @@ HEADLINES: list[dict] = [
              "left as the joint aligner had them (no heading check): 8.91 "
              "(`ncp_faust_scape_a_joint_noheading_stage1`)"},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
-     "faithful": [], "best": [("ncp_scape_steps_wks", "SCAPE_r", _WKS)]},
+     "faithful": [], "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS)],
+     "note": _SCAPE_NOTE},
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
-     "best": [("ncp_scape_steps_wks", "FAUST_r (trained on SCAPE_r)", _WKS)]},
+     "best": [("ncp_scape_steps_wks_all", "FAUST_r (trained on SCAPE_r)", _WKS)],
+     "note": _SCAPE_NOTE},
 ]
 
 
