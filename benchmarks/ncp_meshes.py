@@ -377,14 +377,15 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         previous, previous_name = again, label
     if a.projections:  # the last round's maps, refined by iterated projections
         k, n, both = a.projections
-        previous.set_params(zoomout=k, zoomout_init=k, zoomout_final_iter=n - 1,
-                            zoomout_subsample=None, zoomout_bijective=both)
+        refinement = dict(zoomout=k, zoomout_init=k, zoomout_final_iter=n - 1,
+                          zoomout_subsample=None, zoomout_bijective=both)
+        kept = {key: previous.get_params()[key] for key in refinement}
+        previous.set_params(**refinement)
         label = f"{previous_name} + {n} {'bijective ' if both else ''}projections at {k}"
         for name, shapes in tests.items():
             run.evaluate(name, label, previous, shapes, 0.0, **ref,
                          refinement=f"{'b' if both else ''}zoomout:{k}-{k}/{n - 1}@dense")
-        previous.set_params(zoomout=None, zoomout_final_iter=0, zoomout_subsample=2000,
-                            zoomout_bijective=False)
+        previous.set_params(**kept)
 
 
 def _projections(text: str) -> tuple[int, int, bool]:

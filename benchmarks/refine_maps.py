@@ -165,14 +165,14 @@ def refine(method: str, shapes, maps, feats, memo: dict | None = None):
 def refine_each(methods, shapes, maps, feats):
     """``(method, refined maps, seconds)`` for each of ``methods`` in turn; a chain ``A+B``
     whose head ``A`` came before reuses ``A``'s maps, and its seconds count the chain."""
-    memo: dict = {}  # method -> (maps, seconds)
+    done: dict = {}  # method -> its refined maps
+    spent: dict = {}  # method -> seconds, its chain's head included
     for method in methods:
         head = method.rpartition("+")[0]
         t0 = time.perf_counter()
-        refined = refine(method, shapes, maps, feats, {m: out for m, (out, _) in memo.items()})
-        seconds = time.perf_counter() - t0 + (memo[head][1] if head in memo else 0.0)
-        memo[method] = (refined, seconds)
-        yield method, refined, seconds
+        done[method] = refine(method, shapes, maps, feats, done)
+        spent[method] = time.perf_counter() - t0 + spent.get(head, 0.0)
+        yield method, done[method], spent[method]
 
 
 def main(argv=None) -> int:
