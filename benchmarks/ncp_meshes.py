@@ -141,10 +141,35 @@ def _same_template(shape_s, shape_t) -> bool:
             and len(shape_s.correspondence) == len(shape_t.correspondence))
 
 
-def _stage1_maps(stage1) -> str:
-    """What stage 1's maps are: with ``--supervision-zoomout`` they are ZoomOut-refined
-    (the maps stage 2 learns from, and the input its label-free check compares with)."""
-    return "stage 1" + (f" + ZoomOut {stage1.zoomout}" if stage1.zoomout else "")
+def _stage1_maps(stage1, args) -> str:
+    """What stage 1's maps are: with ``--supervision-zoomout`` they are ZoomOut-refined,
+    with ``--supervision-projections`` projected (the maps stage 2 learns from, and the
+    input its label-free check compares with)."""
+    return _refined("stage 1" + (f" + ZoomOut {stage1.zoomout}" if stage1.zoomout else ""),
+                    args)
+
+
+def _refined(label: str, args) -> str:
+    """``label`` of the maps a stage learns from, with ``--supervision-projections``."""
+    if not args.supervision_projections:
+        return label
+    k, n, both = args.supervision_projections
+    return f"{label} + {n} {'bijective ' if both else ''}projections at {k}"
+
+
+def _supervision(args, matcher, shapes):
+    """The shapes and maps the next stage learns from: ``matcher.transform(shapes)``, with
+    ``--supervision-projections K:N[:b]`` each map projected ``N`` times on ``K`` basis
+    functions (a ``ZoomOutRefiner`` step, lazy: only the pairs the next stage reads)."""
+    from ncpkit.estimators import ZoomOutRefiner
+
+    given = matcher.transform(shapes)
+    if not args.supervision_projections:
+        return given
+    k, n, both = args.supervision_projections
+    refiner = ZoomOutRefiner(k_init=k, k_final=k, n_final_iter=n - 1, bijective=both,
+                             k=max(128, k))
+    return refiner.fit(given).transform(given)
 
 
 def _trusted(stage2) -> dict:
@@ -293,7 +318,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     collection = train
     if a.stage2_on == "train+test":  # transductive: the test shapes too, without labels
         collection = list(train) + [sh for shapes in tests.values() for sh in shapes]
-    supervision = stage1.transform(collection)
+    supervision = _supervision(a, stage1, collection)
     stage2 = pipe["stage2"].fit(supervision)
     t_stage2 = time.perf_counter() - t0
     print(f"stage 2 trained: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
@@ -311,7 +336,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     if stage2.selected_step_ is not None:
         print(f"  kept the weights of step {stage2.selected_step_}; cycle errors: "
               f"{[(i, round(v, 2)) for i, v in stage2.selection_curve_]}", flush=True)
-    supervised_by = _stage1_maps(stage1)
+    supervised_by = _stage1_maps(stage1, a)
     # pairs with ground truth: with --stage2-on train+test stage 2 also learns from pairs
     # across datasets, whose shapes share no template
     used = [(s, t) for s, t in stage2.train_pairs_
@@ -342,7 +367,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         if a.save_maps:
             run.features[(name, "stage 2")] = ([sh.name for sh in shapes],
                                                _features_of(stage2, shapes, range(len(shapes))))
-        check_input(run, name, stage1, stage2, shapes)
+        check_input(run, name, _supervision(a, stage1, shapes), stage2,
+                    given_by=supervised_by)
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
@@ -356,24 +382,32 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
     for r, (_, again) in enumerate(pipe.steps[2:], start=1):
         label = stage2_label(r + 1)
         t0 = time.perf_counter()
-        again.fit(previous.transform(collection))
+        given = _supervision(a, previous, collection)
+        again.fit(given)
         t_again = time.perf_counter() - t0
         print(f"{label}: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
+        if a.supervision_projections and a.supervision_pairs and used:
+            # refined, the maps it learned from are not the previous round's rows
+            run.evaluate(train_label, f"supervision ({_refined(previous_name, a)} maps)",
+                         _Fixed(given.maps), collection, t_again, pairs=used)
         if a.supervision_pairs and used:  # against the maps it learned from
             run.evaluate(train_label, f"{label} (NN)",
-                         again, collection, t_again, pairs=used, supervision=previous_name)
+                         again, collection, t_again, pairs=used,
+                         supervision=_refined(previous_name, a))
             if a.save_maps:  # a screen on training shapes: refine_maps.py --all-pairs
                 run.features[(train_label, label)] = (
                     [sh.name for sh in collection],
                     _features_of(again, collection, sorted({i for p in used for i in p})))
         for name, shapes in tests.items():
             run.evaluate(name, f"{label} (NN)", again, shapes, t_again, **ref,
-                         n_iter=again.n_iter_, supervision=previous_name, round=r + 1)
+                         n_iter=again.n_iter_, supervision=_refined(previous_name, a),
+                         round=r + 1)
             if a.save_maps:  # refine_maps.py --features "stage 2 repeated" ...
                 run.features[(name, label)] = ([sh.name for sh in shapes],
                                                _features_of(again, shapes, range(len(shapes))))
-            check_input(run, name, previous, again, shapes, given_by=previous_name,
-                        fitted=label)
+            check_input(run, name, _supervision(a, previous, shapes), again,
+                        given_by=_refined(previous_name, a), fitted=label,
+                        versus=previous_name)
         previous, previous_name = again, label
     if a.projections:  # the last round's maps, refined by iterated projections
         k, n, both = a.projections
@@ -402,27 +436,28 @@ def _projections(text: str) -> tuple[int, int, bool]:
     return k, n, len(parts) == 3
 
 
-def check_input(run: Runner, dataset: str, stage1, stage2, shapes, *,
-                given_by: str | None = None, fitted: str = "stage 2") -> None:
-    """The label-free check a Pipeline runs: stage 2's maps against stage 1's on the new
-    shapes, by cycle error (``NCPRefiner.compare_with_input``; no ground truth).
-    ``given_by`` / ``fitted`` name the two (a repeated stage 2 against stage 2)."""
+def check_input(run: Runner, dataset: str, given, stage2, *, given_by: str,
+                fitted: str = "stage 2", versus: str = "stage 1") -> None:
+    """The label-free check a Pipeline runs: stage 2's maps against the maps it was given
+    (``given``: the previous stage's ``MatchedShapes`` of the new shapes, as stage 2's
+    supervision was made) by cycle error (``NCPRefiner.compare_with_input``; no ground
+    truth). ``fitted`` / ``versus`` name the two in the row's method (a repeated stage 2
+    against stage 2), ``given_by`` the input maps as made (refined or not)."""
     t0 = time.perf_counter()
-    result = stage2.compare_with_input(stage1.transform(shapes))
+    result = stage2.compare_with_input(given)
     if result is None:
         return
-    own, given, n = result
-    method = ("label-free check: stage 2 vs stage 1" if given_by is None
-              else f"label-free check: {fitted} vs {given_by}")
-    given_by = given_by or _stage1_maps(stage1)
+    own, given_error, n = result
+    method = f"label-free check: {fitted} vs {versus}"
     run.rows.append({"dataset": dataset, "method": method,
                      "metric": "cycle_error_x100", "value": round(own, 3),
-                     "input_value": round(given, 3), "input": given_by, "n_pairs": n,
+                     "input_value": round(given_error, 3), "input": given_by, "n_pairs": n,
                      "both_ways": True,
-                     "warns": bool(own > given),
+                     "warns": bool(own > given_error),
                      "seconds": round(time.perf_counter() - t0, 1)})
-    print(f"  {dataset:<30} cycle error {fitted} {own:.2f} / {given_by} {given:.2f} on {n} "
-          f"pairs both ways{' (a Pipeline warns)' if own > given else ''}", flush=True)
+    print(f"  {dataset:<30} cycle error {fitted} {own:.2f} / {given_by} {given_error:.2f} "
+          f"on {n} pairs both ways{' (a Pipeline warns)' if own > given_error else ''}",
+          flush=True)
 
 
 def align(run: Runner, train, test_sets):
@@ -485,6 +520,12 @@ def main(argv=None) -> int:
                         "zoomout_final_iter=N-1; ':b' both directions together, "
                         "zoomout_bijective=True): a label-free refinement, to be chosen on "
                         "the training pairs (refine_maps.py --all-pairs)")
+    p.add_argument("--supervision-projections", type=_projections, default=None,
+                   metavar="K:N[:b]",
+                   help="refine the maps each stage-2 round learns from (stage 1's, then each "
+                        "round's) by N projections on K basis functions (dense, ':b' "
+                        "bijective; ZoomOutRefiner): label-free, a deviation from the paper "
+                        "that the rows name ('supervision')")
     p.add_argument("--supervision-pairs", type=int, default=20,
                    help="score the stage-1 maps stage 2 was trained on, and stage 2, on this "
                         "many of its training pairs (evenly spread; 0: skip)")

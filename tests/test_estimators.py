@@ -128,6 +128,23 @@ def test_pipeline_stage1_then_stage2_and_repeat(creatures):
     assert pipe[-1].n_train_pairs_ == 12
 
 
+def test_pipeline_stage2_learns_from_refined_maps(creatures):
+    """A map refiner between the stages: stage 2 learns from the projected stage-1 maps
+    (a label-free refinement of the supervision, ``ncp_meshes.py --supervision-projections``)."""
+    projections = dict(k_init=20, k_final=20, k=30, n_final_iter=1, bijective=True)
+    pipe = Pipeline([("stage1", UnsupervisedFMapMatcher(n_iter=5, n_fmap=20, **TINY)),
+                     ("refine", ZoomOutRefiner(**projections)),
+                     ("stage2", NCPRefiner(n_iter=5, **TINY))])
+    pipe.fit(creatures[:4])
+    raw = pipe["stage1"].transform(creatures[:4])
+    given = pipe[:2].transform(creatures[:4])
+    np.testing.assert_array_equal(given.maps[(0, 1)],
+                                  zoomout_refine(given[0], given[1], raw.maps[(0, 1)],
+                                                 **projections))
+    unrefined = NCPRefiner(n_iter=5, **TINY).fit(raw)
+    assert pipe["stage2"].supervision_cycle_error_ != unrefined.supervision_cycle_error_
+
+
 def test_reproducible_with_random_state(creatures):
     maps = noisy_maps(creatures[:3], 0.2)
     a = NCPRefiner(n_iter=4, **TINY).fit(creatures[:3], maps).predict(creatures[3:4])[0]
