@@ -150,6 +150,27 @@ def test_make_ncp_pipeline_repeats_stage_2(small):
             estimators.make_ncp_pipeline(stage2_rounds=bad)
 
 
+@pytest.mark.filterwarnings("ignore::ncpkit.estimators.CycleConsistencyWarning")
+def test_make_ncp_pipeline_refines_every_supervision(small):
+    refiner = estimators.ZoomOutRefiner(k_init=15, k_final=15, k=20, n_final_iter=1,
+                                        bijective=True)
+    pipe = estimators.make_ncp_pipeline(n_iter=2, n_fmap=10, stage2_rounds=2,
+                                        supervision_refiner=refiner, **TINY)
+    assert [n for n, _ in pipe.steps] == ["stage1", "refine_stage1", "stage2",
+                                          "refine_stage2", "stage2_round2"]
+    assert pipe["refine_stage1"] is not refiner and pipe["refine_stage2"] is not refiner
+    pipe.fit(small)
+    # each round learned from the refined maps of the one before
+    given = pipe[:4].transform(small)
+    assert given.source == "NCPRefiner+ZoomOutRefiner"
+    np.testing.assert_array_equal(
+        given.maps[(0, 1)], refiner.refine(small[0], small[1],
+                                           pipe["stage2"].match(small, [(0, 1)])[(0, 1)]))
+    assert clone(pipe).get_params()["refine_stage2__k_final"] == 15
+    with pytest.raises(TypeError, match="supervision_refiner must be a map refiner"):
+        estimators.make_ncp_pipeline(supervision_refiner=estimators.NCPRefiner())
+
+
 # ---------------------------------------------------------------------- verbs
 def test_one_meaning_per_verb(small):
     maps = {(0, 1): np.zeros(small[0].n_vertices, int)}

@@ -15,7 +15,7 @@ from numbers import Integral, Real
 from typing import Any, ClassVar, Optional, Sequence
 
 import numpy as np
-from sklearn.base import _fit_context
+from sklearn.base import _fit_context, clone
 from sklearn.pipeline import Pipeline
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
@@ -26,7 +26,7 @@ from ..maps import MatchedShapes, PairMaps, evenly_spread
 from ..metrics import cycle_distances, cycle_error
 from ..shape import Shape
 from ..validation import check_maps, check_pairs, check_shapes
-from ._base import unit_area
+from ._base import BaseMapRefiner, unit_area
 from ._network import NetworkMatcher
 from .stage1 import UnsupervisedFMapMatcher
 
@@ -446,7 +446,9 @@ class NCPRefiner(NetworkMatcher):
 
 
 def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] = None,
-                      stage2_rounds: int = 1, **shared: Any) -> Pipeline:
+                      stage2_rounds: int = 1,
+                      supervision_refiner: Optional[BaseMapRefiner] = None,
+                      **shared: Any) -> Pipeline:
     """NCP-UN as a ``Pipeline``: stage 1 then stage 2, the shared parameters given once.
 
     Parameters
@@ -458,6 +460,12 @@ def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] =
         Rounds of stage 2: each round is a fresh :class:`NCPRefiner` (the same parameters)
         trained on the previous round's maps (the paper's optional repetition). Steps
         ``"stage2"``, ``"stage2_round2"``, ...; the last one matches.
+    supervision_refiner : BaseMapRefiner, optional
+        A map refiner (e.g. :class:`~ncpkit.estimators.ZoomOutRefiner` with
+        ``bijective=True``) put before every round of stage 2, so that each round learns
+        from refined maps: steps ``"refine_stage1"``, ``"refine_stage2"``, ... (clones,
+        lazily refining the pairs the next round reads). Label-free, but not the paper's
+        protocol, which trains on the raw maps. Default: none.
     **shared
         Parameters both stages have (:meth:`NetworkMatcher.shared_parameter_names`:
         ``k``, ``width``, ``n_iter``, ``train_vertices``, ``random_state``, ...).
@@ -465,8 +473,8 @@ def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] =
     Returns
     -------
     Pipeline
-        Steps ``"stage1"`` and ``"stage2"`` (and the further rounds); ``fit(shapes)``
-        trains them in turn, stage 2 on the maps of stage 1.
+        Steps ``"stage1"`` and ``"stage2"`` (and the further rounds and refiners);
+        ``fit(shapes)`` trains them in turn, stage 2 on the maps of stage 1.
 
     Examples
     --------
@@ -475,6 +483,11 @@ def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] =
     (16, 16, 'nce')
     >>> [name for name, _ in make_ncp_pipeline(stage2_rounds=2).steps]
     ['stage1', 'stage2', 'stage2_round2']
+    >>> from ncpkit.estimators import ZoomOutRefiner
+    >>> projections = ZoomOutRefiner(k_init=128, k_final=128, n_final_iter=7, bijective=True)
+    >>> [name for name, _ in make_ncp_pipeline(stage2_rounds=2,
+    ...                                        supervision_refiner=projections).steps]
+    ['stage1', 'refine_stage1', 'stage2', 'refine_stage2', 'stage2_round2']
     """
     names = set(NetworkMatcher.shared_parameter_names())
     unknown = sorted(set(shared) - names)
@@ -485,8 +498,14 @@ def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] =
             stage2_rounds < 1:
         raise ValueError(f"make_ncp_pipeline: stage2_rounds must be an int >= 1, got "
                          f"{stage2_rounds!r}")
+    if supervision_refiner is not None and not isinstance(supervision_refiner, BaseMapRefiner):
+        raise TypeError("make_ncp_pipeline: supervision_refiner must be a map refiner (a "
+                        "BaseMapRefiner such as ZoomOutRefiner), got "
+                        f"{type(supervision_refiner).__name__}")
     params2 = {**shared, **(stage2 or {})}
-    rounds = [("stage2" if r == 1 else f"stage2_round{r}", NCPRefiner(**params2))
-              for r in range(1, stage2_rounds + 1)]
-    return Pipeline([("stage1", UnsupervisedFMapMatcher(**{**shared, **(stage1 or {})})),
-                     *rounds])
+    steps = [("stage1", UnsupervisedFMapMatcher(**{**shared, **(stage1 or {})}))]
+    for r in range(1, stage2_rounds + 1):
+        if supervision_refiner is not None:
+            steps.append((f"refine_{steps[-1][0]}", clone(supervision_refiner)))
+        steps.append(("stage2" if r == 1 else f"stage2_round{r}", NCPRefiner(**params2)))
+    return Pipeline(steps)
