@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ncpkit.cli import parse_projections
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (DEFAULT_DATA, axis_aligner, print_table, save_maps,  # noqa: E402
                      stage2_label, start_run, write_results)
@@ -161,14 +163,13 @@ def _supervision(args, matcher, shapes):
     """The shapes and maps the next stage learns from: ``matcher.transform(shapes)``, with
     ``--supervision-projections K:N[:b]`` each map projected ``N`` times on ``K`` basis
     functions (a ``ZoomOutRefiner`` step, lazy: only the pairs the next stage reads)."""
-    from ncpkit.estimators import ZoomOutRefiner
+    from ncpkit.estimators import iterated_projections
 
     given = matcher.transform(shapes)
     if not args.supervision_projections:
         return given
     k, n, both = args.supervision_projections
-    refiner = ZoomOutRefiner(k_init=k, k_final=k, n_final_iter=n - 1, bijective=both,
-                             k=max(128, k))
+    refiner = iterated_projections(k, n, bijective=both)
     return refiner.fit(given).transform(given)
 
 
@@ -410,9 +411,10 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
                         versus=previous_name)
         previous, previous_name = again, label
     if a.projections:  # the last round's maps, refined by iterated projections
+        from ncpkit.estimators import projection_params
+
         k, n, both = a.projections
-        refinement = dict(zoomout=k, zoomout_init=k, zoomout_final_iter=n - 1,
-                          zoomout_subsample=None, zoomout_bijective=both)
+        refinement = projection_params(k, n, bijective=both)
         kept = {key: previous.get_params()[key] for key in refinement}
         previous.set_params(**refinement)
         label = f"{previous_name} + {n} {'bijective ' if both else ''}projections at {k}"
@@ -420,20 +422,6 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             run.evaluate(name, label, previous, shapes, 0.0, **ref,
                          refinement=f"{'b' if both else ''}zoomout:{k}-{k}/{n - 1}@dense")
         previous.set_params(**kept)
-
-
-def _projections(text: str) -> tuple[int, int, bool]:
-    """``--projections K:N[:b]``: the basis size, the number of projections, and whether
-    both directions are refined together (``b``: bijective)."""
-    parts = text.split(":")
-    try:
-        k, n = int(parts[0]), int(parts[1])
-    except (ValueError, IndexError):
-        raise argparse.ArgumentTypeError(f"expected K:N or K:N:b, got {text!r}")
-    if k < 1 or n < 1 or len(parts) > 3 or parts[2:] not in ([], ["b"]):
-        raise argparse.ArgumentTypeError(f"expected K:N or K:N:b with K, N >= 1, got "
-                                         f"{text!r}")
-    return k, n, len(parts) == 3
 
 
 def check_input(run: Runner, dataset: str, given, stage2, *, given_by: str,
@@ -514,13 +502,13 @@ def main(argv=None) -> int:
                    help="align each test set among itself first, then turn it as a whole "
                         "(AxisAligner(joint_transform=True); for SCAPE_a)")
     p.add_argument("--zoomout", type=int, default=100, help="0: no ZoomOut rows")
-    p.add_argument("--projections", type=_projections, default=None, metavar="K:N[:b]",
+    p.add_argument("--projections", type=parse_projections, default=None, metavar="K:N[:b]",
                    help="also score the last round's maps projected N times on K basis "
                         "functions (dense; the network matchers' zoomout=K, zoomout_init=K, "
                         "zoomout_final_iter=N-1; ':b' both directions together, "
                         "zoomout_bijective=True): a label-free refinement, to be chosen on "
                         "the training pairs (refine_maps.py --all-pairs)")
-    p.add_argument("--supervision-projections", type=_projections, default=None,
+    p.add_argument("--supervision-projections", type=parse_projections, default=None,
                    metavar="K:N[:b]",
                    help="refine the maps each stage-2 round learns from (stage 1's, then each "
                         "round's) by N projections on K basis functions (dense, ':b' "

@@ -67,6 +67,17 @@ def _rounds(n: int, extra: str = "") -> str:
 
 _HEADING = ("; `heading_check=True` (the trained networks turn shapes that face backwards "
             "half a turn, label-free)")
+_REFINED_BEST = _BEST.replace("100 raw stage-1 maps", "100 stage-1 maps")
+
+
+def _refined_supervision(k: int, n: int) -> str:
+    """The configuration text of ``ncp_meshes.py --supervision-projections k:n:b``."""
+    return (f"; **every round's supervision refined** by {n} bijective projections at {k} "
+            "(the training-pair choice for stage-2 maps; label-free, but not the paper's "
+            "protocol: each round learns from refined maps, `make_ncp_pipeline("
+            "supervision_refiner=)`)")
+
+
 HEADLINES: list[dict] = [
     {"benchmark": "SMAL_r (staged 32/17 split, easier than the paper's)", "paper": "7.8 / 6.0",
      "faithful": [("ncp_smal_steps_faithful", "SMAL_r", _FAITHFUL)],
@@ -79,6 +90,9 @@ HEADLINES: list[dict] = [
               ("ncp_smal_steps_heading_rounds6_seed1", "SMAL_r", _BEST + _HEADING
                + _rounds(6, "; rounds 1-5: 4.05 / 3.52 / 3.25 / 3.18 / 3.09") + "; seed 1",
                "stage 2 repeated x5 (NN)"),
+              ("ncp_smal_steps_heading_supervision_projections", "SMAL_r", _REFINED_BEST
+               + _HEADING + _rounds(2) + _refined_supervision(200, 2) + "; seed 0",
+               "stage 2 repeated (NN)"),
               ("ncp_smal_steps_heading_couple1", "SMAL_r",
                _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
@@ -112,6 +126,10 @@ HEADLINES: list[dict] = [
               ("ncp_smal_steps_heading_rounds2_projections_seed1", "SMAL_r",
                _BEST + _HEADING + _rounds(2) + "; seed 1; then 2 bijective projections at "
                "200 (dense; the choice made on seed 0's training pairs), in the same run",
+               "stage 2 repeated + 2 bijective projections at 200"),
+              ("ncp_smal_steps_heading_supervision_projections", "SMAL_r", _REFINED_BEST
+               + _HEADING + _rounds(2) + _refined_supervision(200, 2) + "; seed 0; then the "
+               "same refinement of the last round's maps",
                "stage 2 repeated + 2 bijective projections at 200")],
      "note": "the screen (`refine_smal_rerun_{projections,bijective}_train`, 200 ordered "
              "pairs of 23 training shapes): none 6.33, ZoomOut 128 8.13, 2 projections at 200 "
@@ -132,6 +150,9 @@ HEADLINES: list[dict] = [
                "stage 2 repeated x2 (NN)"),
               ("ncp_faust_steps_rounds_maps_rerun", "FAUST_r", _BEST + _rounds(3)
                + "; seed 0", "stage 2 repeated x2 (NN)"),
+              ("ncp_faust_steps_supervision_projections", "FAUST_r", _REFINED_BEST
+               + _rounds(2) + _refined_supervision(128, 8) + "; seed 0",
+               "stage 2 repeated (NN)"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
              "(`ncp_faust_steps_rounds_seed1`); seed 1 again in session 17 (a faster machine "
@@ -184,7 +205,11 @@ HEADLINES: list[dict] = [
               ("ncp_faust_steps_rounds_projections_seed1", "FAUST_r", _BEST + _rounds(3)
                + "; seed 1; then 8 bijective projections at 128 (dense; the choice made on "
                "seed 0's training pairs), in the same run",
-               "stage 2 repeated x2 + 8 bijective projections at 128")],
+               "stage 2 repeated x2 + 8 bijective projections at 128"),
+              ("ncp_faust_steps_supervision_projections", "FAUST_r", _REFINED_BEST
+               + _rounds(2) + _refined_supervision(128, 8) + "; seed 0; then the same "
+               "refinement of the last round's maps",
+               "stage 2 repeated + 8 bijective projections at 128")],
      "note": "iterated projections at a fixed size pass ZoomOut's floor: chosen on 200 ordered "
              "training pairs, 8 bijective projections at 128 take a fourth run's maps from 1.843 "
              "to 1.639 (ZoomOut 1.750 on the same maps; "

@@ -18,7 +18,8 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .datasets import make_creatures
-from .estimators import DescriptorMatcher, NetworkMatcher, make_ncp_pipeline
+from .estimators import (DescriptorMatcher, NetworkMatcher, iterated_projections,
+                         make_ncp_pipeline, projection_params)
 from .geometry import precompute_operators
 from .io import ModelFileError, load_model, save_map, save_model
 from .metrics import evaluate_maps
@@ -218,9 +219,13 @@ def cmd_fit(args: argparse.Namespace) -> int:
     n1 = args.n_iter if args.n_iter_stage1 is None else args.n_iter_stage1
     n2 = args.n_iter if args.n_iter_stage2 is None else args.n_iter_stage2
     _print(f"fitting NCP-UN on {len(shapes)} shapes ({n1} + {n2} steps)")
+    refiner = None
+    if args.refine_supervision:
+        k, n, both = args.refine_supervision
+        refiner = iterated_projections(k, n, bijective=both)
     pipe = make_ncp_pipeline(stage1={"n_iter": n1},
                              stage2={"n_iter": n2, "map_method": args.map_method},
-                             stage2_rounds=args.stage2_rounds,
+                             stage2_rounds=args.stage2_rounds, supervision_refiner=refiner,
                              k=args.k, width=args.width, backbone=args.backbone,
                              random_state=args.seed,
                              verbose=True, train_vertices=args.train_vertices,
@@ -228,6 +233,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     pipe.fit(shapes)
     stage2 = pipe.steps[-1][1]  # the last round of stage 2
     stage2.set_params(verbose=False)  # the saved model predicts quietly
+    if args.refine:  # its maps refined when it matches
+        k, n, both = args.refine
+        stage2.set_params(**projection_params(k, n, bijective=both))
     save_model(stage2, out, overwrite=args.force)
     _print(f"saved {out}")
     return 0
@@ -257,6 +265,26 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
     return value
+
+
+def parse_projections(text: str) -> tuple[int, int, bool]:
+    """argparse type of ``K:N[:b]``: project each map ``N`` times on ``K`` basis
+    functions, ``b`` both directions together (:func:`ncpkit.estimators.iterated_projections`).
+
+    Examples
+    --------
+    >>> parse_projections("128:8:b")
+    (128, 8, True)
+    """
+    parts = text.split(":")
+    try:
+        k, n = int(parts[0]), int(parts[1])
+    except (ValueError, IndexError):
+        raise argparse.ArgumentTypeError(f"expected K:N or K:N:b, got {text!r}") from None
+    if k < 1 or n < 1 or len(parts) > 3 or parts[2:] not in ([], ["b"]):
+        raise argparse.ArgumentTypeError(f"expected K:N or K:N:b with K, N >= 1, got "
+                                         f"{text!r}")
+    return k, n, len(parts) == 3
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -302,6 +330,13 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--stage2-rounds", type=_positive_int, default=1,
                    help="rounds of stage 2, each trained on the previous round's maps "
                         "(the last one is saved)")
+    f.add_argument("--refine-supervision", type=parse_projections, default=None,
+                   metavar="K:N[:b]",
+                   help="refine the maps every round of stage 2 learns from: N projections "
+                        "on K basis functions, ':b' both directions together (label-free; "
+                        "FAUST_r: 128:8:b, SMAL_r: 200:2:b)")
+    f.add_argument("--refine", type=parse_projections, default=None, metavar="K:N[:b]",
+                   help="the saved model refines its maps the same way when it matches")
     f.add_argument("--max-time", type=float, default=None, help="seconds per stage")
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=cmd_fit)

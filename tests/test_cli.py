@@ -70,3 +70,21 @@ def test_stage2_rounds(mesh_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["demo", "--stage2-rounds", "0"])
     assert "stage2-rounds" in capsys.readouterr().err
+
+
+@pytest.mark.filterwarnings("ignore::ncpkit.estimators.CycleConsistencyWarning")
+def test_fit_refines_the_supervision_and_the_saved_maps(mesh_dir, tmp_path, capsys):
+    fit = ["fit", str(mesh_dir), "--n-iter", "2", "--k", "40", "--train-vertices", "200"]
+    plain, refined = tmp_path / "plain.ncp", tmp_path / "refined.ncp"
+    assert main(fit + ["--out", str(plain)]) == 0
+    assert main(fit + ["--out", str(refined), "--refine-supervision", "30:2:b",
+                       "--refine", "30:2"]) == 0
+    model = load_model(refined)
+    assert (model.zoomout, model.zoomout_final_iter, model.zoomout_bijective) == (30, 1, False)
+    # the network learned from other (refined) maps, so it reads shapes otherwise
+    shape = make_creatures(1, 300, random_state=5)
+    assert not np.allclose(load_model(plain).predict(shape)[0], model.predict(shape)[0])
+    for bad in ("30", "30:0", "30:2:x"):
+        with pytest.raises(SystemExit):
+            main(fit + ["--out", str(tmp_path / "x.ncp"), "--refine", bad])
+        assert "K:N" in capsys.readouterr().err

@@ -6,6 +6,7 @@
 ``make_ncp_pipeline``          both stages in a ``Pipeline``, shared parameters once
 ``DescriptorMatcher``          axiomatic baselines: HKS / WKS / xyz + NN or FMAP
 ``ZoomOutRefiner``             ZoomOut refinement of any matcher's maps
+``iterated_projections``       a ZoomOutRefiner projecting each map N times on K functions
 ``PairDenoiser``               test-time NCP: each map denoised by its own fresh network
 ``AxisAligner``                turn shapes to one heading about the up axis (no labels)
 ``RotationAligner``            turn shapes into one frame by full 3-D rotations (no labels)
@@ -27,7 +28,7 @@ from .baselines import DescriptorMatcher
 from .clusterwise import ClusterwiseMatcher
 from .denoise import PairDenoiser
 from .ncp import CycleConsistencyWarning, NCPRefiner, make_ncp_pipeline
-from .refine import ZoomOutRefiner
+from .refine import ZoomOutRefiner, iterated_projections, projection_params
 from .rotation_align import RotationAligner
 from .stage1 import UnsupervisedFMapMatcher
 from .transfer import FewShotKeypointDetector, LabelTransfer, default_transfer_matcher
@@ -37,4 +38,5 @@ __all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "ClusterwiseMatcher",
            "DescriptorMatcher", "FewShotKeypointDetector", "LabelTransfer", "NCPRefiner",
            "NetworkMatcher", "PairDenoiser", "RotationAligner", "UnsupervisedFMapMatcher",
            "ZoomOutRefiner",
-           "default_transfer_matcher", "make_ncp_pipeline", "unit_area"]
+           "default_transfer_matcher", "iterated_projections", "make_ncp_pipeline",
+           "projection_params", "unit_area"]

@@ -26,7 +26,7 @@ from ..fmaps import zoomout_refine
 from ..shape import Shape
 from ._base import BaseMapRefiner
 
-__all__ = ["ZoomOutRefiner"]
+__all__ = ["ZoomOutRefiner", "iterated_projections", "projection_params"]
 
 
 class ZoomOutRefiner(BaseMapRefiner):
@@ -111,3 +111,43 @@ class ZoomOutRefiner(BaseMapRefiner):
                               n_subsample=self.n_subsample, random_state=self.random_state,
                               k=self.k, sampling=self.sampling,
                               n_final_iter=self.n_final_iter, bijective=self.bijective)
+
+
+def iterated_projections(k: int, n: int, *, bijective: bool = False) -> ZoomOutRefiner:
+    """A refiner that projects each map ``n`` times on ``k`` basis functions (dense).
+
+    ZoomOut without the ladder (``k_init == k_final == k``, ``n_final_iter = n - 1``):
+    on maps that are already good (a stage 2's) iterated projections pass ZoomOut's floor,
+    and ``bijective=True`` refines both directions together (``doc/functional_maps.md``).
+    :func:`projection_params` gives the same refinement as a network matcher's
+    parameters.
+
+    Examples
+    --------
+    >>> r = iterated_projections(128, 8, bijective=True)
+    >>> r.k_init, r.k_final, r.n_final_iter, r.bijective
+    (128, 128, 7, True)
+    """
+    _check_projections(k, n)
+    return ZoomOutRefiner(k_init=k, k_final=k, n_final_iter=n - 1, bijective=bijective)
+
+
+def projection_params(k: int, n: int, *, bijective: bool = False) -> dict:
+    """The network matchers' ``zoomout*`` parameters of :func:`iterated_projections`.
+
+    Examples
+    --------
+    >>> from ncpkit.estimators import NCPRefiner
+    >>> NCPRefiner(**projection_params(200, 2, bijective=True)).zoomout_final_iter
+    1
+    """
+    _check_projections(k, n)
+    return dict(zoomout=k, zoomout_init=k, zoomout_final_iter=n - 1, zoomout_subsample=None,
+                zoomout_bijective=bijective)
+
+
+def _check_projections(k: int, n: int) -> None:
+    for name, value in (("k", k), ("n", n)):
+        if isinstance(value, bool) or not isinstance(value, Integral) or value < 1:
+            raise ValueError(f"iterated projections: {name} must be an int >= 1, got "
+                             f"{value!r}")
