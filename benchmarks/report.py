@@ -93,6 +93,9 @@ HEADLINES: list[dict] = [
               ("ncp_smal_steps_heading_supervision_projections", "SMAL_r", _REFINED_BEST
                + _HEADING + _rounds(2) + _refined_supervision(200, 2) + "; seed 0",
                "stage 2 repeated (NN)"),
+              ("ncp_smal_steps_heading_supervision_projections_seed1", "SMAL_r",
+               _REFINED_BEST + _HEADING + _rounds(2) + _refined_supervision(200, 2)
+               + "; seed 1", "stage 2 repeated (NN)"),
               ("ncp_smal_steps_heading_couple1", "SMAL_r",
                _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
@@ -111,7 +114,13 @@ HEADLINES: list[dict] = [
              "5.21 / 4.22 (`ncp_smal_steps_heading_seed1`). Without the "
              "heading check seed 1 gave 13.68 / 12.96: the aligner leaves a test hippo "
              "reversed (its 16 pairs near 80), `ncp_smal_steps_best_seed1`; the check turns "
-             "it, and the 4 training hippos the aligner reverses with every seed"},
+             "it, and the 4 training hippos the aligner reverses with every seed. **Within 30 "
+             "minutes:** two rounds, each trained on maps refined by 2 bijective projections "
+             "at 200 (label-free, not the paper's protocol), give 5.12 / 4.34 / **3.19** in "
+             "27.7 min with seed 1 (`ncp_smal_steps_heading_supervision_projections_seed1`) "
+             "and 5.21 / 4.20 / **3.24** with seed 0 (40.4 min, its BLAS threads not limited "
+             "beside another run; `ncp_smal_steps_heading_supervision_projections`); two "
+             "rounds on raw maps 3.51-3.56"},
     {"benchmark": "SMAL_r + a label-free refinement of stage 2 (iterated projections, chosen "
                   "on 200 training pairs)", "paper": "none (ZoomOut is worse on SMAL_r)",
      "faithful": [],
@@ -130,6 +139,10 @@ HEADLINES: list[dict] = [
               ("ncp_smal_steps_heading_supervision_projections", "SMAL_r", _REFINED_BEST
                + _HEADING + _rounds(2) + _refined_supervision(200, 2) + "; seed 0; then the "
                "same refinement of the last round's maps",
+               "stage 2 repeated + 2 bijective projections at 200"),
+              ("ncp_smal_steps_heading_supervision_projections_seed1", "SMAL_r",
+               _REFINED_BEST + _HEADING + _rounds(2) + _refined_supervision(200, 2)
+               + "; seed 1; then the same refinement of the last round's maps",
                "stage 2 repeated + 2 bijective projections at 200")],
      "note": "the screen (`refine_smal_rerun_{projections,bijective}_train`, 200 ordered "
              "pairs of 23 training shapes): none 6.33, ZoomOut 128 8.13, 2 projections at 200 "
@@ -154,7 +167,10 @@ HEADLINES: list[dict] = [
                + _rounds(2) + _refined_supervision(128, 8) + "; seed 0",
                "stage 2 repeated (NN)"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
-     "note": "repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
+     "note": "the best on **raw** supervision (the paper's protocol) is 3.16 / 2.12 / 1.82 / "
+             "**1.80** in three rounds (`ncp_faust_scape_a_joint_fitted_rounds`); the best "
+             "row trains every round on refined maps (round 1: 1.91). "
+             "Raw supervision repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
              "(`ncp_faust_steps_rounds_seed1`); seed 1 again in session 17 (a faster machine "
              "of the same label): 3.17 / 2.18 / 1.88 / **1.86** "
              "(`ncp_faust_steps_rounds_projections_seed1`, 32.3 min with the refinement). "
