@@ -70,6 +70,12 @@ _HEADING = ("; `heading_check=True` (the trained networks turn shapes that face 
 _REFINED_BEST = _BEST.replace("100 raw stage-1 maps", "100 stage-1 maps")
 
 
+_ZOOMOUT_FIRST = ("; stage 1's maps refined by ZoomOut 20 -> 128 (2000 samples) before the "
+                  "projections (`--supervision-zoomout 128`: on 10 training pairs ZoomOut "
+                  "128 had taken stage-1 maps to 1.73, the projections alone to 2.19)")
+_SUPZP = ("ncp_faust_scape_a_joint_fitted_supervision_zoomout_projections")
+
+
 def _refined_supervision(k: int, n: int) -> str:
     """The configuration text of ``ncp_meshes.py --supervision-projections k:n:b``."""
     return (f"; **every round's supervision refined** by {n} bijective projections at {k} "
@@ -166,6 +172,9 @@ HEADLINES: list[dict] = [
               ("ncp_faust_steps_supervision_projections", "FAUST_r", _REFINED_BEST
                + _rounds(2) + _refined_supervision(128, 8) + "; seed 0",
                "stage 2 repeated (NN)"),
+              (_SUPZP, "FAUST_r", _REFINED_BEST + _JOINT + "; `heading_check=\"fitted\"`"
+               + _rounds(2) + _refined_supervision(128, 8) + _ZOOMOUT_FIRST + "; seed 0",
+               "stage 2 repeated (NN)"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "the best on **raw** supervision (the paper's protocol) is 3.16 / 2.12 / 1.82 / "
              "**1.80** in three rounds (`ncp_faust_scape_a_joint_fitted_rounds`); the best "
@@ -225,6 +234,10 @@ HEADLINES: list[dict] = [
               ("ncp_faust_steps_supervision_projections", "FAUST_r", _REFINED_BEST
                + _rounds(2) + _refined_supervision(128, 8) + "; seed 0; then the same "
                "refinement of the last round's maps",
+               "stage 2 repeated + 8 bijective projections at 128"),
+              (_SUPZP, "FAUST_r", _REFINED_BEST + _JOINT + "; `heading_check=\"fitted\"`"
+               + _rounds(2) + _refined_supervision(128, 8) + _ZOOMOUT_FIRST + "; seed 0; "
+               "then the same projections of the last round's maps",
                "stage 2 repeated + 8 bijective projections at 128")],
      "note": "iterated projections at a fixed size pass ZoomOut's floor: chosen on 200 ordered "
              "training pairs, 8 bijective projections at 128 take a fourth run's maps from 1.843 "
@@ -258,6 +271,9 @@ HEADLINES: list[dict] = [
                _BEST + _JOINT + "; `heading_check=\"fitted\"`" + _rounds(3) + "; all 190 "
                "pairs; rounds 1-2: 8.74 / 9.31 (round 2 worse, and its label-free check "
                "warns: 4.57 against 3.89)", "stage 2 repeated x2 (NN)"),
+              (_SUPZP, "SCAPE_a (trained on FAUST_r)", _REFINED_BEST + _JOINT
+               + "; `heading_check=\"fitted\"`" + _rounds(2) + _refined_supervision(128, 8)
+               + _ZOOMOUT_FIRST + "; seed 0 (round 1: 7.80)", "stage 2 repeated (NN)"),
               ("ncp_faust_scape_a_joint_fitted", "SCAPE_a (trained on FAUST_r)",
                _BEST + _JOINT + "; `heading_check=\"fitted\"` (the training shapes "
                "checked, the jointly aligned test shapes read as they come); all 190 pairs"),
@@ -270,6 +286,18 @@ HEADLINES: list[dict] = [
              "(`ncp_faust_scape_a_joint_fitted_seed1`). Stage 1 with the test shapes "
              "left as the joint aligner had them (no heading check): 8.91 "
              "(`ncp_faust_scape_a_joint_noheading_stage1`)"},
+    {"benchmark": "F on SCAPE_a + a label-free refinement of stage 2 (iterated projections, "
+                  "FAUST_r's choice)", "paper": "none (2.7 / 2.6 with ZoomOut on SCAPE_r)",
+     "faithful": [],
+     "best": [(_SUPZP, "SCAPE_a (trained on FAUST_r)", _REFINED_BEST + _JOINT
+               + "; `heading_check=\"fitted\"`" + _rounds(2) + _refined_supervision(128, 8)
+               + _ZOOMOUT_FIRST + "; seed 0; then 8 bijective projections at 128 of the last "
+               "round's maps (chosen on FAUST_r training pairs, not on SCAPE_a)",
+               "stage 2 repeated + 8 bijective projections at 128")],
+     "note": "median 2.84, but 10.5 % of the pairs above 20: the mean is one shape's "
+             "(`mesh059`, 28.4 on its 19 pairs, as in every SCAPE_a run; then `mesh055` 13.8). "
+             "NN in the same run: 7.80 (round 1), 8.20 (round 2, and the label-free check "
+             "against its refined input warns)"},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
      "faithful": [], "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS)],
      "note": _SCAPE_NOTE},
