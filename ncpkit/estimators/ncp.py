@@ -461,10 +461,10 @@ def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] =
         trained on the previous round's maps (the paper's optional repetition). Steps
         ``"stage2"``, ``"stage2_round2"``, ...; the last one matches.
     supervision_refiner : BaseMapRefiner, optional
-        A map refiner (e.g. :class:`~ncpkit.estimators.ZoomOutRefiner` with
-        ``bijective=True``) put before every round of stage 2, so that each round learns
-        from refined maps: steps ``"refine_stage1"``, ``"refine_stage2"``, ... (clones,
-        lazily refining the pairs the next round reads). Label-free, but not the paper's
+        A map refiner (e.g. :func:`~ncpkit.estimators.iterated_projections`) put before
+        every round of stage 2, so that each round learns from refined maps: steps
+        ``"refine_stage1"``, ``"refine_stage2"``, ... (clones, lazily refining the pairs
+        the next round reads). Label-free, but not the paper's
         protocol, which trains on the raw maps. Default: none.
     **shared
         Parameters both stages have (:meth:`NetworkMatcher.shared_parameter_names`:
@@ -483,8 +483,8 @@ def make_ncp_pipeline(*, stage1: Optional[dict] = None, stage2: Optional[dict] =
     (16, 16, 'nce')
     >>> [name for name, _ in make_ncp_pipeline(stage2_rounds=2).steps]
     ['stage1', 'stage2', 'stage2_round2']
-    >>> from ncpkit.estimators import ZoomOutRefiner
-    >>> projections = ZoomOutRefiner(k_init=128, k_final=128, n_final_iter=7, bijective=True)
+    >>> from ncpkit.estimators import iterated_projections
+    >>> projections = iterated_projections(128, 8, bijective=True)  # a ZoomOutRefiner
     >>> [name for name, _ in make_ncp_pipeline(stage2_rounds=2,
     ...                                        supervision_refiner=projections).steps]
     ['stage1', 'refine_stage1', 'stage2', 'refine_stage2', 'stage2_round2']
