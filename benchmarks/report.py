@@ -178,7 +178,9 @@ HEADLINES: list[dict] = [
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "the best on **raw** supervision (the paper's protocol) is 3.16 / 2.12 / 1.82 / "
              "**1.80** in three rounds (`ncp_faust_scape_a_joint_fitted_rounds`); the best "
-             "row trains every round on refined maps (round 1: 1.91). "
+             "row trains every round on refined maps (round 1: 1.75); seed 1 with the same "
+             "recipe 3.17 / 1.91 / **1.83**, refined 1.64 "
+             "(`ncp_faust_steps_supervision_zoomout_projections_seed1`). "
              "Raw supervision repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
              "(`ncp_faust_steps_rounds_seed1`); seed 1 again in session 17 (a faster machine "
              "of the same label): 3.17 / 2.18 / 1.88 / **1.86** "
