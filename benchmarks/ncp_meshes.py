@@ -151,12 +151,17 @@ def _stage1_maps(stage1, args) -> str:
                     args)
 
 
+def _projected(label: str, projections) -> str:
+    """``label`` of maps refined by ``projections`` (a ``K:N[:b]`` triple, or None)."""
+    if not projections:
+        return label
+    k, n, both = projections
+    return f"{label} + {n} {'bijective ' if both else ''}projections at {k}"
+
+
 def _refined(label: str, args) -> str:
     """``label`` of the maps a stage learns from, with ``--supervision-projections``."""
-    if not args.supervision_projections:
-        return label
-    k, n, both = args.supervision_projections
-    return f"{label} + {n} {'bijective ' if both else ''}projections at {k}"
+    return _projected(label, args.supervision_projections)
 
 
 def _supervision(args, matcher, shapes):
@@ -387,11 +392,10 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         again.fit(given)
         t_again = time.perf_counter() - t0
         print(f"{label}: {again.n_iter_} steps in {t_again:.0f} s", flush=True)
-        if a.supervision_projections and a.supervision_pairs and used:
-            # refined, the maps it learned from are not the previous round's rows
-            run.evaluate(train_label, f"supervision ({_refined(previous_name, a)} maps)",
-                         _Fixed(given.maps), collection, t_again, pairs=used)
         if a.supervision_pairs and used:  # against the maps it learned from
+            if a.supervision_projections:  # refined, they are not the previous round's rows
+                run.evaluate(train_label, f"supervision ({_refined(previous_name, a)} maps)",
+                             _Fixed(given.maps), collection, t_again, pairs=used)
             run.evaluate(train_label, f"{label} (NN)",
                          again, collection, t_again, pairs=used,
                          supervision=_refined(previous_name, a))
@@ -417,7 +421,7 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         refinement = projection_params(k, n, bijective=both)
         kept = {key: previous.get_params()[key] for key in refinement}
         previous.set_params(**refinement)
-        label = f"{previous_name} + {n} {'bijective ' if both else ''}projections at {k}"
+        label = _projected(previous_name, a.projections)
         for name, shapes in tests.items():
             run.evaluate(name, label, previous, shapes, 0.0, **ref,
                          refinement=f"{'b' if both else ''}zoomout:{k}-{k}/{n - 1}@dense")

@@ -73,7 +73,7 @@ _REFINED_BEST = _BEST.replace("100 raw stage-1 maps", "100 stage-1 maps")
 _ZOOMOUT_FIRST = ("; stage 1's maps refined by ZoomOut 20 -> 128 (2000 samples) before the "
                   "projections (`--supervision-zoomout 128`: on 10 training pairs ZoomOut "
                   "128 had taken stage-1 maps to 1.73, the projections alone to 2.19)")
-_SUPZP = ("ncp_faust_scape_a_joint_fitted_supervision_zoomout_projections")
+_SUPZP = "ncp_faust_scape_a_joint_fitted_supervision_zoomout_projections"
 
 
 def _refined_supervision(k: int, n: int) -> str:
@@ -82,6 +82,12 @@ def _refined_supervision(k: int, n: int) -> str:
             "(the training-pair choice for stage-2 maps; label-free, but not the paper's "
             "protocol: each round learns from refined maps, `make_ncp_pipeline("
             "supervision_refiner=)`)")
+
+
+#: the configurations of the refined-supervision runs (SMAL_r; FAUST_r with ZoomOut first)
+_SMAL_REFINED = _REFINED_BEST + _HEADING + _rounds(2) + _refined_supervision(200, 2)
+_SUPZP_CONFIG = (_REFINED_BEST + _JOINT + "; `heading_check=\"fitted\"`" + _rounds(2)
+                 + _refined_supervision(128, 8) + _ZOOMOUT_FIRST + "; seed 0")
 
 
 HEADLINES: list[dict] = [
@@ -96,12 +102,11 @@ HEADLINES: list[dict] = [
               ("ncp_smal_steps_heading_rounds6_seed1", "SMAL_r", _BEST + _HEADING
                + _rounds(6, "; rounds 1-5: 4.05 / 3.52 / 3.25 / 3.18 / 3.09") + "; seed 1",
                "stage 2 repeated x5 (NN)"),
-              ("ncp_smal_steps_heading_supervision_projections", "SMAL_r", _REFINED_BEST
-               + _HEADING + _rounds(2) + _refined_supervision(200, 2) + "; seed 0",
+              ("ncp_smal_steps_heading_supervision_projections", "SMAL_r", _SMAL_REFINED
+               + "; seed 0",
                "stage 2 repeated (NN)"),
               ("ncp_smal_steps_heading_supervision_projections_seed1", "SMAL_r",
-               _REFINED_BEST + _HEADING + _rounds(2) + _refined_supervision(200, 2)
-               + "; seed 1", "stage 2 repeated (NN)"),
+               _SMAL_REFINED + "; seed 1", "stage 2 repeated (NN)"),
               ("ncp_smal_steps_heading_couple1", "SMAL_r",
                _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
@@ -142,13 +147,11 @@ HEADLINES: list[dict] = [
                _BEST + _HEADING + _rounds(2) + "; seed 1; then 2 bijective projections at "
                "200 (dense; the choice made on seed 0's training pairs), in the same run",
                "stage 2 repeated + 2 bijective projections at 200"),
-              ("ncp_smal_steps_heading_supervision_projections", "SMAL_r", _REFINED_BEST
-               + _HEADING + _rounds(2) + _refined_supervision(200, 2) + "; seed 0; then the "
-               "same refinement of the last round's maps",
+              ("ncp_smal_steps_heading_supervision_projections", "SMAL_r", _SMAL_REFINED
+               + "; seed 0; then the same refinement of the last round's maps",
                "stage 2 repeated + 2 bijective projections at 200"),
               ("ncp_smal_steps_heading_supervision_projections_seed1", "SMAL_r",
-               _REFINED_BEST + _HEADING + _rounds(2) + _refined_supervision(200, 2)
-               + "; seed 1; then the same refinement of the last round's maps",
+               _SMAL_REFINED + "; seed 1; then the same refinement of the last round's maps",
                "stage 2 repeated + 2 bijective projections at 200")],
      "note": "the screen (`refine_smal_rerun_{projections,bijective}_train`, 200 ordered "
              "pairs of 23 training shapes): none 6.33, ZoomOut 128 8.13, 2 projections at 200 "
@@ -172,9 +175,7 @@ HEADLINES: list[dict] = [
               ("ncp_faust_steps_supervision_projections", "FAUST_r", _REFINED_BEST
                + _rounds(2) + _refined_supervision(128, 8) + "; seed 0",
                "stage 2 repeated (NN)"),
-              (_SUPZP, "FAUST_r", _REFINED_BEST + _JOINT + "; `heading_check=\"fitted\"`"
-               + _rounds(2) + _refined_supervision(128, 8) + _ZOOMOUT_FIRST + "; seed 0",
-               "stage 2 repeated (NN)"),
+              (_SUPZP, "FAUST_r", _SUPZP_CONFIG, "stage 2 repeated (NN)"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "the best on **raw** supervision (the paper's protocol) is 3.16 / 2.12 / 1.82 / "
              "**1.80** in three rounds (`ncp_faust_scape_a_joint_fitted_rounds`); the best "
@@ -237,9 +238,8 @@ HEADLINES: list[dict] = [
                + _rounds(2) + _refined_supervision(128, 8) + "; seed 0; then the same "
                "refinement of the last round's maps",
                "stage 2 repeated + 8 bijective projections at 128"),
-              (_SUPZP, "FAUST_r", _REFINED_BEST + _JOINT + "; `heading_check=\"fitted\"`"
-               + _rounds(2) + _refined_supervision(128, 8) + _ZOOMOUT_FIRST + "; seed 0; "
-               "then the same projections of the last round's maps",
+              (_SUPZP, "FAUST_r",
+               _SUPZP_CONFIG + "; then the same projections of the last round's maps",
                "stage 2 repeated + 8 bijective projections at 128")],
      "note": "iterated projections at a fixed size pass ZoomOut's floor: chosen on 200 ordered "
              "training pairs, 8 bijective projections at 128 take a fourth run's maps from 1.843 "
@@ -273,9 +273,8 @@ HEADLINES: list[dict] = [
                _BEST + _JOINT + "; `heading_check=\"fitted\"`" + _rounds(3) + "; all 190 "
                "pairs; rounds 1-2: 8.74 / 9.31 (round 2 worse, and its label-free check "
                "warns: 4.57 against 3.89)", "stage 2 repeated x2 (NN)"),
-              (_SUPZP, "SCAPE_a (trained on FAUST_r)", _REFINED_BEST + _JOINT
-               + "; `heading_check=\"fitted\"`" + _rounds(2) + _refined_supervision(128, 8)
-               + _ZOOMOUT_FIRST + "; seed 0 (round 1: 7.80)", "stage 2 repeated (NN)"),
+              (_SUPZP, "SCAPE_a (trained on FAUST_r)", _SUPZP_CONFIG + " (round 1: 7.80)",
+               "stage 2 repeated (NN)"),
               ("ncp_faust_scape_a_joint_fitted", "SCAPE_a (trained on FAUST_r)",
                _BEST + _JOINT + "; `heading_check=\"fitted\"` (the training shapes "
                "checked, the jointly aligned test shapes read as they come); all 190 pairs"),
@@ -291,9 +290,8 @@ HEADLINES: list[dict] = [
     {"benchmark": "F on SCAPE_a + a label-free refinement of stage 2 (iterated projections, "
                   "FAUST_r's choice)", "paper": "none (2.7 / 2.6 with ZoomOut on SCAPE_r)",
      "faithful": [],
-     "best": [(_SUPZP, "SCAPE_a (trained on FAUST_r)", _REFINED_BEST + _JOINT
-               + "; `heading_check=\"fitted\"`" + _rounds(2) + _refined_supervision(128, 8)
-               + _ZOOMOUT_FIRST + "; seed 0; then 8 bijective projections at 128 of the last "
+     "best": [(_SUPZP, "SCAPE_a (trained on FAUST_r)",
+               _SUPZP_CONFIG + "; then 8 bijective projections at 128 of the last "
                "round's maps (chosen on FAUST_r training pairs, not on SCAPE_a)",
                "stage 2 repeated + 8 bijective projections at 128")],
      "note": "median 2.84, but 10.5 % of the pairs above 20: the mean is one shape's "
