@@ -434,7 +434,9 @@ def check_input(run: Runner, dataset: str, given, stage2, *, given_by: str,
     (``given``: the previous stage's ``MatchedShapes`` of the new shapes, as stage 2's
     supervision was made) by cycle error (``NCPRefiner.compare_with_input``; no ground
     truth). ``fitted`` / ``versus`` name the two in the row's method (a repeated stage 2
-    against stage 2), ``given_by`` the input maps as made (refined or not)."""
+    against stage 2), ``given_by`` the input maps as made (refined or not); with refined
+    input maps the fitted maps are refined the same way before the comparison
+    (``MatchedShapes.refiners``; the row's ``refined_both``)."""
     t0 = time.perf_counter()
     result = stage2.compare_with_input(given)
     if result is None:
@@ -444,10 +446,11 @@ def check_input(run: Runner, dataset: str, given, stage2, *, given_by: str,
     run.rows.append({"dataset": dataset, "method": method,
                      "metric": "cycle_error_x100", "value": round(own, 3),
                      "input_value": round(given_error, 3), "input": given_by, "n_pairs": n,
-                     "both_ways": True,
+                     "both_ways": True, "refined_both": bool(given.refiners),
                      "warns": bool(own > given_error),
                      "seconds": round(time.perf_counter() - t0, 1)})
-    print(f"  {dataset:<30} cycle error {fitted} {own:.2f} / {given_by} {given_error:.2f} "
+    both = " (both refined)" if given.refiners else ""
+    print(f"  {dataset:<30} cycle error {fitted}{both} {own:.2f} / {given_by} {given_error:.2f} "
           f"on {n} pairs both ways{' (a Pipeline warns)' if own > given_error else ''}",
           flush=True)
 

@@ -296,16 +296,22 @@ class MatchedShapes(Sequence):
         Lazily computed maps between all ordered pairs (``maps[(s, t)]`` is ``p2p_st``).
     source : str
         Which estimator made them (for reports).
+    refiners : tuple of BaseMapRefiner
+        The fitted map refiners that made ``maps`` from a matcher's maps, in order (empty
+        when the maps are a matcher's own). A stage 2 given refined maps applies the same
+        refiners to its own maps before comparing the two (``NCPRefiner``'s label-free
+        check), so that like is compared with like.
     """
 
     def __init__(self, shapes: Sequence[Shape], features: Sequence[np.ndarray],
-                 maps: PairMaps, source: str = "") -> None:
+                 maps: PairMaps, source: str = "", refiners: Sequence[Any] = ()) -> None:
         self._shapes = list(shapes)
         if len(features) != len(self._shapes):
             raise ValueError(f"features: {len(features)} arrays for {len(self._shapes)} shapes")
         self.features = list(features)
         self.maps = maps
         self.source = source
+        self.refiners = tuple(refiners)
 
     def __getitem__(self, i):
         if isinstance(i, slice):

@@ -274,3 +274,43 @@ def test_stage2_less_consistent_than_its_input_on_new_shapes_warns(small):
             small[:2], {(0, 1): perm}).match(given, [(0, 1)])
     with pytest.raises(TypeError, match="MatchedShapes"):
         fitted.compare_with_input(list(new))
+
+
+def test_label_free_check_refines_its_maps_like_a_refined_input(small):
+    # projected maps are more cycle-consistent than raw ones whatever their accuracy: given
+    # refined input maps, stage 2's maps are refined the same way before the comparison
+    from ncpkit.estimators import CycleConsistencyWarning, iterated_projections
+    from ncpkit.maps import MatchedShapes
+
+    rng = np.random.default_rng(2)
+    n = small[0].n_vertices
+    fitted = estimators.NCPRefiner(n_iter=2, **TINY).fit(
+        small[:2], {(0, 1): rng.integers(0, n, n), (1, 0): rng.integers(0, n, n)})
+    new = small[2:]
+    own = fitted.transform(new)  # refiners=(): the maps of a matcher
+    refiner = iterated_projections(20, 4, bijective=True).fit(own)
+    refined = refiner.transform(own)
+    assert own.refiners == () and refined.refiners == (refiner,)
+    # the input is stage 2's own maps refined: like with like, both errors are equal
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CycleConsistencyWarning)
+        fitted.match(refined, [(0, 1)])
+    ours, given, _ = fitted.compare_with_input(refined)
+    assert ours == given
+    # the same refined maps, their refinement forgotten: the raw maps look the worse ones
+    forgotten = MatchedShapes(new, refined.features, refined.maps, source="forgotten")
+    ours_raw, given_raw, _ = fitted.compare_with_input(forgotten)
+    assert given_raw == given < ours_raw
+    with pytest.warns(CycleConsistencyWarning, match="on these shapes the maps are less"):
+        fitted.match(forgotten, [(0, 1)])
+    # a model that refines its own maps is compared as it is
+    fitted.set_params(zoomout=10, zoomout_init=10, zoomout_subsample=None)
+    assert fitted.compare_with_input(refined)[0] != ours
+    # in fit too: trained on refined maps, its check refines its own maps first
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CycleConsistencyWarning)
+        m = estimators.NCPRefiner(n_iter=2, **TINY).fit(refined)
+    with pytest.warns(CycleConsistencyWarning, match="the fitted maps are less"):
+        plain = estimators.NCPRefiner(n_iter=2, **TINY).fit(list(new), dict(refined.maps))
+    assert m.supervision_cycle_error_ == plain.supervision_cycle_error_
+    assert m.cycle_error_ < plain.cycle_error_

@@ -239,7 +239,8 @@ class BaseMapRefiner(_MatcherMixin, TransformerMixin, BaseEstimator):
         features = (list(shapes.features) if isinstance(shapes, MatchedShapes)
                     else [np.zeros((s.n_vertices, 0)) for s in shape_list])
         source = f"{getattr(shapes, 'source', '')}+{type(self).__name__}".lstrip("+")
-        return MatchedShapes(shape_list, features, maps, source=source)
+        return MatchedShapes(shape_list, features, maps, source=source,
+                             refiners=(*getattr(shapes, "refiners", ()), self))
 
 
 def warn_if_degenerate(features: np.ndarray, shape: Shape, who: str) -> None:

@@ -10,6 +10,7 @@ supervision, on the training shapes and on new ones.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any, ClassVar, Optional, Sequence
@@ -278,7 +279,8 @@ class NCPRefiner(NetworkMatcher):
         self.selection_curve_ = [(int(i), float(v)) for i, v in
                                  zip(result.monitored_steps, result.monitored)]
         self._fit_headings(train, shapes, seed)
-        self._check_cycle_consistency(shapes, maps)
+        self._check_cycle_consistency(shapes, maps, getattr(shapes_in, "refiners", ()),
+                                      check_shapes(shapes_in))
         return self
 
     def _validation_shapes(self, n: int, seed: int) -> np.ndarray:
@@ -302,23 +304,41 @@ class NCPRefiner(NetworkMatcher):
         if hasattr(self, "validation_shapes_"):  # plain list in the state
             self.validation_shapes_ = np.asarray(self.validation_shapes_, dtype=np.int64)
 
-    def _check_cycle_consistency(self, shapes: list[Shape], maps: dict) -> None:
-        """Warn when the fitted maps are less cycle-consistent than their supervision."""
+    def _check_cycle_consistency(self, shapes: list[Shape], maps: dict,
+                                 refiners: tuple = (), originals: Sequence[Shape] = ()
+                                 ) -> None:
+        """Warn when the fitted maps are less cycle-consistent than their supervision (the
+        fitted maps refined first by ``refiners`` on ``originals`` when the supervision was
+        refined so: :meth:`_like_input`)."""
         both = [(s, t) for (s, t) in maps if s < t and (t, s) in maps]
         self.supervision_cycle_error_ = self.cycle_error_ = None
         if not both or not self.check_pairs:
             return
         pairs = evenly_spread(both, self.check_pairs)
-        own = self.match(shapes, pairs + [(t, s) for s, t in pairs])
+        own, refined = self._like_input(self.match(shapes, pairs + [(t, s) for s, t in pairs]),
+                                        originals, refiners)
         self.supervision_cycle_error_ = _mean_cycle_error(maps, shapes, pairs)
         self.cycle_error_ = _mean_cycle_error(own, shapes, pairs)
         if self.cycle_error_ > self.supervision_cycle_error_:
             warnings.warn(
-                f"NCPRefiner: the fitted maps are less cycle-consistent than the maps it was "
-                f"trained on (cycle error x100 {self.cycle_error_:.2f} against "
+                f"NCPRefiner: the fitted maps{refined} are less cycle-consistent than the "
+                f"maps it was trained on (cycle error x100 {self.cycle_error_:.2f} against "
                 f"{self.supervision_cycle_error_:.2f} on {len(pairs)} training pairs): stage 2 "
                 "may be worse than its input (train longer, or check the supervision)",
                 CycleConsistencyWarning, stacklevel=3)
+
+    def _like_input(self, own: Mapping, shapes: Sequence[Shape], refiners: tuple
+                    ) -> tuple[Mapping, str]:
+        """The fitted maps ``own`` made comparable with refined input maps: refined by the
+        same ``refiners`` (a ``MatchedShapes``' ``refiners``) unless this model refines its
+        own maps (``zoomout``); also the words that say so in a warning."""
+        if not refiners or self.zoomout is not None:
+            return own, ""
+        for refiner in refiners:
+            own = {(s, t): refiner.refine(shapes[s], shapes[t], p2p)
+                   for (s, t), p2p in own.items()}
+        names = " + ".join(type(r).__name__ for r in refiners)
+        return own, f" (refined by {names}, as the input was)"
 
     # ---------------------------------------------------------------- maps
     def match(self, shapes: Sequence[Shape], pairs: Optional[Any] = None) -> PairMaps:
@@ -349,6 +369,12 @@ class NCPRefiner(NetworkMatcher):
             Warn (:class:`CycleConsistencyWarning`) when the fitted maps are less
             cycle-consistent than the input's.
 
+        When the input maps were refined (``shapes.refiners``: a map refiner between the
+        stages, as ``make_ncp_pipeline(supervision_refiner=...)`` puts it), the fitted maps
+        are refined by the same refiners before the two are compared, unless this model
+        refines its own (``zoomout``): refined maps are more cycle-consistent than raw ones
+        whatever their accuracy.
+
         Returns
         -------
         (float, float, int) or None
@@ -377,14 +403,15 @@ class NCPRefiner(NetworkMatcher):
         fresh = super().match(shapes, extra) if extra else {}
         own = {p: (fresh if p in fresh else computed)[p] for p in ordered}
         plain = list(shapes)
+        own, refined = self._like_input(own, plain, shapes.refiners)
         result = (_mean_cycle_error(own, plain, chosen),
                   _mean_cycle_error(shapes.maps, plain, chosen), len(chosen))
         if warn and result[0] > result[1]:
             warnings.warn(
-                f"NCPRefiner: on these shapes the maps are less cycle-consistent than the "
-                f"input maps ({shapes.source or 'the previous stage'}; cycle error x100 "
-                f"{result[0]:.2f} against {result[1]:.2f} on {result[2]} pairs): stage 2 may "
-                "be worse than its input here; compare with the previous stage's maps",
+                f"NCPRefiner: on these shapes the maps{refined} are less cycle-consistent "
+                f"than the input maps ({shapes.source or 'the previous stage'}; cycle error "
+                f"x100 {result[0]:.2f} against {result[1]:.2f} on {result[2]} pairs): stage 2 "
+                "may be worse than its input here; compare with the previous stage's maps",
                 CycleConsistencyWarning, stacklevel=3)
         return result
 
