@@ -70,20 +70,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DEFAULT_DATA, load_maps, print_table, start_run, write_results  # noqa: E402
 
 LOADERS = {"FAUST_r": "load_faust_r", "SMAL_r": "load_smal_r", "SCAPE_r": "load_scape_r"}
+# test shapes only, loaded as ncp_meshes.py loads them (SCAPE_a in FAUST_r's frame)
+UNSPLIT = {"SCAPE_a": ("load_scape_a", {"frame": "faust"})}
 
 
 def dataset_key(label: str) -> str:
     """The staged dataset a group's label (``"FAUST_r (stage-2 training pairs)"``) names."""
-    key = next((k for k in LOADERS if label.startswith(k)), None)
+    key = next((k for k in (*LOADERS, *UNSPLIT) if label.startswith(k)), None)
     if key is None:
-        raise SystemExit(f"no loader for the maps of {label!r} (known: {sorted(LOADERS)})")
+        raise SystemExit(f"no loader for the maps of {label!r} (known: "
+                         f"{sorted([*LOADERS, *UNSPLIT])})")
     return key
 
 
 def load_by_name(data: Path, key: str) -> dict:
-    """``{name: Shape}`` of both splits of a staged dataset."""
+    """``{name: Shape}`` of both splits of a staged dataset (its one set for SCAPE_a)."""
     import ncpkit.datasets as ds
 
+    if key in UNSPLIT:
+        loader, kwargs = UNSPLIT[key]
+        return {sh.name: sh for sh in getattr(ds, loader)(data / key, **kwargs).shapes}
     loader = getattr(ds, LOADERS[key])
     return {sh.name: sh for split in ("train", "test")
             for sh in loader(data / key, split=split).shapes}
