@@ -101,8 +101,11 @@ class NCPRefiner(NetworkMatcher):
         :meth:`match` is given the :class:`~ncpkit.maps.MatchedShapes` of the previous
         stage (as in a ``Pipeline``), up to this many of the asked pairs (evenly spread,
         both ways) compare the fitted maps with the input's, and a warning says where
-        stage 2 is less cycle-consistent than its input on those shapes. ``0`` skips both
-        checks.
+        stage 2 is less cycle-consistent than its input on those shapes. Given refined
+        maps (``MatchedShapes.refiners`` not empty: a map refiner before this step), both
+        checks first refine the fitted maps of those pairs by the same refiners (their
+        cost for ``2 * check_pairs`` maps), unless ``zoomout`` refines them already.
+        ``0`` skips both checks.
     select_every : int, optional
         Label-free checkpoint selection: every this many steps, the cycle error of the
         network's own maps between ``check_pairs`` pairs of training shapes (10 when
