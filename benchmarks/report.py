@@ -90,6 +90,13 @@ _SUPZP_CONFIG = (_REFINED_BEST + _JOINT + "; `heading_check=\"fitted\"`" + _roun
                  + _refined_supervision(128, 8) + _ZOOMOUT_FIRST + "; seed 0")
 
 
+#: the coarse-to-fine refinement of FAUST_r's last round (doc/functional_maps.md)
+_CHAIN = (" 8 bijective projections at 128, then 2 at 256 (dense; the 256 step chosen on 60 "
+          "training pairs of the seed-0 run: 1.698 -> 1.623, "
+          "`refine_faust_supzp_chain{200,256,400}_train`)")
+_CHAIN_METHOD = "bzoomout:128-128/7@dense+bzoomout:256-256/1@dense"
+
+
 HEADLINES: list[dict] = [
     {"benchmark": "SMAL_r (staged 32/17 split, easier than the paper's)", "paper": "7.8 / 6.0",
      "faithful": [("ncp_smal_steps_faithful", "SMAL_r", _FAITHFUL)],
@@ -209,7 +216,10 @@ HEADLINES: list[dict] = [
                    "refine_faust_rerun_test": "ncp_faust_steps_rounds_maps_rerun",
                    "refine_faust_rounds_test": "ncp_faust_steps_rounds_maps",
                    "refine_faust_rounds_test_dense": "ncp_faust_steps_rounds_maps",
-                   "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000"},
+                   "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000",
+                   "refine_faust_supzp_chain256_test": _SUPZP,
+                   "refine_faust_rounds_seed1_chain256_test":
+                       "ncp_faust_steps_rounds_projections_seed1"},
      "best": [("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
                "ZoomOut 20 -> 128 with `sampling=\"source\"` (1000 samples of the source shape "
                "each searched against every target vertex, area-weighted)",
@@ -240,7 +250,11 @@ HEADLINES: list[dict] = [
                "stage 2 repeated + 8 bijective projections at 128"),
               (_SUPZP, "FAUST_r",
                _SUPZP_CONFIG + "; then the same projections of the last round's maps",
-               "stage 2 repeated + 8 bijective projections at 128")],
+               "stage 2 repeated + 8 bijective projections at 128"),
+              ("refine_faust_rounds_seed1_chain256_test", "FAUST_r", _BEST + _rounds(3)
+               + "; seed 1; then" + _CHAIN, "stage 2 repeated x2 (NN) + " + _CHAIN_METHOD),
+              ("refine_faust_supzp_chain256_test", "FAUST_r", _SUPZP_CONFIG + "; then"
+               + _CHAIN, "stage 2 repeated (NN) + " + _CHAIN_METHOD)],
      "note": "iterated projections at a fixed size pass ZoomOut's floor: chosen on 200 ordered "
              "training pairs, 8 bijective projections at 128 take a fourth run's maps from 1.843 "
              "to 1.639 (ZoomOut 1.750 on the same maps; "

@@ -314,3 +314,27 @@ def test_label_free_check_refines_its_maps_like_a_refined_input(small):
         plain = estimators.NCPRefiner(n_iter=2, **TINY).fit(list(new), dict(refined.maps))
     assert m.supervision_cycle_error_ == plain.supervision_cycle_error_
     assert m.cycle_error_ < plain.cycle_error_
+
+
+def test_refiners_chain_in_a_pipeline_and_the_check_applies_them_in_order(small):
+    # a coarse-to-fine chain of projections (FAUST_r: 8 at 128, then 2 at 256) is two
+    # refiners in a row; the MatchedShapes names both, and stage 2's check replays both
+    from sklearn.pipeline import make_pipeline
+
+    from ncpkit.estimators import iterated_projections
+
+    rng = np.random.default_rng(3)
+    n = small[0].n_vertices
+    fitted = estimators.NCPRefiner(n_iter=2, **TINY).fit(
+        small[:2], {(0, 1): rng.integers(0, n, n), (1, 0): rng.integers(0, n, n)})
+    new = small[2:]
+    own = fitted.transform(new)
+    chain = make_pipeline(iterated_projections(10, 2, bijective=True),
+                          iterated_projections(20, 2, bijective=True))
+    refined = chain.fit(own).transform(own)
+    first, second = (step for _, step in chain.steps)
+    assert refined.refiners == (first, second)
+    p2p = second.refine(new[0], new[1], first.refine(new[0], new[1], own.maps[(0, 1)]))
+    np.testing.assert_array_equal(refined.maps[(0, 1)], p2p)
+    ours, given, _ = fitted.compare_with_input(refined)
+    assert ours == given
