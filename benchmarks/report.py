@@ -307,11 +307,18 @@ HEADLINES: list[dict] = [
      "best": [(_SUPZP, "SCAPE_a (trained on FAUST_r)",
                _SUPZP_CONFIG + "; then 8 bijective projections at 128 of the last "
                "round's maps (chosen on FAUST_r training pairs, not on SCAPE_a)",
-               "stage 2 repeated + 8 bijective projections at 128")],
-     "note": "median 2.84, but 10.5 % of the pairs above 20: the mean is one shape's "
-             "(`mesh059`, 28.4 on its 19 pairs, as in every SCAPE_a run; then `mesh055` 13.8). "
-             "NN in the same run: 7.80 (round 1), 8.20 (round 2, and the label-free check "
-             "against its refined input warns)"},
+               "stage 2 repeated + 8 bijective projections at 128"),
+              ("refine_scape_a_supzp_chain256_test", "SCAPE_a (trained on FAUST_r)",
+               _SUPZP_CONFIG + "; then" + _CHAIN.replace("of the seed-0 run", "of FAUST_r, "
+                                                         "not on SCAPE_a"),
+               "stage 2 repeated (NN) + " + _CHAIN_METHOD)],
+     "maps_from": {"refine_scape_a_supzp_chain256_test": _SUPZP},
+     "note": "median 2.80 against a mean of 6.43: the mean is two shapes' "
+             "out-of-distribution poses (`where_maps_fail_scape_a{,_refined}`: `mesh059`'s "
+             "legs, 28.4 on its 19 pairs after the projections at 128, as in every SCAPE_a "
+             "run; `mesh055`'s upper body, 13.8). NN in the same run: 7.80 (round 1), 8.20 "
+             "(round 2; that run's label-free check compared raw maps with refined input "
+             "and warned, fixed since)"},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
      "faithful": [], "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS)],
      "note": _SCAPE_NOTE},
