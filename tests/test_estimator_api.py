@@ -276,18 +276,24 @@ def test_stage2_less_consistent_than_its_input_on_new_shapes_warns(small):
         fitted.compare_with_input(list(new))
 
 
+def _stage2_on_new_shapes(small, seed):
+    """A tiny stage 2 fitted on random maps of two shapes, the other two shapes and its
+    own (unrefined) ``MatchedShapes`` of them."""
+    rng = np.random.default_rng(seed)
+    n = small[0].n_vertices
+    fitted = estimators.NCPRefiner(n_iter=2, **TINY).fit(
+        small[:2], {(0, 1): rng.integers(0, n, n), (1, 0): rng.integers(0, n, n)})
+    new = small[2:]
+    return fitted, new, fitted.transform(new)
+
+
 def test_label_free_check_refines_its_maps_like_a_refined_input(small):
     # projected maps are more cycle-consistent than raw ones whatever their accuracy: given
     # refined input maps, stage 2's maps are refined the same way before the comparison
     from ncpkit.estimators import CycleConsistencyWarning, iterated_projections
     from ncpkit.maps import MatchedShapes
 
-    rng = np.random.default_rng(2)
-    n = small[0].n_vertices
-    fitted = estimators.NCPRefiner(n_iter=2, **TINY).fit(
-        small[:2], {(0, 1): rng.integers(0, n, n), (1, 0): rng.integers(0, n, n)})
-    new = small[2:]
-    own = fitted.transform(new)  # refiners=(): the maps of a matcher
+    fitted, new, own = _stage2_on_new_shapes(small, 2)  # own.refiners == (): raw maps
     refiner = iterated_projections(20, 4, bijective=True).fit(own)
     refined = refiner.transform(own)
     assert own.refiners == () and refined.refiners == (refiner,)
@@ -323,12 +329,7 @@ def test_refiners_chain_in_a_pipeline_and_the_check_applies_them_in_order(small)
 
     from ncpkit.estimators import iterated_projections
 
-    rng = np.random.default_rng(3)
-    n = small[0].n_vertices
-    fitted = estimators.NCPRefiner(n_iter=2, **TINY).fit(
-        small[:2], {(0, 1): rng.integers(0, n, n), (1, 0): rng.integers(0, n, n)})
-    new = small[2:]
-    own = fitted.transform(new)
+    fitted, new, own = _stage2_on_new_shapes(small, 3)
     chain = make_pipeline(iterated_projections(10, 2, bijective=True),
                           iterated_projections(20, 2, bijective=True))
     refined = chain.fit(own).transform(own)

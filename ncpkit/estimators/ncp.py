@@ -406,7 +406,7 @@ class NCPRefiner(NetworkMatcher):
         fresh = super().match(shapes, extra) if extra else {}
         own = {p: (fresh if p in fresh else computed)[p] for p in ordered}
         plain = list(shapes)
-        own, refined = self._like_input(own, plain, shapes.refiners)
+        own, refined = self._like_input(own, plain, getattr(shapes, "refiners", ()))
         result = (_mean_cycle_error(own, plain, chosen),
                   _mean_cycle_error(shapes.maps, plain, chosen), len(chosen))
         if warn and result[0] > result[1]:
