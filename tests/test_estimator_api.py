@@ -323,7 +323,7 @@ def test_label_free_check_refines_its_maps_like_a_refined_input(small):
 
 
 def test_refiners_chain_in_a_pipeline_and_the_check_applies_them_in_order(small):
-    # a coarse-to-fine chain of projections (FAUST_r: 8 at 128, then 2 at 256) is two
+    # a coarse-to-fine chain of projections (FAUST_r: 4 at 128, then 2 at 256) is two
     # refiners in a row; the MatchedShapes names both, and stage 2's check replays both
     from sklearn.pipeline import make_pipeline
 
