@@ -8,9 +8,10 @@ counts at its source vertex and at the target vertex the truth names). A row per
 gives the mean error of its pairs, the share of its vertices whose mean error is above
 ``--bad`` (default 20) and that share in each tenth of the shape's height along ``--up``
 (``bad_by_height``, lowest first): which part of a body its maps get wrong. The
-``--worst`` shapes (default 2) are drawn coloured by that error, from the front and the
-side, into ``doc/<name>.png``. A first row scores the whole group (it equals the
-benchmark's row for the same maps).
+``--worst`` shapes (default 2) are drawn coloured by that error, seen along two
+horizontal axes (FAUST_r: from the front, +z, and the side, -x), into
+``doc/<name>.png``. A first row scores the whole group (it equals the benchmark's row for
+the same maps).
 
 Usage::
 
@@ -35,6 +36,13 @@ from _common import DEFAULT_DATA, load_maps, print_table, start_run, write_resul
 from refine_maps import dataset_key, load_by_name  # noqa: E402
 
 AXES = {"x": 0, "y": 1, "z": 2}
+#: ``--up`` values: an axis, or its opposite (SMAL_r's feet point to +y: ``-y``)
+UP_CHOICES = [*AXES, *(f"-{a}" for a in AXES)]
+
+
+def up_direction(text: str) -> tuple[int, float]:
+    """``(axis index, sign)`` of an ``--up`` value (``"-y"`` -> ``(1, -1.0)``)."""
+    return AXES[text.lstrip("-")], -1.0 if text.startswith("-") else 1.0
 
 
 def per_vertex_errors(maps: dict, shapes: list, cache) -> tuple[dict, dict]:
@@ -58,11 +66,12 @@ def per_vertex_errors(maps: dict, shapes: list, cache) -> tuple[dict, dict]:
     return per, pair_means
 
 
-def bad_by_height(values: np.ndarray, vertices: np.ndarray, up: int, bad: float) -> list:
+def bad_by_height(values: np.ndarray, vertices: np.ndarray, up: tuple[int, float],
+                  bad: float) -> list:
     """The share of vertices with ``values > bad`` in each tenth of the height along ``up``
-    (height deciles of the vertices that have a value), lowest first."""
+    (``(axis, sign)``; height deciles of the vertices that have a value), lowest first."""
     known = ~np.isnan(values)
-    h = vertices[known, up]
+    h = up[1] * vertices[known, up[0]]
     edges = np.quantile(h, np.linspace(0.0, 1.0, 11))
     tenth = np.clip(np.searchsorted(edges, h, side="right") - 1, 0, 9)
     worse = values[known] > bad
@@ -70,19 +79,24 @@ def bad_by_height(values: np.ndarray, vertices: np.ndarray, up: int, bad: float)
             for i in range(10)]
 
 
-def draw(shapes: list, per: dict, worst: list, up: int, bad: float, title: str):
-    """Front and side views of the ``worst`` shapes coloured by their per-vertex error."""
+def draw(shapes: list, per: dict, worst: list, up: tuple[int, float], bad: float,
+         title: str):
+    """Two views of each of the ``worst`` shapes coloured by their per-vertex error."""
     from ncpkit.viz import plot_shape
     import matplotlib.pyplot as plt
 
     fig = plt.figure(figsize=(3.2 * 2 * len(worst), 4.2))
     # matplotlib's vertical axis is its z: turn ``up`` there (a proper rotation; with y up
     # and z to the front, as FAUST_r, the front faces matplotlib's x)
-    order = {0: [1, 2, 0], 1: [2, 0, 1], 2: [0, 1, 2]}[up]
+    order = {0: [1, 2, 0], 1: [2, 0, 1], 2: [0, 1, 2]}[up[0]]
+    flip = np.array([up[1], 1.0, up[1]])  # a downward axis: half a turn about the view's y
+    # seen from matplotlib's +x, then from its -y, named in the shapes' own axes
+    views = ((0.0, f"from {'+' if flip[0] > 0 else '-'}{'xyz'[order[0]]}"),
+             (-90.0, f"from -{'xyz'[order[1]]}"))
     for j, s in enumerate(worst):
-        shown = shapes[s].with_vertices(shapes[s].vertices[:, order])
+        shown = shapes[s].with_vertices(shapes[s].vertices[:, order] * flip)
         values = np.nan_to_num(per[s], nan=0.0)
-        for v, (azim, side) in enumerate(((0.0, "front"), (-90.0, "side"))):
+        for v, (azim, side) in enumerate(views):
             ax = fig.add_subplot(1, 2 * len(worst), 2 * j + v + 1, projection="3d")
             plot_shape(shown, values, ax=ax, cmap="magma_r", vmin=0.0, vmax=2 * bad,
                        view=(10.0, azim), colorbar=(j == len(worst) - 1 and v == 1),
@@ -97,8 +111,8 @@ def main(argv=None) -> int:
     p.add_argument("--dataset", required=True, help="the group's dataset label")
     p.add_argument("--method", required=True, help="the group's method label")
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
-    p.add_argument("--up", choices=sorted(AXES), default="y",
-                   help="the shapes' up axis as loaded (default y)")
+    p.add_argument("--up", choices=UP_CHOICES, default="y",
+                   help="the shapes' up direction as loaded (default y; SMAL_r: -y)")
     p.add_argument("--bad", type=float, default=20.0,
                    help="a vertex's mean error x100 above this counts as failed")
     p.add_argument("--worst", type=int, default=2, help="shapes to draw (0: no figure)")
@@ -120,7 +134,7 @@ def main(argv=None) -> int:
     names, maps = saved[(args.dataset, args.method)]
     by_name = load_by_name(args.data, dataset_key(args.dataset))
     shapes = [by_name[n] for n in names]
-    up = AXES[args.up]
+    up = up_direction(args.up)
     t0 = time.perf_counter()
     cache = GeodesicCache("heat", max_bytes=4 * 2**30, disk=True)
     per, pair_means = per_vertex_errors(maps, shapes, cache)
