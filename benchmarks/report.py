@@ -84,8 +84,10 @@ def _refined_supervision(k: int, n: int) -> str:
             "supervision_refiner=)`)")
 
 
-#: the configurations of the refined-supervision runs (SMAL_r; FAUST_r with ZoomOut first)
+#: the configurations of the refined-supervision runs (SMAL_r; FAUST_r; FAUST_r with
+#: ZoomOut first)
 _SMAL_REFINED = _REFINED_BEST + _HEADING + _rounds(2) + _refined_supervision(200, 2)
+_FAUST_REFINED = _REFINED_BEST + _rounds(2) + _refined_supervision(128, 8) + "; seed 0"
 _SUPZP_CONFIG = (_REFINED_BEST + _JOINT + "; `heading_check=\"fitted\"`" + _rounds(2)
                  + _refined_supervision(128, 8) + _ZOOMOUT_FIRST + "; seed 0")
 
@@ -179,8 +181,7 @@ HEADLINES: list[dict] = [
                "stage 2 repeated x2 (NN)"),
               ("ncp_faust_steps_rounds_maps_rerun", "FAUST_r", _BEST + _rounds(3)
                + "; seed 0", "stage 2 repeated x2 (NN)"),
-              ("ncp_faust_steps_supervision_projections", "FAUST_r", _REFINED_BEST
-               + _rounds(2) + _refined_supervision(128, 8) + "; seed 0",
+              ("ncp_faust_steps_supervision_projections", "FAUST_r", _FAUST_REFINED,
                "stage 2 repeated (NN)"),
               (_SUPZP, "FAUST_r", _SUPZP_CONFIG, "stage 2 repeated (NN)"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
@@ -244,9 +245,8 @@ HEADLINES: list[dict] = [
                + "; seed 1; then 8 bijective projections at 128 (dense; the choice made on "
                "seed 0's training pairs), in the same run",
                "stage 2 repeated x2 + 8 bijective projections at 128"),
-              ("ncp_faust_steps_supervision_projections", "FAUST_r", _REFINED_BEST
-               + _rounds(2) + _refined_supervision(128, 8) + "; seed 0; then the same "
-               "refinement of the last round's maps",
+              ("ncp_faust_steps_supervision_projections", "FAUST_r", _FAUST_REFINED
+               + "; then the same refinement of the last round's maps",
                "stage 2 repeated + 8 bijective projections at 128"),
               (_SUPZP, "FAUST_r",
                _SUPZP_CONFIG + "; then the same projections of the last round's maps",

@@ -50,13 +50,13 @@ def per_vertex_errors(maps: dict, shapes: list, cache) -> tuple[dict, dict]:
     reaches}, {(s, t): mean error x100})``. A map's error at a ground-truth correspondence
     counts at its source vertex and at the target vertex the truth names, so every pair
     speaks of both its shapes."""
-    from ncpkit.metrics import geodesic_errors, ground_truth_pairs
+    from ncpkit.metrics import ground_truth_pairs, point_errors
 
     total = {i: np.zeros(sh.n_vertices) for i, sh in enumerate(shapes)}
     count = {i: np.zeros(sh.n_vertices) for i, sh in enumerate(shapes)}
     pair_means = {}
-    for (s, t), p2p in maps.items():
-        errors = geodesic_errors(p2p, shapes[s], shapes[t], solver=cache) * 100
+    for (s, t), errors in point_errors(maps, shapes, cache=cache).items():
+        errors = errors * 100
         pair_means[(s, t)] = float(errors.mean())
         for i, rows in zip((s, t), ground_truth_pairs(shapes[s], shapes[t])):
             np.add.at(total[i], rows, errors)

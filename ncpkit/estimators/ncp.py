@@ -243,6 +243,7 @@ class NCPRefiner(NetworkMatcher):
             maps = maps.subset(chosen) if hasattr(maps, "subset") else \
                 {p: maps[p] for p in chosen}
         maps = check_maps(maps, shapes_in)  # reads lazy maps once: int arrays, small
+        as_given = shapes  # the shapes any refiners of the input refined (the checks)
         shapes = unit_area(shapes)
         trusted = self._trusted_vertices(shapes, shapes_in, maps,
                                          maps if given is None else given)
@@ -283,7 +284,7 @@ class NCPRefiner(NetworkMatcher):
                                  zip(result.monitored_steps, result.monitored)]
         self._fit_headings(train, shapes, seed)
         self._check_cycle_consistency(shapes, maps, getattr(shapes_in, "refiners", ()),
-                                      check_shapes(shapes_in))
+                                      as_given)
         return self
 
     def _validation_shapes(self, n: int, seed: int) -> np.ndarray:
