@@ -152,11 +152,15 @@ def _stage1_maps(stage1, args) -> str:
 
 
 def _projected(label: str, projections) -> str:
-    """``label`` of maps refined by ``projections`` (a ``K:N[:b]`` triple, or None)."""
+    """``label`` of maps refined by ``projections`` (a ``K:N[:b]`` triple, or None; a
+    schedule ``K1:N1,K2:N2`` reads "N1 ... at K1 then N2 at K2")."""
     if not projections:
         return label
     k, n, both = projections
-    return f"{label} + {n} {'bijective ' if both else ''}projections at {k}"
+    rungs = zip(k, n) if isinstance(k, list) else [(k, n)]
+    return (f"{label} + " + " then ".join(f"{nn} {'bijective ' if both else ''}projections "
+                                          f"at {kk}" if i == 0 else f"{nn} at {kk}"
+                                          for i, (kk, nn) in enumerate(rungs)))
 
 
 def _refined(label: str, args) -> str:
@@ -422,9 +426,11 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         kept = {key: previous.get_params()[key] for key in refinement}
         previous.set_params(**refinement)
         label = _projected(previous_name, a.projections)
+        spelled = (";".join(f"{kk}x{nn}" for kk, nn in zip(k, n)) if isinstance(k, list)
+                   else f"{k}-{k}/{n - 1}")  # as refine_maps.py --methods spells it
         for name, shapes in tests.items():
             run.evaluate(name, label, previous, shapes, 0.0, **ref,
-                         refinement=f"{'b' if both else ''}zoomout:{k}-{k}/{n - 1}@dense")
+                         refinement=f"{'b' if both else ''}zoomout:{spelled}@dense")
         previous.set_params(**kept)
 
 

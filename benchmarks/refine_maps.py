@@ -22,6 +22,10 @@ Refinements (``--methods``, comma-separated):
   ``zoomout:128-128/7@dense`` projects the map eight times onto 128 functions;
 * ``bzoomout:K`` (and ``bzoomout:S-K/N``): bijective ZoomOut, both directions refined
   together (:func:`ncpkit.fmaps.zoomout` ``bijective=True``; about twice the cost);
+* ``zoomout:K1xN1;K2xN2`` (and ``bzoomout:...``): a schedule, ``N1`` projections on ``K1``
+  functions then ``N2`` on ``K2`` in one refinement (``sizes=`` of
+  :func:`ncpkit.fmaps.zoomout`; bijective, both directions carried through, where the chain
+  ``bzoomout:K1-K1/..+bzoomout:K2-K2/..`` restarts the second from a point map);
 * ``consensus:R:V``: ``R`` rounds (default 1) of consensus over the group's shapes
   (:func:`ncpkit.consensus.consensus_maps`, at most ``V`` intermediates, default all): every
   map voted on by its compositions through the other shapes; the pairs not saved get the
@@ -149,13 +153,22 @@ def refine(method: str, shapes, maps, feats, memo: dict | None = None):
     if not bijective and (parts[0] != "zoomout" or len(parts) not in (2, 3)):
         raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K, zoomout:S-K/N, "
                          "zoomout:K:W, bzoomout:K, consensus:R:V or A+B")
-    sizes, _, n_final_iter = parts[1].partition("/")
-    k_init, _, k_final = sizes.rpartition("-")
-    k_init, k_final, n_final_iter = int(k_init or 20), int(k_final), int(n_final_iter or 0)
+    extra = {"bijective": True} if bijective else {"sampling": sampling}
+    if "x" in parts[1]:  # a schedule K1xN1;K2xN2: N1 projections on K1, then N2 on K2
+        try:
+            rungs = [tuple(map(int, rung.split("x"))) for rung in parts[1].split(";")]
+            extra["sizes"] = [k for k, n in rungs for _ in range(n)]
+        except ValueError:
+            raise SystemExit(f"refinement {method!r}: a schedule is K1xN1;K2xN2;...") from None
+        k_init = k_final = max(extra["sizes"])
+        n_final_iter = 0
+    else:
+        sizes, _, n_final_iter = parts[1].partition("/")
+        k_init, _, k_final = sizes.rpartition("-")
+        k_init, k_final, n_final_iter = int(k_init or 20), int(k_final), int(n_final_iter or 0)
     if not 1 <= k_init <= k_final:
         raise SystemExit(f"refinement {method!r}: ZoomOut's sizes must satisfy "
                          f"1 <= start <= end, got {k_init}-{k_final}")
-    extra = {"bijective": True} if bijective else {"sampling": sampling}
     out = {}
     for (s, t), p2p in maps.items():
         if len(parts) == 3:

@@ -93,10 +93,11 @@ _SUPZP_CONFIG = (_REFINED_BEST + _JOINT + "; `heading_check=\"fitted\"`" + _roun
 
 
 #: the coarse-to-fine refinement of FAUST_r's last round (doc/functional_maps.md)
-_CHAIN = (" 4 bijective projections at 128, then 2 at 256 (dense; chosen on 60 training "
-          "pairs of the seed-0 run: 1.738 as given, 8 at 128 1.698, 4 then 2 at 256 1.613, "
-          "8 then 2 at 256 1.623; `refine_faust_supzp_{chain256,ladder}_train`)")
-_CHAIN_METHOD = "bzoomout:128-128/3@dense+bzoomout:256-256/1@dense"
+_CHAIN = (" 4 bijective projections at 128, then 2 at 256, one refiner (a schedule of "
+          "sizes, dense; chosen on 60 training pairs of the seed-0 run: 1.738 as given, 8 at "
+          "128 1.698, 4 then 2 at 256 1.612, as two refiners in a row 1.613, 8 then 2 at 256 "
+          "1.623; `refine_faust_supzp_{chain256,ladder,schedule}_train`)")
+_CHAIN_METHOD = "bzoomout:128x4;256x2@dense"
 
 
 HEADLINES: list[dict] = [
@@ -218,8 +219,8 @@ HEADLINES: list[dict] = [
                    "refine_faust_rounds_test": "ncp_faust_steps_rounds_maps",
                    "refine_faust_rounds_test_dense": "ncp_faust_steps_rounds_maps",
                    "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000",
-                   "refine_faust_supzp_ladder_test": _SUPZP,
-                   "refine_faust_rounds_seed1_ladder_test":
+                   "refine_faust_supzp_schedule_test": _SUPZP,
+                   "refine_faust_rounds_seed1_schedule_test":
                        "ncp_faust_steps_rounds_projections_seed1"},
      "best": [("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
                "ZoomOut 20 -> 128 with `sampling=\"source\"` (1000 samples of the source shape "
@@ -251,9 +252,9 @@ HEADLINES: list[dict] = [
               (_SUPZP, "FAUST_r",
                _SUPZP_CONFIG + "; then the same projections of the last round's maps",
                "stage 2 repeated + 8 bijective projections at 128"),
-              ("refine_faust_rounds_seed1_ladder_test", "FAUST_r", _BEST + _rounds(3)
+              ("refine_faust_rounds_seed1_schedule_test", "FAUST_r", _BEST + _rounds(3)
                + "; seed 1; then" + _CHAIN, "stage 2 repeated x2 (NN) + " + _CHAIN_METHOD),
-              ("refine_faust_supzp_ladder_test", "FAUST_r", _SUPZP_CONFIG + "; then"
+              ("refine_faust_supzp_schedule_test", "FAUST_r", _SUPZP_CONFIG + "; then"
                + _CHAIN, "stage 2 repeated (NN) + " + _CHAIN_METHOD)],
      "note": "iterated projections at a fixed size pass ZoomOut's floor: chosen on 200 ordered "
              "training pairs, 8 bijective projections at 128 take a fourth run's maps from 1.843 "
@@ -308,12 +309,12 @@ HEADLINES: list[dict] = [
                _SUPZP_CONFIG + "; then 8 bijective projections at 128 of the last "
                "round's maps (chosen on FAUST_r training pairs, not on SCAPE_a)",
                "stage 2 repeated + 8 bijective projections at 128"),
-              ("refine_scape_a_supzp_ladder_test", "SCAPE_a (trained on FAUST_r)",
+              ("refine_scape_a_supzp_schedule_test", "SCAPE_a (trained on FAUST_r)",
                _SUPZP_CONFIG + "; then" + _CHAIN.replace("of the seed-0 run", "of FAUST_r's "
                                                          "seed-0 run, not on SCAPE_a"),
                "stage 2 repeated (NN) + " + _CHAIN_METHOD)],
-     "maps_from": {"refine_scape_a_supzp_ladder_test": _SUPZP},
-     "note": "median 2.80 against a mean of 6.43: the mean is two shapes' "
+     "maps_from": {"refine_scape_a_supzp_schedule_test": _SUPZP},
+     "note": "median 2.84 against a mean of 6.51: the mean is two shapes' "
              "out-of-distribution poses (`where_maps_fail_scape_a{,_refined}`: `mesh059`'s "
              "legs, 28.4 on its 19 pairs after the projections at 128, as in every SCAPE_a "
              "run; `mesh055`'s upper body, 13.8). NN in the same run: 7.80 (round 1), 8.20 "

@@ -13,7 +13,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Union
 
 import numpy as np
 
@@ -267,24 +267,37 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def parse_projections(text: str) -> tuple[int, int, bool]:
+def parse_projections(text: str) -> tuple[Union[int, list[int]], Union[int, list[int]], bool]:
     """argparse type of ``K:N[:b]``: project each map ``N`` times on ``K`` basis
-    functions, ``b`` both directions together (:func:`ncpkit.estimators.iterated_projections`).
+    functions, ``b`` both directions together (:func:`ncpkit.estimators.iterated_projections`);
+    rungs joined by commas are a coarse-to-fine schedule (``128:4:b,256:2:b``: four
+    projections on 128 functions, then two on 256), all with or all without ``b``.
 
     Examples
     --------
     >>> parse_projections("128:8:b")
     (128, 8, True)
+    >>> parse_projections("128:4:b,256:2:b")
+    ([128, 256], [4, 2], True)
     """
-    parts = text.split(":")
-    try:
-        k, n = int(parts[0]), int(parts[1])
-    except (ValueError, IndexError):
-        raise argparse.ArgumentTypeError(f"expected K:N or K:N:b, got {text!r}") from None
-    if k < 1 or n < 1 or len(parts) > 3 or parts[2:] not in ([], ["b"]):
-        raise argparse.ArgumentTypeError(f"expected K:N or K:N:b with K, N >= 1, got "
-                                         f"{text!r}")
-    return k, n, len(parts) == 3
+    rungs = []
+    for rung in text.split(","):
+        parts = rung.split(":")
+        try:
+            k, n = int(parts[0]), int(parts[1])
+        except (ValueError, IndexError):
+            raise argparse.ArgumentTypeError(f"expected K:N or K:N:b (rungs joined by "
+                                             f"commas), got {text!r}") from None
+        if k < 1 or n < 1 or len(parts) > 3 or parts[2:] not in ([], ["b"]):
+            raise argparse.ArgumentTypeError(f"expected K:N or K:N:b with K, N >= 1, got "
+                                             f"{rung!r} in {text!r}")
+        rungs.append((k, n, len(parts) == 3))
+    if len({both for _, _, both in rungs}) > 1:
+        raise argparse.ArgumentTypeError(f"the rungs of {text!r} must all end in ':b' "
+                                         "(both directions) or none")
+    if len(rungs) == 1:
+        return rungs[0]
+    return [k for k, _, _ in rungs], [n for _, n, _ in rungs], rungs[0][2]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -333,10 +346,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--refine-supervision", type=parse_projections, default=None,
                    metavar="K:N[:b]",
                    help="refine the maps every round of stage 2 learns from: N projections "
-                        "on K basis functions, ':b' both directions together (label-free; "
-                        "FAUST_r: 128:8:b, SMAL_r: 200:2:b)")
+                        "on K basis functions, ':b' both directions together, rungs joined "
+                        "by commas in turn (label-free; FAUST_r: 128:8:b, SMAL_r: 200:2:b)")
     f.add_argument("--refine", type=parse_projections, default=None, metavar="K:N[:b]",
-                   help="the saved model refines its maps the same way when it matches")
+                   help="the saved model refines its maps this way when it matches "
+                        "(FAUST_r: 128:4:b,256:2:b)")
     f.add_argument("--max-time", type=float, default=None, help="seconds per stage")
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=cmd_fit)

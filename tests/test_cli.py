@@ -84,7 +84,17 @@ def test_fit_refines_the_supervision_and_the_saved_maps(mesh_dir, tmp_path, caps
     # the network learned from other (refined) maps, so it reads shapes otherwise
     shape = make_creatures(1, 300, random_state=5)
     assert not np.allclose(load_model(plain).predict(shape)[0], model.predict(shape)[0])
-    for bad in ("30", "30:0", "30:2:x"):
+    # a schedule: two projections on 20 functions, then one on 30, both directions
+    ladder = tmp_path / "ladder.ncp"
+    assert main(fit + ["--out", str(ladder), "--refine", "20:2:b,30:1:b"]) == 0
+    model = load_model(ladder)
+    assert (model.zoomout, model.zoomout_bijective) == ([20, 20, 30], True)
+    assert model.match(make_creatures(2, 300, random_state=5), pairs=[(0, 1)])[(0, 1)].shape \
+        == (300,)
+    for bad in ("30", "30:0", "30:2:x", "20:2,30"):
         with pytest.raises(SystemExit):
             main(fit + ["--out", str(tmp_path / "x.ncp"), "--refine", bad])
         assert "K:N" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(fit + ["--out", str(tmp_path / "x.ncp"), "--refine", "20:2:b,30:1"])
+    assert "all end in ':b'" in capsys.readouterr().err

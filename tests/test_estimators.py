@@ -14,7 +14,8 @@ from sklearn.pipeline import Pipeline
 from sklearn.utils._param_validation import InvalidParameterError
 
 from ncpkit.datasets import make_creatures
-from ncpkit.estimators import NCPRefiner, UnsupervisedFMapMatcher, ZoomOutRefiner
+from ncpkit.estimators import (NCPRefiner, UnsupervisedFMapMatcher, ZoomOutRefiner,
+                               iterated_projections, projection_params)
 from ncpkit.fmaps import zoomout_refine
 from ncpkit.metrics import evaluate_maps
 
@@ -105,9 +106,32 @@ def test_zoomout_final_iter_reaches_the_maps(creatures):
     with pytest.raises(ValueError, match="zoomout_sampling='source'"):
         ncp.set_params(zoomout_subsample=60, zoomout_sampling="source").fit(creatures[:3],
                                                                              maps)
+    # a schedule of sizes: the refiner's and the network matcher's are the function's
+    ncp.set_params(zoomout_subsample=None, zoomout_sampling="both")
+    direct = zoomout_refine(creatures[0], creatures[1], maps[(0, 1)], sizes=[20, 20, 30],
+                            k=30, bijective=True)
+    refiner = iterated_projections([20, 30], [2, 1], bijective=True).fit(creatures[:3])
+    np.testing.assert_array_equal(refiner.refine(creatures[0], creatures[1], maps[(0, 1)]),
+                                  direct)
+    assert clone(refiner).get_params()["sizes"] == [20, 20, 30]
+    ncp.set_params(**projection_params([20, 30], [2, 1], bijective=True))
+    assert ncp.get_params()["zoomout"] == [20, 20, 30]
+    assert not np.array_equal(ncp.match(creatures[:3], [(0, 1)])[(0, 1)], four)
+    for bad in ([20, 0], []):
+        with pytest.raises(ValueError, match="zoomout"):
+            clone(ncp).set_params(zoomout=bad).fit(creatures[:3], maps)
+        with pytest.raises(ValueError, match="sizes"):
+            ZoomOutRefiner(sizes=bad).fit(creatures[:3])
+    with pytest.raises(ValueError, match="largest of sizes"):
+        ZoomOutRefiner(sizes=[20, 40], k=30).fit(creatures[:3])
+    with pytest.raises(ValueError, match="same length"):
+        iterated_projections([20, 30], [2])
+    with pytest.raises(ValueError, match="both as ints or both as sequences"):
+        projection_params([20, 30], 2)
     # a refinement larger than the network's k computes its own eigenpairs
     ncp.set_params(zoomout=40, zoomout_init=40, zoomout_sampling="both",
-                   zoomout_subsample=None).fit(creatures[:3], maps)
+                   zoomout_subsample=None, zoomout_final_iter=3,
+                   zoomout_bijective=True).fit(creatures[:3], maps)
     assert ncp.match(creatures[:3], [(0, 1)])[(0, 1)].shape == (creatures[0].n_vertices,)
 
 

@@ -204,6 +204,40 @@ def test_iterated_projections_at_a_fixed_size(pair):
         zoomout(noisy, p["P1"], p["P2"], k_final=20, n_final_iter=-1)
 
 
+def test_a_schedule_of_sizes_is_the_ladder_and_goes_coarse_to_fine(pair):
+    """``sizes`` lists every projection: ZoomOut's ladder and iterated projections are
+    schedules, and a coarse-to-fine one repairs more than its coarse rung alone."""
+    p = pair
+    noisy = noisy_start(p, 0.7)
+    for kw, sizes in ((dict(k_init=10, k_final=20, step=5, n_final_iter=2),
+                       [10, 15, 20, 20, 20]),
+                      (dict(k_init=20, k_final=20, n_final_iter=3), [20] * 4)):
+        for both in (False, True):
+            a = zoomout(noisy, p["P1"], p["P2"], mass2=p["M2"], mass1=p["M1"],
+                        bijective=both, **kw)
+            b = zoomout(noisy, p["P1"], p["P2"], mass2=p["M2"], mass1=p["M1"],
+                        bijective=both, sizes=sizes)
+            np.testing.assert_array_equal(a[1], b[1])
+            np.testing.assert_allclose(a[0], b[0])
+    C, fine, hist = zoomout(noisy, p["P1"], p["P2"], mass2=p["M2"], mass1=p["M1"],
+                            bijective=True, sizes=[10, 10, K, K], return_history=True)
+    assert [h.shape[0] for h in hist] == [10, 10, K, K] and C.shape == (K, K)
+    coarse = zoomout(noisy, p["P1"], p["P2"], mass2=p["M2"], mass1=p["M1"], bijective=True,
+                     sizes=[10, 10])[1]
+    assert np.mean(fine == p["perm"]) > np.mean(coarse == p["perm"])
+    # a C_12 start: every entry is an iteration
+    hist = zoomout(np.eye(10), p["P1"], p["P2"], sizes=[15, 20], return_history=True)[2]
+    assert [h.shape[0] for h in hist] == [10, 15, 20]
+    for bad, match in (([], "non-empty"), ([20, 0], "ints >= 1"), ("20", "sequence"),
+                       ([K + 5], "k_final")):
+        with pytest.raises(ValueError, match=match):
+            zoomout(noisy, p["P1"], p["P2"], sizes=bad)
+    with pytest.raises(ValueError, match="k_init=12 disagrees"):
+        zoomout(noisy, p["P1"], p["P2"], sizes=[10, 20], k_init=12)
+    with pytest.raises(ValueError, match="k_final or sizes"):
+        zoomout(noisy, p["P1"], p["P2"])
+
+
 def test_zoomout_bad_input(pair):
     p = pair
     with pytest.raises(ValueError, match="k_final"):

@@ -17,13 +17,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from numbers import Integral, Real
-from typing import Any, Callable, ClassVar, Optional, Sequence
+from typing import Any, Callable, ClassVar, Optional, Sequence, Union
 
 import numpy as np
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
-from ..fmaps import features_to_p2p, fmap_to_p2p, solve_fmap, zoomout_refine
+from ..fmaps import check_sizes, features_to_p2p, fmap_to_p2p, solve_fmap, zoomout_refine
 from ..geometry import compute_operators, precompute_operators, simplify
 from ..geometry.alignment import axis_rotation, rotate_about_axis
 from ..shape import Shape
@@ -141,9 +141,12 @@ mask : {"squared_difference", "resolvent"}, default="squared_difference"
     ``lam=100``, and at ``1e-3`` is no regulariser; see :func:`ncpkit.fmaps.laplacian_mask`
     and ``doc/functional_maps.md``). The paper's is the default since issue 11: it wins on
     every real benchmark measured (FAUST_r validation, SMAL_r), not on the generated demo.
-zoomout : int, optional
+zoomout : int or sequence of int, optional
     Refine every predicted map with ZoomOut up to this spectral size (more than ``k``
-    computes that many eigenpairs for the refinement alone). On
+    computes that many eigenpairs for the refinement alone); a sequence is the size of
+    every projection in order (:func:`ncpkit.fmaps.zoomout`'s ``sizes``; then
+    ``zoomout_init`` and ``zoomout_final_iter`` are unused; :func:`~ncpkit.estimators.
+    projection_params` builds one). On
     FAUST_r's stage-2 maps (2.10), 60 is a fixed point (2.10), ``k`` (128) gives 1.80 and,
     dense (``zoomout_subsample=None``), 1.74; on SMAL_r (non-isometric) ZoomOut makes
     the maps worse (``doc/functional_maps.md``).
@@ -250,7 +253,7 @@ class NetworkMatcher(BaseMatcher):
     n_fmap: int = 30
     lam: float = 1e-3
     mask: str = "squared_difference"
-    zoomout: Optional[int] = None
+    zoomout: Union[None, int, Sequence[int]] = None
     zoomout_init: int = 20
     zoomout_subsample: Optional[int] = 2000
     zoomout_sampling: str = "both"
@@ -291,7 +294,7 @@ class NetworkMatcher(BaseMatcher):
         "n_fmap": _positive_int,
         "lam": [Interval(Real, 0, None, closed="left")],
         "mask": [StrOptions({"resolvent", "squared_difference"})],
-        "zoomout": _optional_positive_int,
+        "zoomout": [*_optional_positive_int, list, tuple],
         "zoomout_init": _positive_int,
         "zoomout_subsample": _optional_positive_int,
         "zoomout_sampling": [StrOptions({"both", "source"})],
@@ -340,7 +343,9 @@ class NetworkMatcher(BaseMatcher):
                 f"max_angle < 90 (got input_features={self.input_features!r}, rotate="
                 f"{self.rotate!r}, max_angle={self.max_angle}), whose networks do not learn "
                 "a heading")
-        if self.zoomout is not None and self.zoomout < self.zoomout_init:
+        if isinstance(self.zoomout, (list, tuple)):
+            check_sizes(self.zoomout, "zoomout")
+        elif self.zoomout is not None and self.zoomout < self.zoomout_init:
             raise ValueError(f"zoomout={self.zoomout} must be >= zoomout_init="
                              f"{self.zoomout_init}")
         if (self.zoomout_bijective and self.zoomout_sampling == "source"
@@ -585,13 +590,16 @@ class NetworkMatcher(BaseMatcher):
                               mask=self.mask)
             p2p_st = fmap_to_p2p(C_ts, ops_t.evecs[:, :k], ops_s.evecs[:, :k])
         if self.zoomout is not None:
+            schedule = isinstance(self.zoomout, (list, tuple))
+            k_final = max(self.zoomout) if schedule else self.zoomout
             p2p_st = zoomout_refine(shape_s, shape_t, p2p_st,
-                                    k_init=min(self.zoomout_init, self.zoomout),
-                                    k_final=self.zoomout, n_subsample=self.zoomout_subsample,
-                                    k=max(self.k, self.zoomout),
+                                    k_init=min(self.zoomout_init, k_final),
+                                    k_final=k_final, n_subsample=self.zoomout_subsample,
+                                    k=max(self.k, k_final),
                                     sampling=self.zoomout_sampling,
                                     n_final_iter=self.zoomout_final_iter,
-                                    bijective=self.zoomout_bijective)
+                                    bijective=self.zoomout_bijective,
+                                    sizes=self.zoomout if schedule else None)
         return p2p_st
 
     # ---------------------------------------------------------------- persistence

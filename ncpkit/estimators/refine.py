@@ -16,13 +16,13 @@ The fmap math is :func:`ncpkit.fmaps.zoomout_refine`; this is its estimator.
 from __future__ import annotations
 
 from numbers import Integral
-from typing import Any, Optional, Sequence
+from typing import Any, Optional, Sequence, Union
 
 import numpy as np
 from sklearn.base import _fit_context
 from sklearn.utils._param_validation import Interval, StrOptions
 
-from ..fmaps import zoomout_refine
+from ..fmaps import check_sizes, zoomout_refine
 from ..shape import Shape
 from ._base import BaseMapRefiner
 
@@ -57,6 +57,11 @@ class ZoomOutRefiner(BaseMapRefiner):
     bijective : bool, default=False
         Refine both directions of each pair together (:func:`ncpkit.fmaps.zoomout`'s
         ``bijective``; about twice the cost). Not with ``sampling="source"``.
+    sizes : sequence of int, optional
+        The size of every projection in order (:func:`ncpkit.fmaps.zoomout`'s ``sizes``),
+        instead of ``k_init``, ``k_final``, ``step`` and ``n_final_iter`` (then unused):
+        ``[128] * 4 + [256] * 2`` projects each map four times on 128 functions, then twice
+        on 256 (:func:`iterated_projections` builds it).
 
     Attributes
     ----------
@@ -74,12 +79,14 @@ class ZoomOutRefiner(BaseMapRefiner):
         "random_state": [Interval(Integral, 0, None, closed="left"), None],
         "n_final_iter": [Interval(Integral, 0, None, closed="left")],
         "bijective": ["boolean"],
+        "sizes": [list, tuple, None],
     }
 
     def __init__(self, k_init: int = 20, k_final: int = 100, step: int = 1,
                  n_subsample: Optional[int] = None, k: Optional[int] = None,
                  random_state: Any = 0, sampling: str = "both",
-                 n_final_iter: int = 0, bijective: bool = False) -> None:
+                 n_final_iter: int = 0, bijective: bool = False,
+                 sizes: Optional[Sequence[int]] = None) -> None:
         self.k_init = k_init
         self.k_final = k_final
         self.step = step
@@ -89,12 +96,21 @@ class ZoomOutRefiner(BaseMapRefiner):
         self.sampling = sampling
         self.n_final_iter = n_final_iter
         self.bijective = bijective
+        self.sizes = sizes
+
+    def _largest_size(self) -> int:
+        return self.k_final if self.sizes is None else max(self.sizes)
 
     def _check_consistency(self) -> None:
-        if self.k_init > self.k_final:
+        if self.sizes is not None:
+            check_sizes(self.sizes, "sizes")
+        elif self.k_init > self.k_final:
             raise ValueError(f"k_init={self.k_init} must be <= k_final={self.k_final}")
-        if self.k is not None and self.k < self.k_final:
-            raise ValueError(f"k={self.k} must be >= k_final={self.k_final}")
+        largest = self.k_final if self.sizes is None else max(self.sizes)
+        if self.k is not None and self.k < largest:
+            raise ValueError(f"k={self.k} must be >= " + (
+                f"k_final={self.k_final}" if self.sizes is None
+                else f"the largest of sizes ({largest})"))
         if self.bijective and self.sampling == "source" and self.n_subsample is not None:
             raise ValueError("bijective=True does not take sampling='source'")
 
@@ -110,29 +126,40 @@ class ZoomOutRefiner(BaseMapRefiner):
                               k_final=self.k_final, step=self.step,
                               n_subsample=self.n_subsample, random_state=self.random_state,
                               k=self.k, sampling=self.sampling,
-                              n_final_iter=self.n_final_iter, bijective=self.bijective)
+                              n_final_iter=self.n_final_iter, bijective=self.bijective,
+                              sizes=self.sizes)
 
 
-def iterated_projections(k: int, n: int, *, bijective: bool = False) -> ZoomOutRefiner:
+def iterated_projections(k: Union[int, Sequence[int]], n: Union[int, Sequence[int]], *,
+                         bijective: bool = False) -> ZoomOutRefiner:
     """A refiner that projects each map ``n`` times on ``k`` basis functions (dense).
 
     ZoomOut without the ladder (``k_init == k_final == k``, ``n_final_iter = n - 1``):
     on maps that are already good (a stage 2's) iterated projections pass ZoomOut's floor,
     and ``bijective=True`` refines both directions together (``doc/functional_maps.md``).
-    :func:`projection_params` gives the same refinement as a network matcher's
-    parameters.
+    Sequences give a coarse-to-fine schedule: ``iterated_projections([128, 256], [4, 2])``
+    projects four times on 128 functions, then twice on 256, in one refinement
+    (``sizes=[128] * 4 + [256] * 2``; with ``bijective``, both directions are carried from
+    one size to the next). :func:`projection_params` gives the same refinement as a network
+    matcher's parameters.
 
     Examples
     --------
     >>> r = iterated_projections(128, 8, bijective=True)
     >>> r.k_init, r.k_final, r.n_final_iter, r.bijective
     (128, 128, 7, True)
+    >>> iterated_projections([128, 256], [4, 2], bijective=True).sizes
+    [128, 128, 128, 128, 256, 256]
     """
-    _check_projections(k, n)
-    return ZoomOutRefiner(k_init=k, k_final=k, n_final_iter=n - 1, bijective=bijective)
+    sizes = _projection_sizes(k, n)
+    if sizes is None:
+        return ZoomOutRefiner(k_init=k, k_final=k, n_final_iter=n - 1, bijective=bijective)
+    return ZoomOutRefiner(k_init=sizes[0], k_final=max(sizes), sizes=sizes,
+                          bijective=bijective)
 
 
-def projection_params(k: int, n: int, *, bijective: bool = False) -> dict:
+def projection_params(k: Union[int, Sequence[int]], n: Union[int, Sequence[int]], *,
+                      bijective: bool = False) -> dict:
     """The network matchers' ``zoomout*`` parameters of :func:`iterated_projections`.
 
     Examples
@@ -140,14 +167,31 @@ def projection_params(k: int, n: int, *, bijective: bool = False) -> dict:
     >>> from ncpkit.estimators import NCPRefiner
     >>> NCPRefiner(**projection_params(200, 2, bijective=True)).zoomout_final_iter
     1
+    >>> projection_params([128, 256], [1, 2])["zoomout"]
+    [128, 256, 256]
     """
-    _check_projections(k, n)
-    return dict(zoomout=k, zoomout_init=k, zoomout_final_iter=n - 1, zoomout_subsample=None,
-                zoomout_bijective=bijective)
+    sizes = _projection_sizes(k, n)
+    if sizes is None:
+        return dict(zoomout=k, zoomout_init=k, zoomout_final_iter=n - 1,
+                    zoomout_subsample=None, zoomout_bijective=bijective)
+    return dict(zoomout=sizes, zoomout_init=sizes[0], zoomout_final_iter=0,
+                zoomout_subsample=None, zoomout_bijective=bijective)
 
 
-def _check_projections(k: int, n: int) -> None:
-    for name, value in (("k", k), ("n", n)):
-        if isinstance(value, bool) or not isinstance(value, Integral) or value < 1:
-            raise ValueError(f"iterated projections: {name} must be an int >= 1, got "
-                             f"{value!r}")
+def _projection_sizes(k: Any, n: Any) -> Optional[list[int]]:
+    """``None`` for one size ``k`` (checked), else the schedule of sizes ``k[i]`` repeated
+    ``n[i]`` times."""
+    many = [isinstance(v, (list, tuple)) for v in (k, n)]
+    if any(many) and not all(many):
+        raise ValueError(f"iterated projections: give k and n both as ints or both as "
+                         f"sequences, got k={k!r}, n={n!r}")
+    pairs = list(zip(k, n)) if all(many) else [(k, n)]
+    if all(many) and (len(k) != len(n) or not k):
+        raise ValueError(f"iterated projections: k and n must be non-empty and of the same "
+                         f"length, got k={k!r}, n={n!r}")
+    for kk, nn in pairs:
+        for name, value in (("k", kk), ("n", nn)):
+            if isinstance(value, bool) or not isinstance(value, Integral) or value < 1:
+                raise ValueError(f"iterated projections: {name} must be an int >= 1, got "
+                                 f"{value!r}")
+    return [int(kk) for kk, nn in pairs for _ in range(nn)] if all(many) else None

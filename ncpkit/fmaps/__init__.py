@@ -12,9 +12,9 @@ from .energy import (DescriptorPreservation, LaplacianCommutativity, OperatorCom
                      fmap_energy, laplacian_mask, orientation_operators, quadratic_form,
                      spectral_descriptors)
 from .solvers import constant_coefficient, solve_fmap
-from .zoomout import sample_areas, zoomout, zoomout_refine
+from .zoomout import check_sizes, sample_areas, zoomout, zoomout_refine
 
 from . import convert, energy, solvers
 
-__all__ = [*energy.__all__, *solvers.__all__, *convert.__all__, "sample_areas", "zoomout",
-           "zoomout_refine"]
+__all__ = [*energy.__all__, *solvers.__all__, *convert.__all__, "check_sizes", "sample_areas",
+           "zoomout", "zoomout_refine"]

@@ -11,7 +11,8 @@ dense conversion gives the full map.
 
 from __future__ import annotations
 
-from typing import Any, Optional, Union
+from numbers import Integral
+from typing import Any, Optional, Sequence, Union
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -22,7 +23,24 @@ from ..shape import Shape
 from ..validation import check_p2p
 from .convert import fmap_to_p2p, p2p_to_fmap
 
-__all__ = ["sample_areas", "zoomout", "zoomout_refine"]
+__all__ = ["check_sizes", "sample_areas", "zoomout", "zoomout_refine"]
+
+
+def check_sizes(sizes: Sequence[int], name: str = "sizes") -> list[int]:
+    """A projection schedule as a list of ints >= 1, or a ``ValueError`` naming ``name``.
+
+    Examples
+    --------
+    >>> check_sizes((128, 128, 256))
+    [128, 128, 256]
+    """
+    if isinstance(sizes, (str, bytes)) or not hasattr(sizes, "__len__") or len(sizes) == 0:
+        raise ValueError(f"{name} must be a non-empty sequence of ints >= 1, got {sizes!r}")
+    bad = [s for s in sizes if isinstance(s, (bool, np.bool_))
+           or not isinstance(s, (Integral, np.integer)) or s < 1]
+    if bad:
+        raise ValueError(f"{name} must hold ints >= 1, got {bad[0]!r} in {list(sizes)!r}")
+    return [int(s) for s in sizes]
 
 
 def _subsample(n: int, n_sub: int, method: str, points, rng) -> np.ndarray:
@@ -38,7 +56,7 @@ def _subsample(n: int, n_sub: int, method: str, points, rng) -> np.ndarray:
 
 
 def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
-            k_final: int, k_init: Optional[int] = None, step: int = 1,
+            k_final: Optional[int] = None, k_init: Optional[int] = None, step: int = 1,
             mass2: Optional[np.ndarray] = None, n_subsample: Optional[int] = None,
             subsample: str = "fps", points1: Optional[np.ndarray] = None,
             points2: Optional[np.ndarray] = None,
@@ -46,7 +64,8 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
             return_history: bool = False, n_jobs: int = 1,
             descr1: Optional[np.ndarray] = None, descr2: Optional[np.ndarray] = None,
             bijective: bool = False, mass1: Optional[np.ndarray] = None,
-            sampling: str = "both", n_final_iter: int = 0):
+            sampling: str = "both", n_final_iter: int = 0,
+            sizes: Optional[Sequence[int]] = None):
     """Refine a map by ZoomOut; returns ``(C_12, p2p_21)``.
 
     Parameters
@@ -58,8 +77,8 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
     evecs1 : ndarray of shape (n1, >= k_final)
         M-orthonormal eigenvectors of shape 1.
     evecs2 : ndarray of shape (n2, >= k_final)
-    k_final : int
-        Size of the final functional map.
+    k_final : int, optional
+        Size of the final functional map (required unless ``sizes`` is given).
     k_init : int, optional
         Starting size (only for a ``p2p_21`` start; for a ``C_12`` start it must agree with
         ``C_12.shape`` when given).
@@ -123,6 +142,14 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
         (ZoomOut 1.75); SMAL_r two at 200, 3.51 -> 3.00 (ZoomOut 4.97;
         ``doc/functional_maps.md``). The best count and size depend on the maps: choose
         them on training pairs.
+    sizes : sequence of int, optional
+        The size of every projection, in order, instead of the ladder ``k_init`` ->
+        ``k_final`` by ``step`` and ``n_final_iter``: a ``p2p_21`` start is first projected
+        on ``sizes[0]`` functions, then each iteration converts the map at the current size
+        and projects it on the next (a ``C_12`` start: every entry is an iteration). ZoomOut
+        is ``range(20, 101)``, eight projections at 128 ``[128] * 8``, and a coarse-to-fine
+        schedule ``[128] * 4 + [256] * 2`` keeps both directions of a ``bijective`` refinement
+        throughout (where two refiners in a row restart the second from a point map).
 
     Returns
     -------
@@ -132,6 +159,15 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
     """
     evecs1, evecs2 = np.asarray(evecs1), np.asarray(evecs2)
     init = np.asarray(init)
+    if sizes is not None:
+        sizes = check_sizes(sizes)
+        if init.ndim == 1:
+            if k_init is not None and k_init != sizes[0]:
+                raise ValueError(f"k_init={k_init} disagrees with sizes[0]={sizes[0]}")
+            k_init, sizes = sizes[0], sizes[1:]
+        k_final = max([k_init or init.shape[0], *sizes])
+    elif k_final is None:
+        raise ValueError("zoomout needs k_final or sizes")
     if step < 1:
         raise ValueError(f"step must be >= 1, got {step}")
     if evecs1.shape[1] < k_final or evecs2.shape[1] < k_final:
@@ -149,13 +185,14 @@ def zoomout(init: np.ndarray, evecs1: np.ndarray, evecs2: np.ndarray, *,
     else:
         raise ValueError(f"init must be C_12 (k, k) or p2p_21 (n2,), got shape {init.shape}")
     k = C.shape[0]
-    if k > k_final:
-        raise ValueError(f"the starting map has size {k} > k_final={k_final}")
-    if n_final_iter < 0:
-        raise ValueError(f"n_final_iter must be >= 0, got {n_final_iter}")
-    # the size each iteration projects onto: the ladder, then n_final_iter at k_final
-    sizes = list(range(k + step, k_final, step)) + [k_final] * (k < k_final)
-    sizes += [k_final] * int(n_final_iter)
+    if sizes is None:
+        if k > k_final:
+            raise ValueError(f"the starting map has size {k} > k_final={k_final}")
+        if n_final_iter < 0:
+            raise ValueError(f"n_final_iter must be >= 0, got {n_final_iter}")
+        # the size each iteration projects onto: the ladder, then n_final_iter at k_final
+        sizes = list(range(k + step, k_final, step)) + [k_final] * (k < k_final)
+        sizes += [k_final] * int(n_final_iter)
 
     rng = np.random.default_rng(random_state)
     if sampling not in ("both", "source"):
@@ -276,7 +313,8 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
                    random_state: Any = 0, k: Optional[int] = None,
                    features: Optional[tuple[np.ndarray, np.ndarray]] = None,
                    feature_weight: float = 1.0, bijective: bool = False,
-                   sampling: str = "both", n_final_iter: int = 0) -> np.ndarray:
+                   sampling: str = "both", n_final_iter: int = 0,
+                   sizes: Optional[Sequence[int]] = None) -> np.ndarray:
     """Refine a map from ``shape_s`` to ``shape_t`` with ZoomOut.
 
     Parameters
@@ -314,6 +352,10 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
     n_final_iter : int, default=0
         More iterations at ``k_final`` (:func:`zoomout`'s ``n_final_iter``): with
         ``k_init == k_final``, ``n_final_iter + 1`` projections of the map on that basis.
+    sizes : sequence of int, optional
+        The size of every projection in order (:func:`zoomout`'s ``sizes``), instead of
+        ``k_init``, ``k_final``, ``step`` and ``n_final_iter``: ``[128] * 4 + [256] * 2``
+        projects four times on 128 functions, then twice on 256.
 
     Returns
     -------
@@ -329,6 +371,9 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
     """
     p2p = check_p2p(p2p_st, shape_s.n_vertices, shape_t.n_vertices,
                     name=f"map {shape_s.name!r} -> {shape_t.name!r}")
+    if sizes is not None:  # the schedule replaces the ladder's parameters
+        sizes = check_sizes(sizes)
+        k_init, k_final, step, n_final_iter = sizes[0], max(sizes), 1, 0
     if not 1 <= k_init <= k_final:
         raise ValueError(f"need 1 <= k_init <= k_final, got k_init={k_init}, k_final={k_final}")
     kk = int(k_final if k is None else k)
@@ -361,5 +406,6 @@ def zoomout_refine(shape_s: Shape, shape_t: Shape, p2p_st: Any, *, k_init: int =
                      step=int(step), mass2=ops_s.mass, n_subsample=n_subsample,
                      points1=shape_t.vertices, points2=shape_s.vertices,
                      random_state=random_state, bijective=bijective, mass1=ops_t.mass,
-                     sampling=sampling, n_final_iter=int(n_final_iter), **descr)
+                     sampling=sampling, n_final_iter=int(n_final_iter), sizes=sizes,
+                     **descr)
     return out
