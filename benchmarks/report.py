@@ -90,6 +90,13 @@ _SMAL_REFINED = _REFINED_BEST + _HEADING + _rounds(2) + _refined_supervision(200
 _FAUST_REFINED = _REFINED_BEST + _rounds(2) + _refined_supervision(128, 8) + "; seed 0"
 _SUPZP_CONFIG = (_REFINED_BEST + _JOINT + "; `heading_check=\"fitted\"`" + _rounds(2)
                  + _refined_supervision(128, 8) + _ZOOMOUT_FIRST + "; seed 0")
+#: the same run with FAUST_r's schedule (4 at 128 then 2 at 256) refining every round's
+#: supervision and the last round's maps
+_SUPSCHED = "ncp_faust_scape_a_joint_fitted_supervision_zoomout_schedule"
+_SUPSCHED_CONFIG = _SUPZP_CONFIG.replace(
+    "by 8 bijective projections at 128 (the training-pair choice for stage-2 maps;",
+    "by 4 bijective projections at 128 then 2 at 256, one refiner (the training-pair "
+    "choice for stage-2 maps, `iterated_projections([128, 256], [4, 2])`;")
 
 
 #: the coarse-to-fine refinement of FAUST_r's last round (doc/functional_maps.md)
@@ -185,12 +192,15 @@ HEADLINES: list[dict] = [
               ("ncp_faust_steps_supervision_projections", "FAUST_r", _FAUST_REFINED,
                "stage 2 repeated (NN)"),
               (_SUPZP, "FAUST_r", _SUPZP_CONFIG, "stage 2 repeated (NN)"),
+              (_SUPSCHED, "FAUST_r", _SUPSCHED_CONFIG, "stage 2 repeated (NN)"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "the best on **raw** supervision (the paper's protocol) is 3.16 / 2.12 / 1.82 / "
              "**1.80** in three rounds (`ncp_faust_scape_a_joint_fitted_rounds`); the best "
-             "row trains every round on refined maps (round 1: 1.75); seed 1 with the same "
-             "recipe 3.17 / 1.91 / **1.83**, refined 1.64 "
-             "(`ncp_faust_steps_supervision_zoomout_projections_seed1`). "
+             "row trains every round on refined maps (round 1: 1.77; with 8 projections at "
+             "128 instead of the schedule: 1.75 / 1.676, `" + _SUPZP + "`); seed 1 with the "
+             "same recipe 3.17 / 1.79 / **1.78**, refined 1.64 "
+             "(`ncp_faust_steps_supervision_zoomout_schedule_seed1`; with 8 at 128: 1.91 / "
+             "1.83, refined 1.64, `ncp_faust_steps_supervision_zoomout_projections_seed1`). "
              "Raw supervision repeated with seed 1: 3.14 / 2.31, repeated 2.10, a third round 2.07 "
              "(`ncp_faust_steps_rounds_seed1`); seed 1 again in session 17 (a faster machine "
              "of the same label): 3.17 / 2.18 / 1.88 / **1.86** "
@@ -252,6 +262,9 @@ HEADLINES: list[dict] = [
               (_SUPZP, "FAUST_r",
                _SUPZP_CONFIG + "; then the same projections of the last round's maps",
                "stage 2 repeated + 8 bijective projections at 128"),
+              (_SUPSCHED, "FAUST_r", _SUPSCHED_CONFIG
+               + "; then the same schedule of the last round's maps",
+               "stage 2 repeated + 4 bijective projections at 128 then 2 at 256"),
               ("refine_faust_rounds_seed1_schedule_test", "FAUST_r", _BEST + _rounds(3)
                + "; seed 1; then" + _CHAIN, "stage 2 repeated x2 (NN) + " + _CHAIN_METHOD),
               ("refine_faust_supzp_schedule_test", "FAUST_r", _SUPZP_CONFIG + "; then"
@@ -290,6 +303,9 @@ HEADLINES: list[dict] = [
                "warns: 4.57 against 3.89)", "stage 2 repeated x2 (NN)"),
               (_SUPZP, "SCAPE_a (trained on FAUST_r)", _SUPZP_CONFIG + " (round 1: 7.80)",
                "stage 2 repeated (NN)"),
+              (_SUPSCHED, "SCAPE_a (trained on FAUST_r)", _SUPSCHED_CONFIG
+               + " (round 1: 9.01, and its label-free check warns: 2.42 against 1.26)",
+               "stage 2 repeated (NN)"),
               ("ncp_faust_scape_a_joint_fitted", "SCAPE_a (trained on FAUST_r)",
                _BEST + _JOINT + "; `heading_check=\"fitted\"` (the training shapes "
                "checked, the jointly aligned test shapes read as they come); all 190 pairs"),
@@ -309,12 +325,15 @@ HEADLINES: list[dict] = [
                _SUPZP_CONFIG + "; then 8 bijective projections at 128 of the last "
                "round's maps (chosen on FAUST_r training pairs, not on SCAPE_a)",
                "stage 2 repeated + 8 bijective projections at 128"),
+              (_SUPSCHED, "SCAPE_a (trained on FAUST_r)", _SUPSCHED_CONFIG
+               + "; then the same schedule of the last round's maps",
+               "stage 2 repeated + 4 bijective projections at 128 then 2 at 256"),
               ("refine_scape_a_supzp_schedule_test", "SCAPE_a (trained on FAUST_r)",
                _SUPZP_CONFIG + "; then" + _CHAIN.replace("of the seed-0 run", "of FAUST_r's "
                                                          "seed-0 run, not on SCAPE_a"),
                "stage 2 repeated (NN) + " + _CHAIN_METHOD)],
      "maps_from": {"refine_scape_a_supzp_schedule_test": _SUPZP},
-     "note": "median 2.84 against a mean of 6.51: the mean is two shapes' "
+     "note": "median 2.79 against a mean of 6.50: the mean is two shapes' "
              "out-of-distribution poses (`where_maps_fail_scape_a{,_refined}`: `mesh059`'s "
              "legs, 28.4 on its 19 pairs after the projections at 128, as in every SCAPE_a "
              "run; `mesh055`'s upper body, 13.8). NN in the same run: 7.80 (round 1), 8.20 "
