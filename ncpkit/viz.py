@@ -8,6 +8,7 @@ per-face colours (fast enough for tens of thousands of faces); point clouds as a
 from __future__ import annotations
 
 import os
+import textwrap
 from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
@@ -224,7 +225,8 @@ def plot_princeton(curves: Mapping[str, Any], ax=None, *, thresholds: Optional[A
         else:
             thr, frac = princeton_curve(c, thresholds)
         lab = f"{label} (AUC {princeton_auc((thr, frac)):.3f})" if show_auc else str(label)
-        ax.plot(thr, frac, label=lab)
+        # long labels wrapped, so that the legend stays inside the axes
+        ax.plot(thr, frac, label=textwrap.fill(lab, 44))
     ax.set_xlabel("geodesic error (unit-area units)")
     ax.set_ylabel("fraction of correspondences")
     ax.set_ylim(0, 1.01)

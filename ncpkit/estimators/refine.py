@@ -98,9 +98,6 @@ class ZoomOutRefiner(BaseMapRefiner):
         self.bijective = bijective
         self.sizes = sizes
 
-    def _largest_size(self) -> int:
-        return self.k_final if self.sizes is None else max(self.sizes)
-
     def _check_consistency(self) -> None:
         if self.sizes is not None:
             check_sizes(self.sizes, "sizes")

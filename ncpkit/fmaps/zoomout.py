@@ -3,8 +3,9 @@
 Starting from a small ``C_12`` (or a point-to-point map), alternate a conversion to a
 point-to-point map and a projection back on a basis larger by ``step`` functions, until
 ``k_final``; ``n_final_iter`` more iterations at ``k_final`` then iterate the projection
-(with ``k_init == k_final`` that is all there is: iterated projections). Optionally the
-iterations run on a vertex subsample of both shapes (the projection is then a
+(with ``k_init == k_final`` that is all there is: iterated projections); ``sizes=`` gives
+the size of every projection instead (any schedule, coarse to fine or fixed). Optionally
+the iterations run on a vertex subsample of both shapes (the projection is then a
 least-squares fit, since the subsampled basis is no longer M-orthonormal), and one final
 dense conversion gives the full map.
 """
