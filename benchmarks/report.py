@@ -230,6 +230,7 @@ HEADLINES: list[dict] = [
                    "refine_faust_rounds_test_dense": "ncp_faust_steps_rounds_maps",
                    "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000",
                    "refine_faust_supzp_schedule_test": _SUPZP,
+                   "refine_faust_rounds_schedule_test": "ncp_faust_steps_rounds_maps_rerun3",
                    "refine_faust_rounds_seed1_schedule_test":
                        "ncp_faust_steps_rounds_projections_seed1"},
      "best": [("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
@@ -265,6 +266,9 @@ HEADLINES: list[dict] = [
               (_SUPSCHED, "FAUST_r", _SUPSCHED_CONFIG
                + "; then the same schedule of the last round's maps",
                "stage 2 repeated + 4 bijective projections at 128 then 2 at 256"),
+              ("refine_faust_rounds_schedule_test", "FAUST_r", _BEST + _rounds(3)
+               + "; seed 0 (the fourth run); then" + _CHAIN,
+               "stage 2 repeated x2 (NN) + " + _CHAIN_METHOD),
               ("refine_faust_rounds_seed1_schedule_test", "FAUST_r", _BEST + _rounds(3)
                + "; seed 1; then" + _CHAIN, "stage 2 repeated x2 (NN) + " + _CHAIN_METHOD),
               ("refine_faust_supzp_schedule_test", "FAUST_r", _SUPZP_CONFIG + "; then"
