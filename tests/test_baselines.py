@@ -69,6 +69,14 @@ def test_descriptor_zoomout_final_iter_iterates_the_projection():
     more = DescriptorMatcher("wks", **kw, zoomout_final_iter=4).fit(shapes)
     assert not np.array_equal(once.match(shapes)[(0, 1)], more.match(shapes)[(0, 1)])
     assert more.score(shapes) > once.score(shapes)
+    # the same five projections as a schedule of sizes; a coarse-to-fine one differs
+    sched = DescriptorMatcher("wks", **{**kw, "zoomout": [10] * 5}).fit(shapes)
+    np.testing.assert_array_equal(sched.match(shapes)[(0, 1)], more.match(shapes)[(0, 1)])
+    fine = clone(sched).set_params(zoomout=[10, 10, 20, 20]).fit(shapes)
+    assert not np.array_equal(fine.match(shapes)[(0, 1)], more.match(shapes)[(0, 1)])
+    for bad in ([10, 50], [0]):
+        with pytest.raises(ValueError, match="zoomout"):
+            clone(sched).set_params(zoomout=bad).fit(shapes)
 
 
 def test_predict_is_permutation_equivariant_and_clone(twins):

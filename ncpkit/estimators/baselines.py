@@ -16,8 +16,9 @@ from sklearn.base import _fit_context
 from sklearn.utils._param_validation import Interval, StrOptions
 
 from .. import _cache
-from ..fmaps import (constant_coefficient, descriptor_operators, features_to_p2p, fmap_to_p2p,
-                     orientation_operators, solve_fmap, spectral_descriptors, zoomout)
+from ..fmaps import (check_sizes, constant_coefficient, descriptor_operators, features_to_p2p,
+                     fmap_to_p2p, orientation_operators, solve_fmap, spectral_descriptors,
+                     zoomout)
 from ..geometry import compute_operators, hks, subsample_shape, wks
 from ..shape import Shape
 from ..validation import check_shapes
@@ -90,8 +91,10 @@ class DescriptorMatcher(BaseMatcher):
         ``"energy"`` only: the exact minimiser of the quadratic energy (one Cholesky solve
         with ``n_fmap^2`` unknowns) or pyFM's L-BFGS from zeros with its stopping rule
         (an early-stopped minimiser; up to 40x slower).
-    zoomout : int, optional
-        Refine every map with ZoomOut up to this spectral size (``<= k``).
+    zoomout : int or sequence of int, optional
+        Refine every map with ZoomOut up to this spectral size (``<= k``); a sequence is the
+        size of every projection in order (:func:`ncpkit.fmaps.zoomout`'s ``sizes``; then
+        ``zoomout_init``, ``zoomout_step`` and ``zoomout_final_iter`` are unused).
     zoomout_init : int, default=20
         Starting size of ZoomOut for ``method="nn"`` (for ``"fmap"`` it starts from
         the ``n_fmap`` map).
@@ -165,7 +168,7 @@ class DescriptorMatcher(BaseMatcher):
         "lam_orient": [Interval(Real, 0, None, closed="left")],
         "orient_reversing": ["boolean"],
         "optimizer": [StrOptions({"exact", "lbfgs"})],
-        "zoomout": [Interval(Integral, 1, None, closed="left"), None],
+        "zoomout": [Interval(Integral, 1, None, closed="left"), list, tuple, None],
         "zoomout_init": _positive_int,
         "zoomout_step": _positive_int,
         "zoomout_subsample": [Interval(Integral, 1, None, closed="left"), None],
@@ -178,7 +181,10 @@ class DescriptorMatcher(BaseMatcher):
         """Checks between parameters (each alone is checked by scikit-learn)."""
         if self.method == "fmap" and self.n_fmap > self.k:
             raise ValueError(f"n_fmap={self.n_fmap} needs k >= n_fmap eigenpairs (k={self.k})")
-        if self.zoomout is not None:
+        if isinstance(self.zoomout, (list, tuple)):
+            if max(check_sizes(self.zoomout, "zoomout")) > self.k:
+                raise ValueError(f"zoomout={self.zoomout!r} needs sizes <= k={self.k}")
+        elif self.zoomout is not None:
             start = self.n_fmap if self.method == "fmap" else self.zoomout_init
             if not (start <= int(self.zoomout) <= self.k):
                 raise ValueError(f"zoomout={self.zoomout} must lie in [{start}, k={self.k}]")
@@ -252,7 +258,8 @@ class DescriptorMatcher(BaseMatcher):
             return p2p_st
         ops_s = self._ops(shape_s) if ops_s is None else ops_s
         ops_t = self._ops(shape_t) if ops_t is None else ops_t
-        k_final = int(self.zoomout)
+        sizes = list(self.zoomout) if isinstance(self.zoomout, (list, tuple)) else None
+        k_final = int(self.zoomout) if sizes is None else max(sizes)
         if k_final > min(ops_s.k, ops_t.k):
             raise ValueError(f"zoomout={k_final} needs {k_final} eigenpairs but shapes "
                              f"{shape_s.name!r} / {shape_t.name!r} have {ops_s.k} / {ops_t.k}")
@@ -261,10 +268,10 @@ class DescriptorMatcher(BaseMatcher):
         if sub is not None:  # one farthest-point subsample per shape, reused by its pairs
             sub = (self._fps(shape_t), self._fps(shape_s))
         _, p2p_st = zoomout(init, ops_t.evecs, ops_s.evecs, k_init=(
-            None if C_ts is not None else min(int(self.zoomout_init), k_final)),
+            None if C_ts is not None or sizes else min(int(self.zoomout_init), k_final)),
             k_final=k_final, step=int(self.zoomout_step), mass2=ops_s.mass,
             n_subsample=sub, random_state=self.random_state,
-            n_final_iter=int(self.zoomout_final_iter))
+            n_final_iter=int(self.zoomout_final_iter), sizes=sizes)
         return p2p_st
 
     def _per_shape(self, kind: Any, shape: Shape, compute):
