@@ -25,6 +25,7 @@ from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted
 
 from .. import metrics
+from ..fmaps import check_sizes
 from ..maps import MatchedShapes, PairMaps, PairwiseCompute, RefineCompute
 from ..shape import Shape
 from ..validation import check_p2p, check_pairs, check_shapes
@@ -38,6 +39,21 @@ MAX_CACHED_MAPS = 64
 #: it counts as normalised: the loaders and ``make_creatures`` give exactly unit-area,
 #: centred shapes, so this only catches user data in other units (millimetres, ...).
 UNIT_AREA_RTOL = 1e-2
+
+
+def zoomout_schedule(zoomout: Any) -> tuple[Optional[list[int]], int]:
+    """A matcher's ``zoomout`` (one size, or the size of every projection) as
+    ``(sizes, largest)``: ``sizes`` is ``None`` for one size, else the validated schedule.
+
+    Examples
+    --------
+    >>> zoomout_schedule(128), zoomout_schedule([128, 128, 256])
+    ((None, 128), ([128, 128, 256], 256))
+    """
+    if isinstance(zoomout, (list, tuple)):
+        sizes = check_sizes(zoomout, "zoomout")
+        return sizes, max(sizes)
+    return None, int(zoomout)
 
 
 def unit_area(shapes: Sequence[Shape]) -> list[Shape]:

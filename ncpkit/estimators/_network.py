@@ -23,12 +23,12 @@ import numpy as np
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
-from ..fmaps import check_sizes, features_to_p2p, fmap_to_p2p, solve_fmap, zoomout_refine
+from ..fmaps import features_to_p2p, fmap_to_p2p, solve_fmap, zoomout_refine
 from ..geometry import compute_operators, precompute_operators, simplify
 from ..geometry.alignment import axis_rotation, rotate_about_axis
 from ..shape import Shape
 from ..validation import check_shapes
-from ._base import BaseMatcher, unit_area, warn_if_degenerate
+from ._base import BaseMatcher, unit_area, warn_if_degenerate, zoomout_schedule
 from .align import pick_references
 from .headings import half_turn_angles, half_turn_scores, heading_separation
 
@@ -343,11 +343,11 @@ class NetworkMatcher(BaseMatcher):
                 f"max_angle < 90 (got input_features={self.input_features!r}, rotate="
                 f"{self.rotate!r}, max_angle={self.max_angle}), whose networks do not learn "
                 "a heading")
-        if isinstance(self.zoomout, (list, tuple)):
-            check_sizes(self.zoomout, "zoomout")
-        elif self.zoomout is not None and self.zoomout < self.zoomout_init:
-            raise ValueError(f"zoomout={self.zoomout} must be >= zoomout_init="
-                             f"{self.zoomout_init}")
+        if self.zoomout is not None:
+            sizes, largest = zoomout_schedule(self.zoomout)  # a schedule is validated here
+            if sizes is None and largest < self.zoomout_init:
+                raise ValueError(f"zoomout={self.zoomout} must be >= zoomout_init="
+                                 f"{self.zoomout_init}")
         if (self.zoomout_bijective and self.zoomout_sampling == "source"
                 and self.zoomout_subsample is not None):
             raise ValueError("zoomout_bijective=True does not take zoomout_sampling='source'")
@@ -590,8 +590,7 @@ class NetworkMatcher(BaseMatcher):
                               mask=self.mask)
             p2p_st = fmap_to_p2p(C_ts, ops_t.evecs[:, :k], ops_s.evecs[:, :k])
         if self.zoomout is not None:
-            schedule = isinstance(self.zoomout, (list, tuple))
-            k_final = max(self.zoomout) if schedule else self.zoomout
+            sizes, k_final = zoomout_schedule(self.zoomout)
             p2p_st = zoomout_refine(shape_s, shape_t, p2p_st,
                                     k_init=min(self.zoomout_init, k_final),
                                     k_final=k_final, n_subsample=self.zoomout_subsample,
@@ -599,7 +598,7 @@ class NetworkMatcher(BaseMatcher):
                                     sampling=self.zoomout_sampling,
                                     n_final_iter=self.zoomout_final_iter,
                                     bijective=self.zoomout_bijective,
-                                    sizes=self.zoomout if schedule else None)
+                                    sizes=sizes)
         return p2p_st
 
     # ---------------------------------------------------------------- persistence

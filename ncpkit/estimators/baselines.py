@@ -16,13 +16,12 @@ from sklearn.base import _fit_context
 from sklearn.utils._param_validation import Interval, StrOptions
 
 from .. import _cache
-from ..fmaps import (check_sizes, constant_coefficient, descriptor_operators, features_to_p2p,
-                     fmap_to_p2p, orientation_operators, solve_fmap, spectral_descriptors,
-                     zoomout)
+from ..fmaps import (constant_coefficient, descriptor_operators, features_to_p2p, fmap_to_p2p,
+                     orientation_operators, solve_fmap, spectral_descriptors, zoomout)
 from ..geometry import compute_operators, hks, subsample_shape, wks
 from ..shape import Shape
 from ..validation import check_shapes
-from ._base import BaseMatcher, unit_area
+from ._base import BaseMatcher, unit_area, zoomout_schedule
 
 __all__ = ["DescriptorMatcher"]
 
@@ -181,12 +180,12 @@ class DescriptorMatcher(BaseMatcher):
         """Checks between parameters (each alone is checked by scikit-learn)."""
         if self.method == "fmap" and self.n_fmap > self.k:
             raise ValueError(f"n_fmap={self.n_fmap} needs k >= n_fmap eigenpairs (k={self.k})")
-        if isinstance(self.zoomout, (list, tuple)):
-            if max(check_sizes(self.zoomout, "zoomout")) > self.k:
-                raise ValueError(f"zoomout={self.zoomout!r} needs sizes <= k={self.k}")
-        elif self.zoomout is not None:
+        if self.zoomout is not None:
+            sizes, largest = zoomout_schedule(self.zoomout)  # a schedule is validated here
             start = self.n_fmap if self.method == "fmap" else self.zoomout_init
-            if not (start <= int(self.zoomout) <= self.k):
+            if sizes is not None and largest > self.k:
+                raise ValueError(f"zoomout={self.zoomout!r} needs sizes <= k={self.k}")
+            if sizes is None and not (start <= largest <= self.k):
                 raise ValueError(f"zoomout={self.zoomout} must lie in [{start}, k={self.k}]")
         if self.lam_orient > 0 and self.solver != "energy":
             raise ValueError("lam_orient > 0 needs solver='energy'")
@@ -258,8 +257,7 @@ class DescriptorMatcher(BaseMatcher):
             return p2p_st
         ops_s = self._ops(shape_s) if ops_s is None else ops_s
         ops_t = self._ops(shape_t) if ops_t is None else ops_t
-        sizes = list(self.zoomout) if isinstance(self.zoomout, (list, tuple)) else None
-        k_final = int(self.zoomout) if sizes is None else max(sizes)
+        sizes, k_final = zoomout_schedule(self.zoomout)
         if k_final > min(ops_s.k, ops_t.k):
             raise ValueError(f"zoomout={k_final} needs {k_final} eigenpairs but shapes "
                              f"{shape_s.name!r} / {shape_t.name!r} have {ops_s.k} / {ops_t.k}")
