@@ -206,6 +206,17 @@ def _features_of(matcher, shapes, indices) -> dict:
     return {i: np.asarray(f, dtype=np.float16) for i, f in zip(indices, feats)}
 
 
+class _Refined:
+    """A matcher's maps refined by a map refiner, as one matcher (``match`` only)."""
+
+    def __init__(self, matcher, refiner) -> None:
+        self.matcher, self.refiner = matcher, refiner
+
+    def match(self, shapes, pairs):
+        return self.refiner.fit(shapes).match(shapes, pairs,
+                                              maps=self.matcher.match(shapes, pairs))
+
+
 class _Fixed:
     """Given maps as a matcher (``match`` returns them): to score a supervision."""
 
@@ -432,6 +443,19 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             run.evaluate(name, label, previous, shapes, 0.0, **ref,
                          refinement=f"{'b' if both else ''}zoomout:{spelled}@dense")
         previous.set_params(**kept)
+    if a.ensemble_rounds and a.repeat_stage2:  # every round's features, side by side
+        from ncpkit.estimators import iterated_projections, rounds_ensemble
+
+        ensemble = rounds_ensemble(pipe)
+        label = "stage 2 rounds ensemble"
+        for name, shapes in tests.items():
+            run.evaluate(name, f"{label} (NN)", ensemble, shapes, 0.0, **ref,
+                         members=[stage2_label(r) for r in range(1, 2 + a.repeat_stage2)])
+            if a.projections:
+                k, n, both = a.projections
+                run.evaluate(name, _projected(label, a.projections),
+                             _Refined(ensemble, iterated_projections(k, n, bijective=both)),
+                             shapes, 0.0, **ref)
 
 
 def check_input(run: Runner, dataset: str, given, stage2, *, given_by: str,
@@ -571,6 +595,9 @@ def main(argv=None) -> int:
     p.add_argument("--repeat-stage2", type=int, nargs="?", const=1, default=0,
                    help="rounds of stage 2 after the first, each trained on the previous "
                         "round's maps (paper: optional; bare flag = 1)")
+    p.add_argument("--ensemble-rounds", action="store_true",
+                   help="also score the rounds of stage 2 read together "
+                        "(ncpkit.estimators.rounds_ensemble; with --projections, refined too)")
     p.add_argument("--name", default=None, help="results file stem (default ncp_<experiment>)")
     p.add_argument("--save-maps", type=Path, default=None,
                    help="also write every scored map to this .npz (for "

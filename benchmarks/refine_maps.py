@@ -39,6 +39,12 @@ Refinements (``--methods``, comma-separated):
   shape only, searched against every target vertex and area-weighted
   (:func:`ncpkit.fmaps.zoomout` ``sampling="source"``).
 
+``--ensemble "stage 2,stage 2 repeated"`` refines instead the nearest neighbours of several
+saved feature sets read together (:func:`ncpkit.fmaps.concatenate_features`, what
+:class:`ncpkit.estimators.FeatureEnsemble` and :func:`~ncpkit.estimators.rounds_ensemble`
+predict), on the pairs of ``--source``; the rows name the source ``ensemble of stage 2 +
+stage 2 repeated (NN)``.
+
 ``--all-pairs`` screens every ordered pair of the group's shapes instead of the saved
 pairs alone (the others read off the saved features, :func:`all_ordered_maps`): on the
 stage-2 training group, a screen of a few hundred pairs of training shapes, most of them
@@ -125,6 +131,22 @@ def all_ordered_maps(maps, feats) -> dict:
             for s in used for t in used if s != t}
 
 
+def ensemble_maps(features, dataset: str, sets: list[str], maps) -> tuple[dict, dict]:
+    """The saved feature sets ``sets`` of ``dataset`` read together (unit RMS norm each,
+    concatenated) and the nearest-neighbour maps they give on the pairs of ``maps``."""
+    from ncpkit.fmaps import concatenate_features, features_to_p2p
+
+    missing = [f for f in sets if (dataset, f) not in features]
+    if missing:
+        raise SystemExit(f"--ensemble: no saved features {missing} for {dataset!r} (saved: "
+                         f"{sorted(m for d, m in features if d == dataset)})")
+    groups = [features[(dataset, f)][1] for f in sets]
+    shapes = sorted(set.intersection(*(set(g) for g in groups)))
+    joined = concatenate_features([[g[i].astype(np.float64) for i in shapes] for g in groups])
+    feats = dict(zip(shapes, joined))
+    return feats, {(s, t): features_to_p2p(feats[t], feats[s]) for (s, t) in maps}
+
+
 def refine(method: str, shapes, maps, feats, memo: dict | None = None):
     """The refined maps of one ``--methods`` entry (``A+B``: ``B`` refines ``A``'s maps;
     ``memo`` holds the maps of the entries refined before, which a chain's head reuses)."""
@@ -207,6 +229,9 @@ def main(argv=None) -> int:
                    help="comma-separated geodesic methods to score with (heat, exact_near, ...)")
     p.add_argument("--per-pair", type=Path, default=None,
                    help="also save every pair's error to this .npz")
+    p.add_argument("--ensemble", default=None,
+                   help="comma-separated saved feature sets read together (replaces "
+                        "--features; the source maps become their nearest neighbours)")
     p.add_argument("--all-pairs", action="store_true",
                    help="every ordered pair of the group's shapes, not the saved pairs alone")
     p.add_argument("--max-pairs", type=int, default=None,
@@ -229,6 +254,8 @@ def main(argv=None) -> int:
     per_pair: dict = {}
     inputs: dict = {}  # (group, geodesics) -> the errors of "none", when it is listed first
     by_name: dict = {}
+    source = (f"ensemble of {' + '.join(args.ensemble.split(','))} (NN)" if args.ensemble
+              else args.source)
     for dataset in groups:
         names, maps = saved[(dataset, args.source)]
         key = dataset_key(dataset)
@@ -236,8 +263,11 @@ def main(argv=None) -> int:
             by_name[key] = load_by_name(args.data, key)
         shapes = [by_name[key][n] for n in names]
         per_pair[f"{dataset}|names"] = np.asarray(names)
-        feats = {i: f.astype(np.float64) for i, f in
-                 features.get((dataset, args.features), (None, {}))[1].items()}
+        if args.ensemble:
+            feats, maps = ensemble_maps(features, dataset, args.ensemble.split(","), maps)
+        else:
+            feats = {i: f.astype(np.float64) for i, f in
+                     features.get((dataset, args.features), (None, {}))[1].items()}
         if args.all_pairs:
             if not feats:
                 raise SystemExit(f"--all-pairs: no saved features {args.features!r} for "
@@ -260,7 +290,7 @@ def main(argv=None) -> int:
                     inputs[(dataset, geodesic)] = errs
                 per_pair[f"{dataset}|{method}|{geodesic}"] = np.array(
                     [(s, t, e) for (s, t), e in by_pair.items()], dtype=np.float64)
-                rows.append({"dataset": dataset, "method": f"{args.source} + {method}",
+                rows.append({"dataset": dataset, "method": f"{source} + {method}",
                              "metric": "geodesic_error_x100",
                              "value": round(float(errs.mean()), 3),
                              "seconds": round(seconds, 1), "n_pairs": len(errs),

@@ -24,7 +24,8 @@ ESTIMATORS = [estimators.UnsupervisedFMapMatcher, estimators.NCPRefiner,
               estimators.DescriptorMatcher, estimators.ZoomOutRefiner, estimators.AxisAligner,
               estimators.RotationAligner, estimators.PairDenoiser,
               estimators.FewShotKeypointDetector,
-              estimators.LabelTransfer, estimators.ClusterwiseMatcher]
+              estimators.LabelTransfer, estimators.ClusterwiseMatcher,
+              estimators.FeatureEnsemble]
 MATCHERS = [cls for cls in ESTIMATORS
             if issubclass(cls, (estimators.BaseMatcher, estimators.BaseMapRefiner))]
 

@@ -13,6 +13,7 @@
 ``FewShotKeypointDetector``    FSKD: keypoints of a few labelled shapes carried by maps
 ``LabelTransfer``              per-vertex part labels carried by maps (one source or a vote)
 ``ClusterwiseMatcher``         one model per kind of shape (clusters of spectra, no labels)
+``FeatureEnsemble``            several matchers' features side by side (``rounds_ensemble``)
 =============================  ======================================================
 
 One meaning per verb: matchers ``predict`` per-vertex features, ``match`` maps (lazy
@@ -27,6 +28,7 @@ from .align import AxisAligner
 from .baselines import DescriptorMatcher
 from .clusterwise import ClusterwiseMatcher
 from .denoise import PairDenoiser
+from .ensemble import FeatureEnsemble, rounds_ensemble
 from .ncp import CycleConsistencyWarning, NCPRefiner, make_ncp_pipeline
 from .refine import ZoomOutRefiner, iterated_projections, projection_params
 from .rotation_align import RotationAligner
@@ -35,8 +37,9 @@ from .transfer import FewShotKeypointDetector, LabelTransfer, default_transfer_m
 
 __all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "ClusterwiseMatcher",
            "CycleConsistencyWarning",
-           "DescriptorMatcher", "FewShotKeypointDetector", "LabelTransfer", "NCPRefiner",
+           "DescriptorMatcher", "FeatureEnsemble", "FewShotKeypointDetector", "LabelTransfer",
+           "NCPRefiner",
            "NetworkMatcher", "PairDenoiser", "RotationAligner", "UnsupervisedFMapMatcher",
            "ZoomOutRefiner",
            "default_transfer_matcher", "iterated_projections", "make_ncp_pipeline",
-           "projection_params", "unit_area"]
+           "projection_params", "rounds_ensemble", "unit_area"]

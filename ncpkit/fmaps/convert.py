@@ -13,7 +13,7 @@ shapes work in a few MB of scratch memory.
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -22,6 +22,7 @@ __all__ = [
     "fmap_to_p2p",
     "p2p_to_fmap",
     "features_to_p2p",
+    "concatenate_features",
 ]
 
 _KDTREE_MAX_DIM = 8
@@ -205,6 +206,64 @@ def features_to_p2p(feat1, feat2, *, method: str = "auto", n_jobs: int = 1) -> n
     if f1.ndim == 1:
         f1, f2 = f1[:, None], np.asarray(f2).reshape(-1, 1)
     return nearest_neighbors(f1, f2, method=method, n_jobs=n_jobs)
+
+
+def concatenate_features(feature_sets: Sequence[Sequence[np.ndarray]],
+                         weights: Optional[Sequence[float]] = None) -> list[np.ndarray]:
+    """Features of several models side by side, each scaled so that none dominates.
+
+    For every shape, the features of model ``m`` are divided by their RMS row norm
+    (``sqrt(mean_i ||f_i||^2)``, computed on that shape), multiplied by
+    ``sqrt(weights[m])`` and the blocks concatenated. The squared distance between two
+    rows of the result is then the weighted sum of the models' squared distances, each in
+    units of its own typical norm: nearest neighbours in the result vote with every model.
+
+    Parameters
+    ----------
+    feature_sets : sequence of sequences of ndarray
+        ``feature_sets[m][i]``: the ``(n_i, d_m)`` features of shape ``i`` by model ``m``
+        (for instance each model's ``predict(shapes)``). Every model must give the same
+        number of shapes, and the same number of rows per shape.
+    weights : sequence of float, optional
+        One positive weight per model; default all 1.
+
+    Returns
+    -------
+    list of ndarray
+        Per shape, ``(n_i, sum_m d_m)`` float32.
+
+    Examples
+    --------
+    >>> a = [np.array([[1.0, 0.0], [0.0, 1.0]])]
+    >>> b = [np.array([[10.0], [-10.0]])]
+    >>> concatenate_features([a, b])[0]
+    array([[ 1.,  0.,  1.],
+           [ 0.,  1., -1.]], dtype=float32)
+    """
+    sets = [list(fs) for fs in feature_sets]
+    if not sets:
+        raise ValueError("concatenate_features needs the features of at least one model")
+    n_shapes = len(sets[0])
+    if any(len(fs) != n_shapes for fs in sets):
+        raise ValueError("every model must give features for the same shapes: got "
+                         f"{[len(fs) for fs in sets]} shapes")
+    w = np.ones(len(sets)) if weights is None else np.asarray(weights, dtype=float).ravel()
+    if w.shape != (len(sets),) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ValueError(f"weights must be {len(sets)} positive numbers (one per model), "
+                         f"got {weights!r}")
+    out = []
+    for i in range(n_shapes):
+        blocks = []
+        for m, fs in enumerate(sets):
+            f = _to_numpy(fs[i])
+            f = f[:, None] if f.ndim == 1 else f
+            if f.ndim != 2 or len(f) != len(_to_numpy(sets[0][i])):
+                raise ValueError(f"shape {i}: the features of model {m} have shape "
+                                 f"{f.shape}; model 0 gives {len(_to_numpy(sets[0][i]))} rows")
+            rms = float(np.sqrt(np.mean(np.einsum("ij,ij->i", f, f))))
+            blocks.append(f * (np.sqrt(w[m]) / rms if rms > 0 else 0.0))
+        out.append(np.concatenate(blocks, axis=1).astype(np.float32))
+    return out
 
 
 def _to_numpy(x) -> np.ndarray:
