@@ -105,6 +105,12 @@ _CHAIN = (" 4 bijective projections at 128, then 2 at 256, one refiner (a schedu
           "128 1.698, 4 then 2 at 256 1.612, as two refiners in a row 1.613, 8 then 2 at 256 "
           "1.623; `refine_faust_supzp_{chain256,ladder,schedule}_train`)")
 _CHAIN_METHOD = "bzoomout:128x4;256x2@dense"
+#: the two rounds of stage 2 read together (``rounds_ensemble``; ``refine_maps.py --ensemble``)
+_ENSEMBLE = ("; **the two rounds read together** (`rounds_ensemble`: nearest neighbours of "
+             "both networks' features, each at unit RMS norm; no training added; chosen on 60 "
+             "training pairs: 1.688 against 1.738 for round 2 alone, 1.584 against 1.612 after "
+             "the schedule)")
+_ENSEMBLE_METHOD = "ensemble of stage 2 + stage 2 repeated (NN)"
 
 
 HEADLINES: list[dict] = [
@@ -193,6 +199,8 @@ HEADLINES: list[dict] = [
                "stage 2 repeated (NN)"),
               (_SUPZP, "FAUST_r", _SUPZP_CONFIG, "stage 2 repeated (NN)"),
               (_SUPSCHED, "FAUST_r", _SUPSCHED_CONFIG, "stage 2 repeated (NN)"),
+              ("refine_faust_supzp_rounds_ensemble_test", "FAUST_r", _SUPZP_CONFIG
+               + _ENSEMBLE, _ENSEMBLE_METHOD + " + none"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "the best on **raw** supervision (the paper's protocol) is 3.16 / 2.12 / 1.82 / "
              "**1.80** in three rounds (`ncp_faust_scape_a_joint_fitted_rounds`); the best "
@@ -230,6 +238,7 @@ HEADLINES: list[dict] = [
                    "refine_faust_rounds_test_dense": "ncp_faust_steps_rounds_maps",
                    "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000",
                    "refine_faust_supzp_schedule_test": _SUPZP,
+                   "refine_faust_supzp_rounds_ensemble_test": _SUPZP,
                    "refine_faust_rounds_schedule_test": "ncp_faust_steps_rounds_maps_rerun3",
                    "refine_faust_rounds_seed1_schedule_test":
                        "ncp_faust_steps_rounds_projections_seed1"},
@@ -272,8 +281,14 @@ HEADLINES: list[dict] = [
               ("refine_faust_rounds_seed1_schedule_test", "FAUST_r", _BEST + _rounds(3)
                + "; seed 1; then" + _CHAIN, "stage 2 repeated x2 (NN) + " + _CHAIN_METHOD),
               ("refine_faust_supzp_schedule_test", "FAUST_r", _SUPZP_CONFIG + "; then"
-               + _CHAIN, "stage 2 repeated (NN) + " + _CHAIN_METHOD)],
-     "note": "iterated projections at a fixed size pass ZoomOut's floor: chosen on 200 ordered "
+               + _CHAIN, "stage 2 repeated (NN) + " + _CHAIN_METHOD),
+              ("refine_faust_supzp_rounds_ensemble_test", "FAUST_r", _SUPZP_CONFIG
+               + _ENSEMBLE + "; then" + _CHAIN, _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD)],
+     "note": "the best row is one run's: the rounds read together, then the schedule, give "
+             "1.519, 1.615 and 1.517 on the other saved runs (their last round alone "
+             "1.521, 1.638, 1.566; `refine_faust_{supsched,supsched_seed1,rounds_seed1}"
+             "_rounds_ensemble_test`): seeds differ by more than the ensemble gains. "
+             "Iterated projections at a fixed size pass ZoomOut's floor: chosen on 200 ordered "
              "training pairs, 8 bijective projections at 128 take a fourth run's maps from 1.843 "
              "to 1.639 (ZoomOut 1.750 on the same maps; "
              "`refine_faust_rerun3_projections_{train,test}`, `doc/functional_maps.md`). Earlier, "
@@ -335,8 +350,14 @@ HEADLINES: list[dict] = [
               ("refine_scape_a_supzp_schedule_test", "SCAPE_a (trained on FAUST_r)",
                _SUPZP_CONFIG + "; then" + _CHAIN.replace("of the seed-0 run", "of FAUST_r's "
                                                          "seed-0 run, not on SCAPE_a"),
-               "stage 2 repeated (NN) + " + _CHAIN_METHOD)],
-     "maps_from": {"refine_scape_a_supzp_schedule_test": _SUPZP},
+               "stage 2 repeated (NN) + " + _CHAIN_METHOD),
+              ("refine_scape_a_supzp_rounds_ensemble_test", "SCAPE_a (trained on FAUST_r)",
+               _SUPZP_CONFIG + _ENSEMBLE.replace("60 training", "60 FAUST_r training")
+               + "; then" + _CHAIN.replace("of the seed-0 run", "of FAUST_r's seed-0 run, "
+                                           "not on SCAPE_a"),
+               _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD)],
+     "maps_from": {"refine_scape_a_supzp_schedule_test": _SUPZP,
+                   "refine_scape_a_supzp_rounds_ensemble_test": _SUPZP},
      "note": "median 2.79 against a mean of 6.50: the mean is two shapes' "
              "out-of-distribution poses (`where_maps_fail_scape_a{,_refined}`: `mesh059`'s "
              "legs, 28.4 on its 19 pairs after the projections at 128, as in every SCAPE_a "

@@ -65,7 +65,7 @@ def test_feature_ensemble_reads_maps_off_all_members(shapes):
     ens = FeatureEnsemble(members).fit(shapes)
     assert all(m is not e for m, e in zip(members, ens.estimators_))  # clones were fitted
     feats = ens.predict(shapes)
-    assert feats[0].shape == (shapes[0].n_vertices, 36) and ens.n_features_out_ == 36
+    assert feats[0].shape == (shapes[0].n_vertices, 36)
     own = concatenate_features([e.predict(shapes) for e in ens.estimators_])
     np.testing.assert_array_equal(feats[1], own[1])
     np.testing.assert_array_equal(ens.match(shapes, pairs=[(0, 1)])[(0, 1)],

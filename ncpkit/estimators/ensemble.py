@@ -5,9 +5,10 @@ their concatenated features (each model's scaled to unit RMS norm,
 :func:`ncpkit.fmaps.concatenate_features`) keep the correspondences they agree on. The
 cheapest ensemble is already at hand after a repeated stage 2: the rounds of one
 :func:`~ncpkit.estimators.make_ncp_pipeline` (:func:`rounds_ensemble`), no training added.
-On FAUST_r (issue 11) the two rounds of a stage 2 read together give 1.615 against 1.676
-for the last round alone (all 190 test pairs), and 1.471 against 1.514 after the same
-projections.
+On FAUST_r (issue 11, all 190 test pairs, four saved runs) the rounds read together beat
+the last round alone by 0.04-0.07 (nearest neighbours; best run 1.615 against 1.676) and by
+0.00-0.05 after the same projections (best run 1.471 against 1.514): see
+``doc/estimators.md``, "Reading the rounds together".
 """
 
 from __future__ import annotations
@@ -55,8 +56,6 @@ class FeatureEnsemble(BaseMatcher):
     ----------
     estimators_ : list
         The fitted members.
-    n_features_out_ : int or None
-        Width of the concatenated features (known after the first ``predict``).
 
     Examples
     --------
@@ -102,7 +101,6 @@ class FeatureEnsemble(BaseMatcher):
         members); frozen members are kept as they are."""
         members = self._check_members()
         self.estimators_ = [clone(est).fit(shapes, y) for est in members]
-        self.n_features_out_ = None
         return self
 
     def predict(self, shapes: Sequence[Shape]) -> list[np.ndarray]:
@@ -114,10 +112,8 @@ class FeatureEnsemble(BaseMatcher):
         """
         check_is_fitted(self, "estimators_")
         shape_list = check_shapes(shapes, min_shapes=1)
-        out = concatenate_features([est.predict(shape_list) for est in self.estimators_],
-                                   self.weights)
-        self.n_features_out_ = int(out[0].shape[1])
-        return out
+        return concatenate_features([est.predict(shape_list) for est in self.estimators_],
+                                    self.weights)
 
     def match_pair(self, shape_s: Shape, shape_t: Shape, feat_s: Optional[np.ndarray] = None,
                    feat_t: Optional[np.ndarray] = None) -> np.ndarray:
