@@ -19,7 +19,7 @@ import numpy as np
 
 from .datasets import make_creatures
 from .estimators import (DescriptorMatcher, NetworkMatcher, iterated_projections,
-                         make_ncp_pipeline, projection_params)
+                         make_ncp_pipeline, projection_params, rounds_ensemble)
 from .geometry import precompute_operators
 from .io import ModelFileError, load_model, save_map, save_model
 from .metrics import evaluate_maps
@@ -94,6 +94,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         stage2 = again.fit(stage2.transform(train))
         report(f"stage 2, round {r}", stage2, time.perf_counter() - t0)
     gain = 100 * (rows[1][1] - rows[-1][1]) / rows[1][1]
+    if args.stage2_rounds > 1:  # the rounds' features read together: no training added
+        report("rounds read together", rounds_ensemble(pipe), 0.0)
     _print(f"\nstage 2 vs stage 1: {gain:+.0f}% (lower error is better)")
     return 0
 

@@ -53,13 +53,14 @@ def test_demo_runs_small(capsys):
                  "--n-iter", "2", "--k", "40", "--width", "16"]) == 0
     out = capsys.readouterr().out
     assert "stage 1" in out and "stage 2" in out and "geodesic error" in out
-    assert "round 2" not in out
+    assert "round 2" not in out and "read together" not in out
 
 
 def test_stage2_rounds(mesh_dir, tmp_path, capsys):
     assert main(["demo", "--n-train", "3", "--n-test", "2", "--n-vertices", "300",
                  "--n-iter", "2", "--k", "40", "--width", "16", "--stage2-rounds", "2"]) == 0
-    assert "stage 2, round 2" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "stage 2, round 2" in out and "rounds read together" in out
     fit = ["fit", str(mesh_dir), "--n-iter", "2", "--k", "40", "--train-vertices", "200"]
     one, two = tmp_path / "one.ncp", tmp_path / "two.ncp"
     assert main(fit + ["--out", str(one)]) == 0
