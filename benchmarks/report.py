@@ -183,6 +183,7 @@ HEADLINES: list[dict] = [
              "SMAL_r row above (seed 1, two rounds: 5.11 / 4.05 / 3.52)"},
     {"benchmark": "FAUST_r (190 pairs)", "paper": "3.8 / 3.0",
      "faithful": [("ncp_faust_steps_faithful", "FAUST_r", _FAITHFUL)],
+     "maps_from": {"refine_faust_supzp_rounds_ensemble_test": _SUPZP},
      "best": [("ncp_faust_steps_best", "FAUST_r", _BEST),
               ("ncp_faust_steps_repeat", "FAUST_r", _BEST + _rounds(2) + "; seed 0",
                "stage 2 repeated (NN)"),
@@ -285,9 +286,9 @@ HEADLINES: list[dict] = [
               ("refine_faust_supzp_rounds_ensemble_test", "FAUST_r", _SUPZP_CONFIG
                + _ENSEMBLE + "; then" + _CHAIN, _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD)],
      "note": "the best row is one run's: the rounds read together, then the schedule, give "
-             "1.519, 1.615 and 1.517 on the other saved runs (their last round alone "
-             "1.521, 1.638, 1.566; `refine_faust_{supsched,supsched_seed1,rounds_seed1}"
-             "_rounds_ensemble_test`): seeds differ by more than the ensemble gains. "
+             "1.519, 1.615, 1.517 and 1.558 on the other saved runs (their last round alone "
+             "1.521, 1.638, 1.566, 1.583; `refine_faust_{supsched,supsched_seed1,rounds_seed1,"
+             "rounds}_rounds_ensemble_test`): seeds differ by more than the ensemble gains. "
              "Iterated projections at a fixed size pass ZoomOut's floor: chosen on 200 ordered "
              "training pairs, 8 bijective projections at 128 take a fourth run's maps from 1.843 "
              "to 1.639 (ZoomOut 1.750 on the same maps; "
