@@ -5,8 +5,8 @@ their concatenated features (each model's scaled to unit RMS norm,
 :func:`ncpkit.fmaps.concatenate_features`) keep the correspondences they agree on. The
 cheapest ensemble is already at hand after a repeated stage 2: the rounds of one
 :func:`~ncpkit.estimators.make_ncp_pipeline` (:func:`rounds_ensemble`), no training added.
-On FAUST_r (issue 11, all 190 test pairs, five saved runs) the rounds read together beat
-the last round alone by 0.04-0.07 (nearest neighbours; best run 1.615 against 1.676) and by
+On FAUST_r (issue 11, all 190 test pairs, six runs) the rounds read together beat
+the last round alone by 0.04-0.09 (nearest neighbours; best run 1.615 against 1.676) and by
 0.00-0.05 after the same projections (best run 1.471 against 1.514): see
 ``doc/estimators.md``, "Reading the rounds together".
 """
