@@ -257,9 +257,12 @@ def concatenate_features(feature_sets: Sequence[Sequence[np.ndarray]],
         for m, fs in enumerate(sets):
             f = _to_numpy(fs[i])
             f = f[:, None] if f.ndim == 1 else f
-            if f.ndim != 2 or len(f) != len(_to_numpy(sets[0][i])):
+            if f.ndim != 2:
+                raise ValueError(f"shape {i}: the features of model {m} must be 2-D "
+                                 f"(n_vertices, d), got shape {f.shape}")
+            if blocks and len(f) != len(blocks[0]):
                 raise ValueError(f"shape {i}: the features of model {m} have shape "
-                                 f"{f.shape}; model 0 gives {len(_to_numpy(sets[0][i]))} rows")
+                                 f"{f.shape}; model 0 gives {len(blocks[0])} rows")
             rms = float(np.sqrt(np.mean(np.einsum("ij,ij->i", f, f))))
             blocks.append(f * (np.sqrt(w[m]) / rms if rms > 0 else 0.0))
         out.append(np.concatenate(blocks, axis=1).astype(np.float32))
