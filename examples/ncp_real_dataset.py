@@ -3,7 +3,8 @@
 Turns every shape to one heading about +y (``AxisAligner``, label-free: SMAL_r's animals
 and FAUST_r's pose 8 face different ways, and the networks read xyz), trains stage 1
 (unsupervised deep functional maps) and stage 2 (NCP) on the training split of SMAL_r or
-FAUST_r, evaluates both on test pairs (with ``--refine``, also stage 2's maps refined by
+FAUST_r, evaluates both on test pairs (with ``--stage2-rounds 2``, also the rounds read
+together, ``rounds_ensemble``; with ``--refine``, also stage 2's maps refined by
 the label-free projections chosen on each dataset's training pairs: FAUST_r four bijective
 projections at 128 then two at 256, SMAL_r two at 200; ``doc/functional_maps.md``), and
 saves
@@ -11,13 +12,15 @@ saves
 * ``<out>_maps_stage1.png`` and ``<out>_maps_stage2.png``: one test pair, the target
   coloured by its coordinates and the colours pulled back to the source through the
   stage-1 and the stage-2 maps;
-* ``<out>_maps_refined.png`` with ``--refine``: the same for the refined maps;
+* ``<out>_maps_refined.png`` with ``--refine`` (``<out>_maps_rounds.png`` with
+  ``--stage2-rounds 2``): the same for the refined maps (the rounds read together);
 * ``<out>_princeton.png``: the Princeton curves (fraction of correspondences within each
   geodesic error) of both stages (and of the refined maps).
 
 Usage::
 
     python examples/ncp_real_dataset.py --data ../shared/data/SMAL_r [--n-iter 500] [--refine]
+        [--stage2-rounds 2]
 
 The dataset folder is never written to; the outputs go to the current folder (existing
 files are not overwritten unless ``--force``).
@@ -41,12 +44,15 @@ def main() -> None:
     p.add_argument("--force", action="store_true")
     p.add_argument("--no-align", dest="align", action="store_false",
                    help="skip the heading alignment (a few minutes at 5k vertices)")
+    p.add_argument("--stage2-rounds", type=int, default=1,
+                   help="rounds of stage 2 (with 2 or more, also score them read together)")
     p.add_argument("--refine", action="store_true",
                    help="also score stage 2's maps refined by iterated projections")
     args = p.parse_args()
 
     from ncpkit.datasets import load_faust_r, load_smal_r
-    from ncpkit.estimators import AxisAligner, iterated_projections, make_ncp_pipeline
+    from ncpkit.estimators import (AxisAligner, iterated_projections, make_ncp_pipeline,
+                                   rounds_ensemble)
     from ncpkit.metrics import GeodesicCache, geodesic_errors
     from ncpkit.viz import plot_map, plot_princeton, save_figure
 
@@ -60,13 +66,17 @@ def main() -> None:
         train, test = aligner.transform(train), aligner.transform(test)
 
     ncp = make_ncp_pipeline(n_iter=args.n_iter, train_vertices=2000, random_state=0,
+                            stage2_rounds=args.stage2_rounds,
                             verbose=True).fit(train)  # stage 2 learns from stage 1's maps
-    stage1, stage2 = ncp["stage1"], ncp["stage2"]
+    stage1, stage2 = ncp["stage1"], ncp[-1]  # the last round of stage 2
+    models = [("stage 1", stage1), ("stage 2 (NCP)", stage2)]
+    if args.stage2_rounds > 1:  # every round's features side by side: no training added
+        models.append(("rounds read together", rounds_ensemble(ncp)))
 
     pairs = [(s, t) for s in range(len(test)) for t in range(s + 1, len(test))]
     cache = GeodesicCache()
     errors, maps = {}, {}
-    for label, model in (("stage 1", stage1), ("stage 2 (NCP)", stage2)):
+    for label, model in models:
         maps[label] = model.match(test, pairs)
         errs = [geodesic_errors(maps[label][(s, t)], test[s], test[t], solver=cache)
                 for s, t in pairs]
@@ -87,7 +97,8 @@ def main() -> None:
     for label in maps:
         fig = plot_map(test[s], test[t], maps[label][(s, t)],
                        titles=(f"{test[s].name}: {label}", test[t].name))
-        tag = {"stage 1": "stage1", "stage 2 (NCP)": "stage2"}.get(label, "refined")
+        tag = {"stage 1": "stage1", "stage 2 (NCP)": "stage2",
+               "rounds read together": "rounds"}.get(label, "refined")
         print("saved", save_figure(fig, f"{args.out}_maps_{tag}.png", overwrite=args.force))
     fig = plot_princeton(errors)
     print("saved", save_figure(fig, f"{args.out}_princeton.png", overwrite=args.force))
