@@ -99,7 +99,7 @@ class Runner:
 
     def evaluate(self, dataset: str, method: str, matcher, shapes, seconds_fit: float,
                  pairs=None, **extra) -> float:
-        from ncpkit.metrics import point_errors, princeton_curve
+        from ncpkit.metrics import match_maps, point_errors, princeton_curve
 
         if pairs is None:
             pairs = test_pairs(len(shapes))
@@ -107,7 +107,7 @@ class Runner:
                 pairs = pairs[:: max(1, len(pairs) // self.args.max_pairs)][: self.args.max_pairs]
         t0 = time.perf_counter()
         # per-point errors: their means are metrics.pair_errors, all of them the curve
-        maps = matcher.match(shapes, pairs)
+        maps = match_maps(matcher, shapes, pairs)  # a matcher, or a Pipeline ending in one
         if self.args.save_maps:
             self.maps[(dataset, method)] = ([sh.name for sh in shapes],
                                             {p: maps[p] for p in pairs})
@@ -204,17 +204,6 @@ def _features_of(matcher, shapes, indices) -> dict:
     indices = list(indices)
     feats = matcher.predict([shapes[i] for i in indices])
     return {i: np.asarray(f, dtype=np.float16) for i, f in zip(indices, feats)}
-
-
-class _Refined:
-    """A matcher's maps refined by a map refiner, as one matcher (``match`` only)."""
-
-    def __init__(self, matcher, refiner) -> None:
-        self.matcher, self.refiner = matcher, refiner
-
-    def match(self, shapes, pairs):
-        return self.refiner.fit(shapes).match(shapes, pairs,
-                                              maps=self.matcher.match(shapes, pairs))
 
 
 class _Fixed:
@@ -444,6 +433,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
                          refinement=f"{'b' if both else ''}zoomout:{spelled}@dense")
         previous.set_params(**kept)
     if a.ensemble_rounds and a.repeat_stage2:  # every round's features, side by side
+        from sklearn.pipeline import make_pipeline
+
         from ncpkit.estimators import iterated_projections, rounds_ensemble
 
         ensemble = rounds_ensemble(pipe)
@@ -453,8 +444,8 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
                          members=[stage2_label(r) for r in range(1, 2 + a.repeat_stage2)])
             if a.projections:
                 k, n, both = a.projections
-                run.evaluate(name, _projected(label, a.projections),
-                             _Refined(ensemble, iterated_projections(k, n, bijective=both)),
+                refined = make_pipeline(ensemble, iterated_projections(k, n, bijective=both))
+                run.evaluate(name, _projected(label, a.projections), refined.fit(shapes),
                              shapes, 0.0, **ref)
 
 

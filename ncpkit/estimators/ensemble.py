@@ -22,7 +22,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.utils._param_validation import HasMethods
 from sklearn.utils.validation import check_is_fitted
 
-from ..fmaps import concatenate_features, features_to_p2p
+from ..fmaps import check_weights, concatenate_features, features_to_p2p
 from ..shape import Shape
 from ..validation import check_shapes
 from ._base import BaseMatcher
@@ -88,11 +88,8 @@ class FeatureEnsemble(BaseMatcher):
             if not has.is_satisfied_by(est):
                 raise ValueError(f"FeatureEnsemble: estimators[{i}] ({type(est).__name__}) "
                                  "has no fit and predict; give matchers")
-        if self.weights is not None:
-            w = np.asarray(self.weights, dtype=float).ravel()
-            if len(w) != len(self.estimators) or not np.all(np.isfinite(w)) or np.any(w <= 0):
-                raise ValueError(f"FeatureEnsemble: weights must be {len(self.estimators)} "
-                                 f"positive numbers (one per estimator), got {self.weights!r}")
+        check_weights(self.weights, len(self.estimators), per="estimator",
+                      who="FeatureEnsemble")
         return list(self.estimators)
 
     @_fit_context(prefer_skip_nested_validation=False)

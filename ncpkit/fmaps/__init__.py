@@ -6,8 +6,8 @@ The energy terms and the operators they use live in :mod:`.energy`, the solves i
 torch layer (differentiable solve, soft maps, losses on ``C``) is :mod:`ncpkit.nn`.
 """
 
-from .convert import (concatenate_features, features_to_p2p, fmap_to_p2p, nearest_neighbors,
-                      p2p_to_fmap)
+from .convert import (check_weights, concatenate_features, features_to_p2p, fmap_to_p2p,
+                      nearest_neighbors, p2p_to_fmap)
 from .energy import (DescriptorPreservation, LaplacianCommutativity, OperatorCommutativity,
                      descriptor_operators, effective_n_descriptors, energy_normalizers,
                      fmap_energy, laplacian_mask, orientation_operators, quadratic_form,

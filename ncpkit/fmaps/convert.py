@@ -23,6 +23,7 @@ __all__ = [
     "p2p_to_fmap",
     "features_to_p2p",
     "concatenate_features",
+    "check_weights",
 ]
 
 _KDTREE_MAX_DIM = 8
@@ -208,6 +209,29 @@ def features_to_p2p(feat1, feat2, *, method: str = "auto", n_jobs: int = 1) -> n
     return nearest_neighbors(f1, f2, method=method, n_jobs=n_jobs)
 
 
+def check_weights(weights: Optional[Sequence[float]], n: int, *, per: str = "model",
+                  who: str = "") -> np.ndarray:
+    """``n`` positive, finite weights (all 1 when ``weights`` is None), or a ``ValueError``
+    naming the parameter (prefixed by ``who``, e.g. the estimator's name).
+
+    Examples
+    --------
+    >>> check_weights(None, 2), check_weights([1, 3], 2)
+    (array([1., 1.]), array([1., 3.]))
+    """
+    if weights is None:
+        return np.ones(n)
+    prefix = f"{who}: " if who else ""
+    try:
+        w = np.asarray(weights, dtype=float).ravel()
+    except (TypeError, ValueError):
+        w = np.full(0, np.nan)
+    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ValueError(f"{prefix}weights must be {n} positive numbers (one per {per}), "
+                         f"got {weights!r}")
+    return w
+
+
 def concatenate_features(feature_sets: Sequence[Sequence[np.ndarray]],
                          weights: Optional[Sequence[float]] = None) -> list[np.ndarray]:
     """Features of several models side by side, each scaled so that none dominates.
@@ -247,10 +271,7 @@ def concatenate_features(feature_sets: Sequence[Sequence[np.ndarray]],
     if any(len(fs) != n_shapes for fs in sets):
         raise ValueError("every model must give features for the same shapes: got "
                          f"{[len(fs) for fs in sets]} shapes")
-    w = np.ones(len(sets)) if weights is None else np.asarray(weights, dtype=float).ravel()
-    if w.shape != (len(sets),) or not np.all(np.isfinite(w)) or np.any(w <= 0):
-        raise ValueError(f"weights must be {len(sets)} positive numbers (one per model), "
-                         f"got {weights!r}")
+    w = check_weights(weights, len(sets))
     out = []
     for i in range(n_shapes):
         blocks = []
