@@ -27,6 +27,9 @@ Methods:
   clustered by their spectra (label-free), each cluster gets its own pipeline, each test
   shape the nearest cluster's.
 
+Every NCP-UN run also scores its last round's maps refined by ZoomOut ``--zoomout``
+(``zoomout=`` of the last stage 2, as the axiomatic row's; ``--zoomout 0``: none).
+
 ``--stage2-rounds N``: stage 2 repeated (``make_ncp_pipeline(stage2_rounds=N)``), a row per
 round (``stage 2 repeated (NN)``, ``stage 2 repeated x2 (NN)``, ...), also per cluster.
 
@@ -122,6 +125,7 @@ def ncp(bench: Bench, train, test, aligner: str, t_align: float) -> None:
         bench.evaluate(f"{stage2_label(r)} (NN)", stage2, test, seconds, **budget,
                        steps=stage2.n_iter_, n_train_pairs=stage2.n_train_pairs_, round=r)
         previous = stage2
+    with_zoomout(bench, [previous], previous, test, seconds, **budget, round=a.stage2_rounds)
 
 
 def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
@@ -169,6 +173,25 @@ def ncp_clusterwise(bench: Bench, train, test, train_source) -> None:
         upto = copy.copy(cw)
         upto.estimators_ = [p[:2 + r] for p in cw.estimators_]
         bench.evaluate(f"{stage2_label(r)} (NN)", upto, test, seconds, **info, round=r)
+    with_zoomout(bench, [p[-1] for p in cw.estimators_], cw, test, seconds, **info,
+                 round=a.stage2_rounds)
+
+
+def with_zoomout(bench: Bench, last_steps, matcher, test, seconds: float, **info) -> None:
+    """The last round's maps refined by ZoomOut ``--zoomout`` (its ``zoomout=``), as the
+    axiomatic row's are: a like-for-like row (nothing is refitted)."""
+    zo = bench.args.zoomout
+    if not zo:
+        return
+    before = [step.zoomout for step in last_steps]
+    for step in last_steps:
+        step.set_params(zoomout=zo)
+    try:
+        bench.evaluate(f"{stage2_label(bench.args.stage2_rounds)} + ZoomOut {zo}", matcher,
+                       test, seconds, **info)
+    finally:
+        for step, value in zip(last_steps, before):
+            step.set_params(zoomout=value)
 
 
 def make_pipe(a):

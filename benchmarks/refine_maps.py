@@ -31,6 +31,12 @@ Refinements (``--methods``, comma-separated):
   map voted on by its compositions through the other shapes; the pairs not saved get the
   nearest neighbours of the saved features (:func:`all_ordered_maps`; without features
   only the saved maps vote). Transductive: it reads the maps among the group's own shapes;
+* ``ncp:N``: test-time NCP, transductive: the group's shapes turned to one heading among
+  themselves (``AxisAligner`` of ``--align``, about ``--up-axis``), then a fresh stage 2
+  (:class:`ncpkit.estimators.NCPRefiner` with the recipe's parameters: k=128, NCE, 1000
+  training vertices, at most 100 pairs, ``--seed``) fitted for ``N`` steps on the maps
+  themselves as supervision, and its nearest-neighbour maps of the same pairs. No labels,
+  but it learns from the shapes it scores: label such rows transductive;
 * ``A+B``: refinement ``B`` applied to the maps of ``A`` (``consensus:1+zoomout:128``);
   a chain whose head ``A`` is listed before it reuses ``A``'s maps (``P,P+P,P+P+P+P``
   costs four refinements, not seven), its ``seconds`` count the whole chain;
@@ -147,9 +153,27 @@ def ensemble_maps(features, dataset: str, sets: list[str], maps) -> tuple[dict, 
     return feats, {(s, t): features_to_p2p(feats[t], feats[s]) for (s, t) in maps}
 
 
-def refine(method: str, shapes, maps, feats, memo: dict | None = None):
+def test_time_ncp(shapes, maps, n_iter: int, up_axis: str = "y", seed: int = 0) -> dict:
+    """The ``ncp:N`` refinement: a fresh stage 2 fitted on ``maps`` among ``shapes``
+    (turned to one heading first) for ``n_iter`` steps, and its maps of the same pairs."""
+    from _common import axis_aligner
+
+    from ncpkit.estimators import NCPRefiner
+
+    aligned = axis_aligner("orient", up_axis, seed).fit_transform(shapes)
+    stage2 = NCPRefiner(k=128, train_vertices=1000, n_iter=n_iter, loss="nce",
+                        mask="squared_difference", lam=1e-3, max_train_pairs=100,
+                        heading_check="fitted", random_state=seed).fit(aligned, maps)
+    print(f"  test-time NCP: {stage2.n_iter_} steps on {stage2.n_train_pairs_} pairs in "
+          f"{stage2.fit_time_:.0f} s", flush=True)
+    return dict(stage2.match(aligned, list(maps)))
+
+
+def refine(method: str, shapes, maps, feats, memo: dict | None = None,
+           options: dict | None = None):
     """The refined maps of one ``--methods`` entry (``A+B``: ``B`` refines ``A``'s maps;
-    ``memo`` holds the maps of the entries refined before, which a chain's head reuses)."""
+    ``memo`` holds the maps of the entries refined before, which a chain's head reuses;
+    ``options``: ``up_axis`` and ``seed`` of ``ncp:N``)."""
     from ncpkit.consensus import consensus_maps
     from ncpkit.fmaps import zoomout_refine
 
@@ -157,9 +181,16 @@ def refine(method: str, shapes, maps, feats, memo: dict | None = None):
         return memo[method]
     if "+" in method:
         head, _, last = method.rpartition("+")
-        return refine(last, shapes, refine(head, shapes, maps, feats, memo), feats)
+        return refine(last, shapes, refine(head, shapes, maps, feats, memo, options), feats,
+                      options=options)
     if method == "none":
         return dict(maps)
+    if method.split(":")[0] == "ncp":
+        try:
+            n_iter = int(method.split(":")[1])
+        except (IndexError, ValueError):
+            raise SystemExit(f"refinement {method!r}: test-time NCP is ncp:N, N steps") from None
+        return test_time_ncp(shapes, maps, n_iter, **(options or {}))
     if method.split(":")[0] == "consensus":
         parts = method.split(":")
         rounds = int(parts[1]) if len(parts) > 1 else 1
@@ -174,7 +205,7 @@ def refine(method: str, shapes, maps, feats, memo: dict | None = None):
     bijective = parts[0] == "bzoomout" and len(parts) == 2
     if not bijective and (parts[0] != "zoomout" or len(parts) not in (2, 3)):
         raise SystemExit(f"unknown refinement {method!r}: none, zoomout:K, zoomout:S-K/N, "
-                         "zoomout:K:W, bzoomout:K, consensus:R:V or A+B")
+                         "zoomout:K:W, bzoomout:K, consensus:R:V, ncp:N or A+B")
     extra = {"bijective": True} if bijective else {"sampling": sampling}
     if "x" in parts[1]:  # a schedule K1xN1;K2xN2: N1 projections on K1, then N2 on K2
         try:
@@ -203,7 +234,7 @@ def refine(method: str, shapes, maps, feats, memo: dict | None = None):
     return out
 
 
-def refine_each(methods, shapes, maps, feats):
+def refine_each(methods, shapes, maps, feats, options: dict | None = None):
     """``(method, refined maps, seconds)`` for each of ``methods`` in turn; a chain ``A+B``
     whose head ``A`` came before reuses ``A``'s maps, and its seconds count the chain."""
     done: dict = {}  # method -> its refined maps
@@ -211,7 +242,7 @@ def refine_each(methods, shapes, maps, feats):
     for method in methods:
         head = method.rpartition("+")[0]
         t0 = time.perf_counter()
-        done[method] = refine(method, shapes, maps, feats, done)
+        done[method] = refine(method, shapes, maps, feats, done, options)
         spent[method] = time.perf_counter() - t0 + spent.get(head, 0.0)
         yield method, done[method], spent[method]
 
@@ -236,6 +267,8 @@ def main(argv=None) -> int:
                    help="every ordered pair of the group's shapes, not the saved pairs alone")
     p.add_argument("--max-pairs", type=int, default=None,
                    help="at most this many of the pairs, evenly spread (ncpkit.maps.evenly_spread)")
+    p.add_argument("--up-axis", default="y", help="ncp:N: the up axis its alignment turns about")
+    p.add_argument("--seed", type=int, default=0, help="ncp:N: seed of its alignment and network")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--name", default=None)
     args = p.parse_args(argv)
@@ -282,7 +315,8 @@ def main(argv=None) -> int:
                 print(f"  {dataset}: no saved features, skipping {method}")
             else:
                 methods.append(method)
-        for method, refined, seconds in refine_each(methods, shapes, maps, feats):
+        options = {"up_axis": args.up_axis, "seed": args.seed}
+        for method, refined, seconds in refine_each(methods, shapes, maps, feats, options):
             for geodesic, cache in caches.items():
                 by_pair = pair_errors(refined, shapes, pairs=list(refined), cache=cache)
                 errs = np.array(list(by_pair.values()))
@@ -297,6 +331,8 @@ def main(argv=None) -> int:
                              "median": round(float(np.median(errs)), 3),
                              "geodesics": geodesic, "maps": args.maps.name,
                              "pairs": "all ordered" if args.all_pairs else "saved"})
+                if "ncp:" in method:
+                    rows[-1]["transductive"] = "test-time NCP on the group's own shapes"
                 before = inputs.get((dataset, geodesic))
                 if method != "none" and before is not None:  # against the maps as saved
                     rows[-1].update(pairs_worse_than_input=int((errs > before).sum()),
