@@ -63,6 +63,9 @@ each; ``exact_near``: exact MMP distances within a tenth of ``sqrt(area)``, heat
 
 With ``none`` listed first, every refinement's rows also count the pairs it made worse
 than the saved maps (``pairs_worse_than_input``) and give the median gain per pair.
+``--save-maps F.npz`` writes every refinement's maps (methods named as the rows name them)
+and the features it read, in ``ncp_meshes.py``'s format: a later run refines them further
+with ``--maps F.npz --source "<row's method>"`` without recomputing the chain.
 ``--per-pair F.npz`` also keeps every pair's error: arrays ``<group>|<method>|<geodesics>``
 of shape ``(n_pairs, 3)`` (source index, target index, error x100) and ``<group>|names`` (the
 shapes' names), for a look at which pairs a refinement helps.
@@ -83,7 +86,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import DEFAULT_DATA, load_maps, print_table, start_run, write_results  # noqa: E402
+from _common import (DEFAULT_DATA, load_maps, print_table, save_maps, start_run,  # noqa: E402
+                     write_results)
 
 LOADERS = {"FAUST_r": "load_faust_r", "SMAL_r": "load_smal_r", "SCAPE_r": "load_scape_r"}
 # test shapes only, loaded as ncp_meshes.py loads them (SCAPE_a in FAUST_r's frame)
@@ -260,6 +264,8 @@ def main(argv=None) -> int:
                    help="comma-separated geodesic methods to score with (heat, exact_near, ...)")
     p.add_argument("--per-pair", type=Path, default=None,
                    help="also save every pair's error to this .npz")
+    p.add_argument("--save-maps", type=Path, default=None,
+                   help="also write every refinement's maps (and the features read) to this .npz")
     p.add_argument("--ensemble", default=None,
                    help="comma-separated saved feature sets read together (replaces "
                         "--features; the source maps become their nearest neighbours)")
@@ -285,6 +291,8 @@ def main(argv=None) -> int:
         groups = [g for g in groups if g in args.groups.split(",")]
     rows = []
     per_pair: dict = {}
+    kept_maps: dict = {}  # (dataset, row method) -> (names, maps): --save-maps
+    kept_features: dict = {}
     inputs: dict = {}  # (group, geodesics) -> the errors of "none", when it is listed first
     by_name: dict = {}
     source = (f"ensemble of {' + '.join(args.ensemble.split(','))} (NN)" if args.ensemble
@@ -316,7 +324,13 @@ def main(argv=None) -> int:
             else:
                 methods.append(method)
         options = {"up_axis": args.up_axis, "seed": args.seed}
+        if feats:
+            kept_features[(dataset, source.removesuffix(" (NN)") if args.ensemble
+                           else args.features)] = (
+                names, {i: f.astype(np.float16) for i, f in feats.items()})  # as ncp_meshes
         for method, refined, seconds in refine_each(methods, shapes, maps, feats, options):
+            if args.save_maps is not None:
+                kept_maps[(dataset, f"{source} + {method}")] = (names, refined)
             for geodesic, cache in caches.items():
                 by_pair = pair_errors(refined, shapes, pairs=list(refined), cache=cache)
                 errs = np.array(list(by_pair.values()))
@@ -343,6 +357,8 @@ def main(argv=None) -> int:
     if args.per_pair is not None:
         np.savez_compressed(args.per_pair, **per_pair)
         print(f"per-pair errors: {args.per_pair}")
+    if args.save_maps is not None:
+        print(f"maps: {save_maps(args.save_maps, kept_maps, kept_features)}")
     name = args.name or f"refine_{args.maps.stem}"
     print(write_results(name, rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))
     return 0

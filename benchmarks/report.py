@@ -111,6 +111,13 @@ _ENSEMBLE = ("; **the two rounds read together** (`rounds_ensemble`: nearest nei
              "training pairs: 1.688 against 1.738 for round 2 alone, 1.584 against 1.612 after "
              "the schedule)")
 _ENSEMBLE_METHOD = "ensemble of stage 2 + stage 2 repeated (NN)"
+#: test-time NCP (``refine_maps.py ncp:N``): a fresh stage 2 fitted on the scored shapes' own
+#: refined maps, transductive
+_TEST_TIME = ("; then **test-time NCP, transductive**: a fresh stage 2 (the recipe's, 2500 "
+              "steps, 100 of the pairs) fitted on those refined maps among the {} test shapes "
+              "themselves (no labels; `refine_maps.py ncp:2500`), its NN maps through the "
+              "schedule again")
+_TEST_TIME_METHOD = (_ENSEMBLE_METHOD + " + " + _CHAIN_METHOD + "+ncp:2500+" + _CHAIN_METHOD)
 
 
 HEADLINES: list[dict] = [
@@ -240,6 +247,7 @@ HEADLINES: list[dict] = [
                    "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000",
                    "refine_faust_supzp_schedule_test": _SUPZP,
                    "refine_faust_supzp_rounds_ensemble_test": _SUPZP,
+                   "refine_faust_supzp_test_time_ncp_test": _SUPZP,
                    "refine_faust_rounds_schedule_test": "ncp_faust_steps_rounds_maps_rerun3",
                    "refine_faust_rounds_seed1_schedule_test":
                        "ncp_faust_steps_rounds_projections_seed1"},
@@ -284,7 +292,9 @@ HEADLINES: list[dict] = [
               ("refine_faust_supzp_schedule_test", "FAUST_r", _SUPZP_CONFIG + "; then"
                + _CHAIN, "stage 2 repeated (NN) + " + _CHAIN_METHOD),
               ("refine_faust_supzp_rounds_ensemble_test", "FAUST_r", _SUPZP_CONFIG
-               + _ENSEMBLE + "; then" + _CHAIN, _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD)],
+               + _ENSEMBLE + "; then" + _CHAIN, _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD),
+              ("refine_faust_supzp_test_time_ncp_test", "FAUST_r", _SUPZP_CONFIG
+               + _ENSEMBLE + "; then" + _CHAIN + _TEST_TIME.format(20), _TEST_TIME_METHOD)],
      "note": "the best row is one run's: the rounds read together, then the schedule, give "
              "1.519, 1.615, 1.517 and 1.558 on the other saved runs (their last round alone "
              "1.521, 1.638, 1.566, 1.583; `refine_faust_{supsched,supsched_seed1,rounds_seed1,"
@@ -359,9 +369,18 @@ HEADLINES: list[dict] = [
                _SUPZP_CONFIG + _ENSEMBLE.replace("60 training", "60 FAUST_r training")
                + "; then" + _CHAIN.replace("of the seed-0 run", "of FAUST_r's seed-0 run, "
                                            "not on SCAPE_a"),
-               _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD)],
+               _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD),
+              ("refine_scape_a_supzp_test_time_ncp_test", "SCAPE_a (trained on FAUST_r)",
+               _SUPZP_CONFIG + _ENSEMBLE.replace("60 training", "60 FAUST_r training")
+               + "; then the schedule" + _TEST_TIME.format(20), _TEST_TIME_METHOD),
+              ("refine_scape_a_supzp_test_time_ncp2_test", "SCAPE_a (trained on FAUST_r)",
+               _SUPZP_CONFIG + _ENSEMBLE.replace("60 training", "60 FAUST_r training")
+               + "; then the schedule" + _TEST_TIME.format(20) + ", twice",
+               _TEST_TIME_METHOD + "+ncp:2500+" + _CHAIN_METHOD)],
      "maps_from": {"refine_scape_a_supzp_schedule_test": _SUPZP,
-                   "refine_scape_a_supzp_rounds_ensemble_test": _SUPZP},
+                   "refine_scape_a_supzp_rounds_ensemble_test": _SUPZP,
+                   "refine_scape_a_supzp_test_time_ncp_test": _SUPZP,
+                   "refine_scape_a_supzp_test_time_ncp2_test": _SUPZP},
      "note": "median 2.79 against a mean of 6.50: the mean is two shapes' "
              "out-of-distribution poses (`where_maps_fail_scape_a{,_refined}`: `mesh059`'s "
              "legs, 28.4 on its 19 pairs after the projections at 128, as in every SCAPE_a "

@@ -169,6 +169,27 @@ def test_pipeline_stage2_learns_from_refined_maps(creatures):
     assert pipe["stage2"].supervision_cycle_error_ != unrefined.supervision_cycle_error_
 
 
+def test_test_time_ncp_fits_a_fresh_stage_2_on_new_shapes_maps(creatures):
+    """Test-time NCP (doc/estimators.md): a fitted pipeline, frozen, gives the maps of new
+    shapes; a fresh NCPRefiner after it learns from those maps, on those shapes only."""
+    from sklearn.frozen import FrozenEstimator
+    from sklearn.pipeline import make_pipeline
+
+    trained = Pipeline([("stage1", UnsupervisedFMapMatcher(n_iter=5, n_fmap=20, **TINY)),
+                        ("stage2", NCPRefiner(n_iter=5, **TINY))]).fit(creatures[:3])
+    before = trained.transform(creatures[3:]).maps
+    adapted = make_pipeline(FrozenEstimator(trained), NCPRefiner(n_iter=5, **TINY))
+    adapted.fit(creatures[3:])
+    after = adapted[-1].match(creatures[3:])
+    assert adapted[-1].n_train_pairs_ == 6  # the ordered pairs of the three new shapes
+    assert set(adapted[-1].train_pairs_) == set(before)
+    assert after[(0, 1)].shape == before[(0, 1)].shape
+    assert not np.array_equal(after[(0, 1)], before[(0, 1)])
+    # the frozen pipeline was not refitted
+    np.testing.assert_array_equal(trained.transform(creatures[3:]).maps[(0, 1)],
+                                  before[(0, 1)])
+
+
 def test_reproducible_with_random_state(creatures):
     maps = noisy_maps(creatures[:3], 0.2)
     a = NCPRefiner(n_iter=4, **TINY).fit(creatures[:3], maps).predict(creatures[3:4])[0]
