@@ -247,7 +247,6 @@ HEADLINES: list[dict] = [
                    "refine_faust_tv2000_test_dense": "ncp_faust_steps_tv2000",
                    "refine_faust_supzp_schedule_test": _SUPZP,
                    "refine_faust_supzp_rounds_ensemble_test": _SUPZP,
-                   "refine_faust_supzp_test_time_ncp_test": _SUPZP,
                    "refine_faust_rounds_schedule_test": "ncp_faust_steps_rounds_maps_rerun3",
                    "refine_faust_rounds_seed1_schedule_test":
                        "ncp_faust_steps_rounds_projections_seed1"},
@@ -292,10 +291,12 @@ HEADLINES: list[dict] = [
               ("refine_faust_supzp_schedule_test", "FAUST_r", _SUPZP_CONFIG + "; then"
                + _CHAIN, "stage 2 repeated (NN) + " + _CHAIN_METHOD),
               ("refine_faust_supzp_rounds_ensemble_test", "FAUST_r", _SUPZP_CONFIG
-               + _ENSEMBLE + "; then" + _CHAIN, _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD),
-              ("refine_faust_supzp_test_time_ncp_test", "FAUST_r", _SUPZP_CONFIG
-               + _ENSEMBLE + "; then" + _CHAIN + _TEST_TIME.format(20), _TEST_TIME_METHOD)],
-     "note": "the best row is one run's: the rounds read together, then the schedule, give "
+               + _ENSEMBLE + "; then" + _CHAIN, _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD)],
+     "note": "the best row is inductive (trained on the training split only); test-time NCP "
+             "on the 20 test shapes (transductive) then the schedule again gives 1.466 on "
+             "the same run and 1.536 on seed 1 (`refine_faust_supzp{,_ens_seed1}_test_time_"
+             "ncp_test`), within the seeds' spread, so it is not the headline. "
+             "The best row is one run's: the rounds read together, then the schedule, give "
              "1.519, 1.615, 1.517 and 1.558 on the other saved runs (their last round alone "
              "1.521, 1.638, 1.566, 1.583; `refine_faust_{supsched,supsched_seed1,rounds_seed1,"
              "rounds}_rounds_ensemble_test`), and the best run's recipe with seed 1, in one "
