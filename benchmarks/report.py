@@ -382,7 +382,12 @@ HEADLINES: list[dict] = [
                    "refine_scape_a_supzp_rounds_ensemble_test": _SUPZP,
                    "refine_scape_a_supzp_test_time_ncp_test": _SUPZP,
                    "refine_scape_a_supzp_test_time_ncp2_test": _SUPZP},
-     "note": "median 2.79 against a mean of 6.50: the mean is two shapes' "
+     "note": "the best row is transductive (test-time NCP on the 20 SCAPE_a shapes); the "
+             "best inductive row is 6.498 (median 2.79, "
+             "`ncp_faust_scape_a_joint_fitted_supervision_zoomout_schedule`). Test-time NCP "
+             "takes `mesh055` from 13.9 to 7.6 on its 19 pairs and leaves `mesh059` at 28.4: "
+             "without its 19 pairs the other 171 average 3.04 (4.05 before). Before it, "
+             "median 2.79 against a mean of 6.50: the mean is two shapes' "
              "out-of-distribution poses (`where_maps_fail_scape_a{,_refined}`: `mesh059`'s "
              "legs, 28.4 on its 19 pairs after the projections at 128, as in every SCAPE_a "
              "run; `mesh055`'s upper body, 13.8). NN in the same run: 7.80 (round 1), 8.20 "
