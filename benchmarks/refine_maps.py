@@ -86,8 +86,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (DEFAULT_DATA, load_maps, print_table, save_maps, start_run,  # noqa: E402
-                     write_results)
+from _common import (DEFAULT_DATA, axis_aligner, load_maps, print_table,  # noqa: E402
+                     save_maps, start_run, write_results)
 
 LOADERS = {"FAUST_r": "load_faust_r", "SMAL_r": "load_smal_r", "SCAPE_r": "load_scape_r"}
 # test shapes only, loaded as ncp_meshes.py loads them (SCAPE_a in FAUST_r's frame)
@@ -160,8 +160,6 @@ def ensemble_maps(features, dataset: str, sets: list[str], maps) -> tuple[dict, 
 def test_time_ncp(shapes, maps, n_iter: int, up_axis: str = "y", seed: int = 0) -> dict:
     """The ``ncp:N`` refinement: a fresh stage 2 fitted on ``maps`` among ``shapes``
     (turned to one heading first) for ``n_iter`` steps, and its maps of the same pairs."""
-    from _common import axis_aligner
-
     from ncpkit.estimators import NCPRefiner
 
     aligned = axis_aligner("orient", up_axis, seed).fit_transform(shapes)
@@ -293,6 +291,7 @@ def main(argv=None) -> int:
     per_pair: dict = {}
     kept_maps: dict = {}  # (dataset, row method) -> (names, maps): --save-maps
     kept_features: dict = {}
+    options = {"up_axis": args.up_axis, "seed": args.seed}  # of ncp:N
     inputs: dict = {}  # (group, geodesics) -> the errors of "none", when it is listed first
     by_name: dict = {}
     source = (f"ensemble of {' + '.join(args.ensemble.split(','))} (NN)" if args.ensemble
@@ -323,7 +322,6 @@ def main(argv=None) -> int:
                 print(f"  {dataset}: no saved features, skipping {method}")
             else:
                 methods.append(method)
-        options = {"up_axis": args.up_axis, "seed": args.seed}
         if feats:
             kept_features[(dataset, source.removesuffix(" (NN)") if args.ensemble
                            else args.features)] = (
