@@ -377,17 +377,26 @@ HEADLINES: list[dict] = [
               ("refine_scape_a_supzp_test_time_ncp2_test", "SCAPE_a (trained on FAUST_r)",
                _SUPZP_CONFIG + _ENSEMBLE.replace("60 training", "60 FAUST_r training")
                + "; then the schedule" + _TEST_TIME.format(20) + ", twice",
-               _TEST_TIME_METHOD + "+ncp:2500+" + _CHAIN_METHOD)],
+               _TEST_TIME_METHOD + "+ncp:2500+" + _CHAIN_METHOD),
+              ("refine_scape_a_supzp_test_time_ncp3_test", "SCAPE_a (trained on FAUST_r)",
+               _SUPZP_CONFIG + _ENSEMBLE.replace("60 training", "60 FAUST_r training")
+               + "; then the schedule" + _TEST_TIME.format(20) + ", three times (the third "
+               "from the second's saved maps, `refine_maps.py --save-maps`: the refinement minutes "
+               "beside the figure are the third round's, on top of the second's 47)",
+               _TEST_TIME_METHOD + "+ncp:2500+" + _CHAIN_METHOD + " + ncp:2500+"
+               + _CHAIN_METHOD)],
      "maps_from": {"refine_scape_a_supzp_schedule_test": _SUPZP,
                    "refine_scape_a_supzp_rounds_ensemble_test": _SUPZP,
                    "refine_scape_a_supzp_test_time_ncp_test": _SUPZP,
-                   "refine_scape_a_supzp_test_time_ncp2_test": _SUPZP},
+                   "refine_scape_a_supzp_test_time_ncp2_test": _SUPZP,
+                   "refine_scape_a_supzp_test_time_ncp3_test": _SUPZP},
      "note": "the best row is transductive (test-time NCP on the 20 SCAPE_a shapes); the "
              "best inductive row is 6.498 (median 2.79, "
              "`ncp_faust_scape_a_joint_fitted_supervision_zoomout_schedule`). Test-time NCP "
              "takes `mesh055` from 13.9 to 7.6 on its 19 pairs and leaves `mesh059` at 28.4: "
              "without its 19 pairs the other 171 average 3.04 (4.05 before; 2.78 after a second "
-             "round, 5.339 in all, `refine_scape_a_supzp_test_time_ncp2_test`). Before it, "
+             "round, 5.339 in all, `refine_scape_a_supzp_test_time_ncp2_test`; 2.63 after a "
+             "third, 5.207). Before it, "
              "median 2.79 against a mean of 6.50: the mean is two shapes' "
              "out-of-distribution poses (`where_maps_fail_scape_a{,_refined}`: `mesh059`'s "
              "legs, 28.4 on its 19 pairs after the projections at 128, as in every SCAPE_a "
