@@ -189,8 +189,8 @@ def refine(method: str, shapes, maps, feats, memo: dict | None = None,
         return dict(maps)
     if method.split(":")[0] == "ncp":
         try:
-            n_iter = int(method.split(":")[1])
-        except (IndexError, ValueError):
+            n_iter = int(method.partition(":")[2])  # ncp:N exactly: "ncp:5:3" is refused
+        except ValueError:
             raise SystemExit(f"refinement {method!r}: test-time NCP is ncp:N, N steps") from None
         return test_time_ncp(shapes, maps, n_iter, **(options or {}))
     if method.split(":")[0] == "consensus":

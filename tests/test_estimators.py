@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 from sklearn.base import clone
+from sklearn.frozen import FrozenEstimator
 from sklearn.model_selection import GridSearchCV, KFold
-from sklearn.pipeline import Pipeline
+from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.utils._param_validation import InvalidParameterError
 
 from ncpkit.datasets import make_creatures
@@ -172,9 +173,6 @@ def test_pipeline_stage2_learns_from_refined_maps(creatures):
 def test_test_time_ncp_fits_a_fresh_stage_2_on_new_shapes_maps(creatures):
     """Test-time NCP (doc/estimators.md): a fitted pipeline, frozen, gives the maps of new
     shapes; a fresh NCPRefiner after it learns from those maps, on those shapes only."""
-    from sklearn.frozen import FrozenEstimator
-    from sklearn.pipeline import make_pipeline
-
     trained = Pipeline([("stage1", UnsupervisedFMapMatcher(n_iter=5, n_fmap=20, **TINY)),
                         ("stage2", NCPRefiner(n_iter=5, **TINY))]).fit(creatures[:3])
     before = trained.transform(creatures[3:]).maps
