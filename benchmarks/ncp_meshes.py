@@ -15,7 +15,8 @@ Experiments (``--experiment``):
 * ``scape``: NCP-UN trained on SCAPE_r 000-050, tested on SCAPE_r 052-071 (S on S: 4.4 /
   3.5, + ZoomOut 2.6 / 2.4) and on FAUST_r 80-99 (S on F: 3.6 / 2.9, + ZoomOut 1.9 / 1.9).
   SCAPE_r's ground truth is derived by a fit (its PROVENANCE.md) and its shapes are not
-  consistently oriented: use ``--rotate`` / ``--input wks`` or ``--align``.
+  consistently oriented: use ``--rotation-align`` (then ``--align``), ``--rotate`` or
+  ``--input wks``.
 
 Errors are mean geodesic errors x100 on unit-area shapes (heat-method geodesics), over
 unordered test pairs ``s < t`` (map from s to t). Each row records wall seconds and the
@@ -476,6 +477,25 @@ def check_input(run: Runner, dataset: str, given, stage2, *, given_by: str,
           flush=True)
 
 
+def rotation_align(run: Runner, train, test_sets):
+    """Turn every shape into one frame in 3-D (RotationAligner, label-free): fitted on the
+    first ``--rotation-align`` training shapes (all with 0), the frame of the first; the
+    other training shapes and every test set turned through their maps to them."""
+    from ncpkit.estimators import RotationAligner
+
+    a = run.args
+    t0 = time.perf_counter()
+    n_fit = a.rotation_align or len(train)
+    aligner = RotationAligner(n_partners=a.rotation_partners,
+                              n_references=a.rotation_references, random_state=a.seed)
+    aligner.fit(train[:n_fit])
+    train = aligner.transform(train)
+    test_sets = [aligner.transform(shapes) for shapes in test_sets]
+    print(f"rotation-aligned ({n_fit} shapes fitted, {aligner.n_reflected_pairs_} reflected "
+          f"pairs left out) in {time.perf_counter() - t0:.0f} s", flush=True)
+    return train, test_sets
+
+
 def align(run: Runner, train, test_sets):
     """Turn every shape to one heading about the up axis (AxisAligner, label-free):
     fitted on the training shapes, then each test shape through its maps to them."""
@@ -529,6 +549,17 @@ def main(argv=None) -> int:
     p.add_argument("--align-joint", action="store_true",
                    help="align each test set among itself first, then turn it as a whole "
                         "(AxisAligner(joint_transform=True); for SCAPE_a)")
+    p.add_argument("--rotation-align", nargs="?", type=int, const=0, default=None,
+                   metavar="N",
+                   help="first turn every shape into one frame in 3-D (RotationAligner: "
+                        "WKS + fmap maps, rotation synchronisation; no labels), fitted on "
+                        "N training shapes (0, the default: all) and the others and the "
+                        "test sets turned through their maps to them; for collections "
+                        "that share no up axis (SCAPE_r). Before --align")
+    p.add_argument("--rotation-partners", type=int, default=8,
+                   help="with --rotation-align: partners per fitted shape")
+    p.add_argument("--rotation-references", type=int, default=12,
+                   help="with --rotation-align: fitted shapes each other shape is matched to")
     p.add_argument("--zoomout", type=int, default=100, help="0: no ZoomOut rows")
     p.add_argument("--projections", type=parse_projections, default=None, metavar="K:N[:b]",
                    help="also score the last round's maps projected N times on K basis "
@@ -643,6 +674,9 @@ def main(argv=None) -> int:
         if args.test_shapes:
             tests = {k: v[::max(1, len(v) // args.test_shapes)][: args.test_shapes]
                      for k, v in tests.items()}
+        if args.rotation_align is not None:
+            train, aligned = rotation_align(run, train, list(tests.values()))
+            tests = dict(zip(tests, aligned))
         if args.align:
             train, aligned = align(run, train, list(tests.values()))
             tests = dict(zip(tests, aligned))
@@ -655,6 +689,8 @@ def main(argv=None) -> int:
         r.setdefault("total_wall_minutes", round(total / 60, 1))
         r.setdefault("aligned", (args.align_matcher + (" joint" if args.align_joint else ""))
                      if args.align else False)
+        if args.rotation_align is not None:
+            r.setdefault("rotation_aligned", args.rotation_align or "all training shapes")
     print_table([{k: v for k, v in r.items() if k not in ("pair_errors", "worst_shapes")}
                  for r in run.rows])
     print(write_results(name, run.rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))

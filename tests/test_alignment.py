@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from sklearn.base import BaseEstimator, clone
+from sklearn.frozen import FrozenEstimator
 from sklearn.utils._param_validation import InvalidParameterError
 
 from ncpkit.datasets import make_creatures
@@ -51,6 +52,7 @@ class OracleMatcher(BaseEstimator):
 
     def fit(self, shapes, y=None):
         self.fitted_ = True
+        self.n_fits_ = getattr(self, "n_fits_", 0) + 1
         return self
 
     def match(self, shapes, pairs):
@@ -517,3 +519,13 @@ def test_rotation_aligner_bad_input(tumbled):
         RotationAligner().fit(tumbled[:1])
     with pytest.raises(TypeError, match=r"shapes\[1\]"):
         RotationAligner().fit([tumbled[0], "mesh"])
+
+
+@pytest.mark.parametrize("Aligner", [AxisAligner, RotationAligner])
+def test_aligners_take_a_frozen_fitted_matcher(tumbled, Aligner):
+    # a matcher fitted beforehand (a stage-1 network, say) is given frozen, not refitted
+    fitted = OracleMatcher().fit(tumbled[:4])
+    al = Aligner(matcher=FrozenEstimator(fitted), n_partners=None, random_state=0)
+    al.fit(tumbled[:4])
+    assert al.matcher_.estimator is fitted and fitted.n_fits_ == 1
+    assert len(al.transform(tumbled[4:5])) == 1

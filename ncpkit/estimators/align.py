@@ -90,7 +90,9 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         for meshes, ``DescriptorMatcher("wks", n_fmap=30, solver="energy",
         lam_orient=1.0)``: the orientation-preserving term removes most left-right flips,
         which on humans read as half turns (about 2 s a 5k-vertex pair); for point clouds,
-        which have no orientation, ``DescriptorMatcher("wks", n_fmap=30)``.
+        which have no orientation, ``DescriptorMatcher("wks", n_fmap=30)``. A matcher
+        fitted beforehand (a stage-1 network, say) goes in as
+        ``sklearn.frozen.FrozenEstimator(fitted)``.
     axis : {"x", "y", "z"}, default="y"
         The up axis shared by the collection.
     n_partners : int or None, default=8
@@ -323,7 +325,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         self._check_consistency()
         shapes = check_shapes(shapes, min_shapes=2)
         rng = check_random_state(self.random_state)
-        self.matcher_ = alignment_matcher(self.matcher, shapes).fit(shapes)
+        self.matcher_ = alignment_matcher(self.matcher, shapes).fit(shapes, y)
         info = self._synchronise(shapes, rng)
         self._warn(info, "fit")
         self.angles_, self.residuals_ = info["phi"], info["residual"]

@@ -219,7 +219,7 @@ class ClusterwiseMatcher(BaseEstimator):
                              "their clusters: too few to fit a matcher on; use fewer clusters")
         template = make_ncp_pipeline() if self.estimator is None else self.estimator
         self.estimators_ = [clone(template).fit([shape_list[i] for i in
-                                                 np.flatnonzero(labels == c)])
+                                                 np.flatnonzero(labels == c)], None)
                             for c in range(len(sizes))]
         self.clusters_ = labels
         self.n_clusters_ = len(sizes)

@@ -50,7 +50,9 @@ class RotationAligner(TransformerMixin, BaseEstimator):
         Gives the rough maps the rotations are read from (cloned in :meth:`fit`); the
         default is :class:`~ncpkit.estimators.AxisAligner`'s (WKS + fmap, with the
         orientation-preserving term for meshes). WKS is intrinsic, so the maps do not
-        depend on how the shapes are turned.
+        depend on how the shapes are turned; so are the maps of a network that reads WKS
+        (``UnsupervisedFMapMatcher(input_features="wks")``), which a fitted one gives
+        as ``sklearn.frozen.FrozenEstimator(fitted)``.
     n_partners : int or None, default=8
         In :meth:`fit`, match each shape to this many random others (``None``: all pairs).
     n_references : int, default=12
@@ -163,7 +165,7 @@ class RotationAligner(TransformerMixin, BaseEstimator):
         """
         shapes = check_shapes(shapes, min_shapes=2)
         rng = check_random_state(self.random_state)
-        self.matcher_ = alignment_matcher(self.matcher, shapes).fit(shapes)
+        self.matcher_ = alignment_matcher(self.matcher, shapes).fit(shapes, y)
         self.rotations_, self.residuals_, self.n_reflected_pairs_ = \
             self._synchronise(shapes, rng)
         self.reference_indices_ = pick_references(self.residuals_, self.n_references, rng)
