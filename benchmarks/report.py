@@ -50,10 +50,24 @@ _BEST_RESOLVENT = _ALIGNED + "the resolvent regulariser at 1e-3; " + _COMMON
 _WKS = ("WKS input (128 energies, intrinsic: SCAPE_r's shapes carry axis permutations and "
         "tilts an up-axis aligner cannot undo), no aligner, the paper's regulariser, stage 2 "
         "NCE; " + _COMMON + "; all 20 test shapes of each set (190 pairs)")
-_SCAPE_NOTE = ("the same command on 10 test shapes of each set (45 pairs, "
-               "`ncp_scape_steps_wks`) gave SCAPE_r 13.73 / 18.94 and FAUST_r 28.06 / 21.35; "
-               "the headline is on every pair")
+_SCAPE_NOTE = ("with WKS input instead (intrinsic, no aligner; `ncp_scape_steps_wks_all`, "
+               "190 pairs) SCAPE_r 7.90 / 12.13 and FAUST_r 24.98 / 20.07 (45 pairs, "
+               "`ncp_scape_steps_wks`: 13.73 / 18.94 and 28.06 / 21.35): WKS cannot tell left "
+               "from right, and stage 2 ends worse than its input; SCAPE_r's training shapes "
+               "carry signed axis permutations and tilts, and `RotationAligner` leaves its bent "
+               "and twisted poses 20-35 degrees off, the likely gap to the paper's "
+               "consistently oriented SCAPE_r")
 _F_ON_S = "; SCAPE_r test shapes turned through their maps to the aligned FAUST_r shapes"
+_SCAPE_FIT = "all 51 SCAPE_r training shapes (the frame of `mesh000`, which stands along +y)"
+_F_ON_S_NOTE = ("SCAPE_r's shapes carry signed axis permutations and tilts (its PROVENANCE.md): "
+                "turned about the up axis only (`ncp_faust_steps_nce`, resolvent regulariser, "
+                "an older recipe) the FAUST_r model gives 25.29 / 24.12; the rotation "
+                "alignment is label-free, but `RotationAligner` leaves the bent and twisted "
+                "poses 20-35 degrees off (`benchmarks/rotation_alignment.py`)")
+_ROTATION = ("; every shape first turned into one frame in 3-D (`RotationAligner`, label-free: "
+             "WKS + fmap maps, rotation synchronisation; `ncp_meshes.py --rotation-align`), "
+             "fitted on {}, every other shape turned through its maps to 6 of them, then the "
+             "up-axis aligner as in the other rows; `heading_check=\"fitted\"`")
 _COUPLE = "; stage 1 `w_couple=1` (ULRSSM's fmap / soft-map coupling loss)"
 _JOINT = ("; each test set aligned among itself first, then turned as a whole "
           "(`AxisAligner(joint_transform=True)`)")
@@ -325,7 +339,19 @@ HEADLINES: list[dict] = [
     {"benchmark": "F on S (SCAPE_r, ground truth by a fit)", "paper": "4.8 / 4.2",
      "faithful": [("ncp_faust_steps_faithful", "SCAPE_r (trained on FAUST_r)", _FAITHFUL)],
      "best": [("ncp_faust_steps_nce", "SCAPE_r (trained on FAUST_r)",
-               _BEST_RESOLVENT + _F_ON_S)]},
+               _BEST_RESOLVENT + _F_ON_S),
+              ("ncp_faust_scape_r_rotation", "SCAPE_r (trained on FAUST_r)",
+               _BEST + _JOINT + _ROTATION.format("16 FAUST_r training shapes (the frame of "
+                                                 "`tr_reg_000`)"))],
+     "note": _F_ON_S_NOTE},
+    {"benchmark": "F on S + a label-free refinement of stage 2 (iterated projections, "
+                  "FAUST_r's choice)", "paper": "2.7 / 2.6 (ZoomOut)",
+     "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
+     "best": [("ncp_faust_scape_r_rotation", "SCAPE_r (trained on FAUST_r)",
+               _BEST + _JOINT + _ROTATION.format("16 FAUST_r training shapes (the frame of "
+                                                 "`tr_reg_000`)")
+               + "; then 8 bijective projections at 128 (dense; FAUST_r's choice, not "
+               "screened on SCAPE_r)")]},
     {"benchmark": "F on SCAPE_a (anisotropic remeshing, shapes facing different ways)",
      "paper": "none (4.8 / 4.2 on SCAPE_r)", "faithful": [],
      "best": [("ncp_faust_scape_a_joint", "SCAPE_a (trained on FAUST_r)",
@@ -404,10 +430,22 @@ HEADLINES: list[dict] = [
              "(round 2; that run's label-free check compared raw maps with refined input "
              "and warned, fixed since)"},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
-     "faithful": [], "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS)],
+     "faithful": [], "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS),
+                              ("ncp_scape_steps_rotation", "SCAPE_r", _BEST + _JOINT
+                               + _ROTATION.format(_SCAPE_FIT))],
      "note": _SCAPE_NOTE},
+    {"benchmark": "S on S + a label-free refinement of stage 2 (iterated projections, "
+                  "FAUST_r's choice)", "paper": "2.6 / 2.4 (ZoomOut)",
+     "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
+     "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS + "; then 8 bijective projections "
+               "at 128 (dense; FAUST_r's choice, not screened on SCAPE_r)"),
+              ("ncp_scape_steps_rotation", "SCAPE_r", _BEST + _JOINT
+               + _ROTATION.format(_SCAPE_FIT) + "; then 8 bijective projections at 128 "
+               "(dense; FAUST_r's choice, not screened on SCAPE_r)")]},
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
-     "best": [("ncp_scape_steps_wks_all", "FAUST_r (trained on SCAPE_r)", _WKS)],
+     "best": [("ncp_scape_steps_wks_all", "FAUST_r (trained on SCAPE_r)", _WKS),
+              ("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)", _BEST + _JOINT
+               + _ROTATION.format(_SCAPE_FIT))],
      "note": _SCAPE_NOTE},
 ]
 
