@@ -351,7 +351,13 @@ HEADLINES: list[dict] = [
                _BEST + _JOINT + _ROTATION.format("16 FAUST_r training shapes (the frame of "
                                                  "`tr_reg_000`)")
                + "; then 8 bijective projections at 128 (dense; FAUST_r's choice, not "
-               "screened on SCAPE_r)")]},
+               "screened on SCAPE_r)"),
+              ("refine_faust_scape_r_rotation_schedule_test", "SCAPE_r (trained on FAUST_r)",
+               _BEST + _JOINT + _ROTATION.format("16 FAUST_r training shapes (the frame of "
+                                                 "`tr_reg_000`)") + "; then" + _CHAIN
+               + " (FAUST_r's choice, not screened on SCAPE_r)",
+               "stage 2 (NN) + " + _CHAIN_METHOD)],
+     "maps_from": {"refine_faust_scape_r_rotation_schedule_test": "ncp_faust_scape_r_rotation"}},
     {"benchmark": "F on SCAPE_a (anisotropic remeshing, shapes facing different ways)",
      "paper": "none (4.8 / 4.2 on SCAPE_r)", "faithful": [],
      "best": [("ncp_faust_scape_a_joint", "SCAPE_a (trained on FAUST_r)",
@@ -441,7 +447,12 @@ HEADLINES: list[dict] = [
                "at 128 (dense; FAUST_r's choice, not screened on SCAPE_r)"),
               ("ncp_scape_steps_rotation", "SCAPE_r", _BEST + _JOINT
                + _ROTATION.format(_SCAPE_FIT) + "; then 8 bijective projections at 128 "
-               "(dense; FAUST_r's choice, not screened on SCAPE_r)")]},
+               "(dense; FAUST_r's choice, not screened on SCAPE_r)"),
+              ("refine_scape_r_rotation_schedule_test", "SCAPE_r", _BEST + _JOINT
+               + _ROTATION.format(_SCAPE_FIT) + "; then" + _CHAIN
+               + " (FAUST_r's choice, not screened on SCAPE_r)",
+               "stage 2 (NN) + " + _CHAIN_METHOD)],
+     "maps_from": {"refine_scape_r_rotation_schedule_test": "ncp_scape_steps_rotation"}},
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
      "best": [("ncp_scape_steps_wks_all", "FAUST_r (trained on SCAPE_r)", _WKS),
               ("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)", _BEST + _JOINT
