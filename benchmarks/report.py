@@ -456,7 +456,12 @@ HEADLINES: list[dict] = [
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
      "best": [("ncp_scape_steps_wks_all", "FAUST_r (trained on SCAPE_r)", _WKS),
               ("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)", _BEST + _JOINT
-               + _ROTATION.format(_SCAPE_FIT))],
+               + _ROTATION.format(_SCAPE_FIT)),
+              ("ncp_scape_steps_rotation_supervision_projections",
+               "FAUST_r (trained on SCAPE_r)",
+               _REFINED_BEST + _JOINT + _ROTATION.format(_SCAPE_FIT) + "; stage 2 trained "
+               "on stage 1's maps refined by 8 bijective projections at 128 (label-free, not "
+               "the paper's protocol; on SCAPE_r itself 5.97 against 5.82 raw)")],
      "note": _SCAPE_NOTE},
 ]
 
