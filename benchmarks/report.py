@@ -71,6 +71,13 @@ _ROTATION = ("; every shape first turned into one frame in 3-D (`RotationAligner
 _COUPLE = "; stage 1 `w_couple=1` (ULRSSM's fmap / soft-map coupling loss)"
 _JOINT = ("; each test set aligned among itself first, then turned as a whole "
           "(`AxisAligner(joint_transform=True)`)")
+_FAUST_FIT = "16 FAUST_r training shapes (the frame of `tr_reg_000`)"
+_F_ON_S_ROTATED = _BEST + _JOINT + _ROTATION.format(_FAUST_FIT)
+_S_ON_S_ROTATED = _BEST + _JOINT + _ROTATION.format(_SCAPE_FIT)
+#: refinements chosen on FAUST_r, applied to SCAPE_r as they are
+_NOT_SCREENED = " (FAUST_r's choice, not screened on SCAPE_r)"
+_PROJECTED_128 = ("; then 8 bijective projections at 128 (dense; FAUST_r's choice, not "
+                  "screened on SCAPE_r)")
 def _rounds(n: int, extra: str = "") -> str:
     """The configuration text of ``n`` rounds of stage 2 (``ncp_meshes.py --repeat-stage2``)."""
     word = {2: "two", 3: "three", 4: "four", 5: "five", 6: "six"}[n]
@@ -341,21 +348,15 @@ HEADLINES: list[dict] = [
      "best": [("ncp_faust_steps_nce", "SCAPE_r (trained on FAUST_r)",
                _BEST_RESOLVENT + _F_ON_S),
               ("ncp_faust_scape_r_rotation", "SCAPE_r (trained on FAUST_r)",
-               _BEST + _JOINT + _ROTATION.format("16 FAUST_r training shapes (the frame of "
-                                                 "`tr_reg_000`)"))],
+               _F_ON_S_ROTATED)],
      "note": _F_ON_S_NOTE},
     {"benchmark": "F on S + a label-free refinement of stage 2 (iterated projections, "
                   "FAUST_r's choice)", "paper": "2.7 / 2.6 (ZoomOut)",
      "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
      "best": [("ncp_faust_scape_r_rotation", "SCAPE_r (trained on FAUST_r)",
-               _BEST + _JOINT + _ROTATION.format("16 FAUST_r training shapes (the frame of "
-                                                 "`tr_reg_000`)")
-               + "; then 8 bijective projections at 128 (dense; FAUST_r's choice, not "
-               "screened on SCAPE_r)"),
+               _F_ON_S_ROTATED + _PROJECTED_128),
               ("refine_faust_scape_r_rotation_schedule_test", "SCAPE_r (trained on FAUST_r)",
-               _BEST + _JOINT + _ROTATION.format("16 FAUST_r training shapes (the frame of "
-                                                 "`tr_reg_000`)") + "; then" + _CHAIN
-               + " (FAUST_r's choice, not screened on SCAPE_r)",
+               _F_ON_S_ROTATED + "; then" + _CHAIN + _NOT_SCREENED,
                "stage 2 (NN) + " + _CHAIN_METHOD)],
      "maps_from": {"refine_faust_scape_r_rotation_schedule_test": "ncp_faust_scape_r_rotation"}},
     {"benchmark": "F on SCAPE_a (anisotropic remeshing, shapes facing different ways)",
@@ -437,26 +438,20 @@ HEADLINES: list[dict] = [
              "and warned, fixed since)"},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
      "faithful": [], "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS),
-                              ("ncp_scape_steps_rotation", "SCAPE_r", _BEST + _JOINT
-                               + _ROTATION.format(_SCAPE_FIT))],
+                              ("ncp_scape_steps_rotation", "SCAPE_r", _S_ON_S_ROTATED)],
      "note": _SCAPE_NOTE},
     {"benchmark": "S on S + a label-free refinement of stage 2 (iterated projections, "
                   "FAUST_r's choice)", "paper": "2.6 / 2.4 (ZoomOut)",
      "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
-     "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS + "; then 8 bijective projections "
-               "at 128 (dense; FAUST_r's choice, not screened on SCAPE_r)"),
-              ("ncp_scape_steps_rotation", "SCAPE_r", _BEST + _JOINT
-               + _ROTATION.format(_SCAPE_FIT) + "; then 8 bijective projections at 128 "
-               "(dense; FAUST_r's choice, not screened on SCAPE_r)"),
-              ("refine_scape_r_rotation_schedule_test", "SCAPE_r", _BEST + _JOINT
-               + _ROTATION.format(_SCAPE_FIT) + "; then" + _CHAIN
-               + " (FAUST_r's choice, not screened on SCAPE_r)",
+     "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS + _PROJECTED_128),
+              ("ncp_scape_steps_rotation", "SCAPE_r", _S_ON_S_ROTATED + _PROJECTED_128),
+              ("refine_scape_r_rotation_schedule_test", "SCAPE_r",
+               _S_ON_S_ROTATED + "; then" + _CHAIN + _NOT_SCREENED,
                "stage 2 (NN) + " + _CHAIN_METHOD)],
      "maps_from": {"refine_scape_r_rotation_schedule_test": "ncp_scape_steps_rotation"}},
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
      "best": [("ncp_scape_steps_wks_all", "FAUST_r (trained on SCAPE_r)", _WKS),
-              ("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)", _BEST + _JOINT
-               + _ROTATION.format(_SCAPE_FIT)),
+              ("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)", _S_ON_S_ROTATED),
               ("ncp_scape_steps_rotation_supervision_projections",
                "FAUST_r (trained on SCAPE_r)",
                _REFINED_BEST + _JOINT + _ROTATION.format(_SCAPE_FIT) + "; stage 2 trained "
