@@ -531,7 +531,8 @@ def main(argv=None) -> int:
     p.add_argument("--n-fmap", type=int, default=30)
     p.add_argument("--lam", type=float, default=1e-3)
     p.add_argument("--loss", default="lie")
-    p.add_argument("--input", default="xyz", choices=("xyz", "hks", "wks"))
+    p.add_argument("--input", default="xyz", choices=("xyz", "hks", "wks", "xyz+hks", "xyz+wks"),
+                   help="the networks' input (both stages): positions, a descriptor, or both")
     p.add_argument("--no-augment", dest="augment", action="store_false")
     p.add_argument("--rotate", default=None, choices=("up", "so3"))
     p.add_argument("--max-angle", type=float, default=180.0,
@@ -691,6 +692,8 @@ def main(argv=None) -> int:
                      if args.align else False)
         if args.rotation_align is not None:
             r.setdefault("rotation_aligned", args.rotation_align or "all training shapes")
+        if args.input != "xyz":
+            r.setdefault("input_features", args.input)
     print_table([{k: v for k, v in r.items() if k not in ("pair_errors", "worst_shapes")}
                  for r in run.rows])
     print(write_results(name, run.rows, argv=[sys.argv[0], *(argv or sys.argv[1:])]))

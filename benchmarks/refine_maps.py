@@ -32,7 +32,9 @@ Refinements (``--methods``, comma-separated):
   nearest neighbours of the saved features (:func:`all_ordered_maps`; without features
   only the saved maps vote). Transductive: it reads the maps among the group's own shapes;
 * ``ncp:N``: test-time NCP, transductive: the group's shapes turned to one heading among
-  themselves (``AxisAligner`` of ``--align``, about ``--up-axis``), then a fresh stage 2
+  themselves (``AxisAligner`` of ``--align``, about ``--up-axis``; with
+  ``--ncp-rotation-align`` first into one frame in 3-D, ``RotationAligner`` fitted on them,
+  as ``ncp_meshes.py --rotation-align`` turns SCAPE_r), then a fresh stage 2
   (:class:`ncpkit.estimators.NCPRefiner` with the recipe's parameters: k=128, NCE, 1000
   training vertices, at most 100 pairs, ``--seed``) fitted for ``N`` steps on the maps
   themselves as supervision, and its nearest-neighbour maps of the same pairs. No labels,
@@ -157,11 +159,16 @@ def ensemble_maps(features, dataset: str, sets: list[str], maps) -> tuple[dict, 
     return feats, {(s, t): features_to_p2p(feats[t], feats[s]) for (s, t) in maps}
 
 
-def test_time_ncp(shapes, maps, n_iter: int, up_axis: str = "y", seed: int = 0) -> dict:
+def test_time_ncp(shapes, maps, n_iter: int, up_axis: str = "y", seed: int = 0,
+                  rotation_align: bool = False) -> dict:
     """The ``ncp:N`` refinement: a fresh stage 2 fitted on ``maps`` among ``shapes``
-    (turned to one heading first) for ``n_iter`` steps, and its maps of the same pairs."""
-    from ncpkit.estimators import NCPRefiner
+    (turned to one heading first, into one 3-D frame before that with ``rotation_align``)
+    for ``n_iter`` steps, and its maps of the same pairs."""
+    from ncpkit.estimators import NCPRefiner, RotationAligner
 
+    if rotation_align:  # ncp_meshes.py's --rotation-align defaults (partners, references)
+        shapes = RotationAligner(n_partners=8, n_references=6,
+                                 random_state=seed).fit_transform(shapes)
     aligned = axis_aligner("orient", up_axis, seed).fit_transform(shapes)
     stage2 = NCPRefiner(k=128, train_vertices=1000, n_iter=n_iter, loss="nce",
                         mask="squared_difference", lam=1e-3, max_train_pairs=100,
@@ -273,6 +280,8 @@ def main(argv=None) -> int:
                    help="at most this many of the pairs, evenly spread (ncpkit.maps.evenly_spread)")
     p.add_argument("--up-axis", default="y", help="ncp:N: the up axis its alignment turns about")
     p.add_argument("--seed", type=int, default=0, help="ncp:N: seed of its alignment and network")
+    p.add_argument("--ncp-rotation-align", action="store_true",
+                   help="ncp:N: turn the shapes into one 3-D frame first (RotationAligner)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--name", default=None)
     args = p.parse_args(argv)
@@ -291,7 +300,8 @@ def main(argv=None) -> int:
     per_pair: dict = {}
     kept_maps: dict = {}  # (dataset, row method) -> (names, maps): --save-maps
     kept_features: dict = {}
-    options = {"up_axis": args.up_axis, "seed": args.seed}  # of ncp:N
+    options = {"up_axis": args.up_axis, "seed": args.seed,  # of ncp:N
+               "rotation_align": args.ncp_rotation_align}
     inputs: dict = {}  # (group, geodesics) -> the errors of "none", when it is listed first
     by_name: dict = {}
     source = (f"ensemble of {' + '.join(args.ensemble.split(','))} (NN)" if args.ensemble
@@ -345,6 +355,8 @@ def main(argv=None) -> int:
                              "pairs": "all ordered" if args.all_pairs else "saved"})
                 if "ncp:" in method:
                     rows[-1]["transductive"] = "test-time NCP on the group's own shapes"
+                    if args.ncp_rotation_align:
+                        rows[-1]["ncp_rotation_aligned"] = "RotationAligner on the group"
                 before = inputs.get((dataset, geodesic))
                 if method != "none" and before is not None:  # against the maps as saved
                     rows[-1].update(pairs_worse_than_input=int((errs > before).sum()),

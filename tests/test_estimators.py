@@ -399,6 +399,38 @@ def test_heading_check_reads_a_backwards_shape_turned(creatures, tmp_path):
         UnsupervisedFMapMatcher(heading_check=True, rotate="up", **kw).fit(backwards)
 
 
+def test_positions_beside_a_descriptor(creatures):
+    import torch
+
+    from ncpkit.geometry.alignment import rotate_about_axis
+    from ncpkit.nn import input_channels, network_input
+
+    kw = dict(n_iter=3, n_fmap=10, up_axis="z", n_input_descr=8, **TINY)
+    m = UnsupervisedFMapMatcher(input_features="xyz+wks", heading_check=True, **kw)
+    m.fit(creatures[:3])
+    assert m.network_.first_lin.in_features == input_channels("xyz+wks", 8) == 11
+    assert m.predict(creatures[:1])[0].shape == (400, 32)
+    t = m._tensors(creatures[:1])[0]
+    x = network_input(t, "xyz+wks", 8)
+    np.testing.assert_allclose(x[:, :3].numpy(), t.xyz.numpy())
+    np.testing.assert_allclose(x[:, 3:].numpy(), network_input(t, "wks", 8).numpy())
+    # augmentation moves the positions only
+    moved = network_input(t, "xyz+wks", 8, generator=torch.Generator().manual_seed(0),
+                          rotate="up", up_axis="z", jitter=0.01)
+    assert not np.allclose(moved[:, :3].numpy(), x[:, :3].numpy())
+    np.testing.assert_array_equal(moved[:, 3:].numpy(), x[:, 3:].numpy())
+    # a heading turn too: the half-turned reading is the turned shape's own reading
+    turned = rotate_about_axis(creatures[0], np.pi, "z", center="area")
+    [[as_read, half]] = m._turned_features([t], (0.0, np.pi))
+    [[as_turned]] = m._turned_features(m._tensors([turned]), (0.0,))
+    np.testing.assert_allclose(half, as_turned, atol=2e-3)  # the operators' float32 noise
+    assert np.abs(half - as_read).max() > 100 * np.abs(half - as_turned).max()
+    # the descriptor alone has no positions to turn
+    with pytest.raises(ValueError, match="heading_check=True .* with positions"):
+        UnsupervisedFMapMatcher(input_features="wks", heading_check=True,
+                                **kw).fit(creatures[:2])
+
+
 def test_small_rotations_about_the_up_axis(creatures):
     kw = dict(n_iter=3, n_fmap=10, up_axis="z", **TINY)
     m = UnsupervisedFMapMatcher(rotate="up", max_angle=30, heading_check=True, **kw)

@@ -65,10 +65,13 @@ dropout : float, default=0.0
     Dropout probability inside DiffusionNet's MLPs, or in a point backbone's head (the
     reference implementations use 0.5; ``0`` turns it off, as the NCP supplement's
     configuration does not mention it).
-input_features : {"xyz", "hks", "wks"}, default="xyz"
-    What the network reads at each vertex.
+input_features : {"xyz", "hks", "wks", "xyz+hks", "xyz+wks"}, default="xyz"
+    What the network reads at each vertex: positions (the NCP paper's input), a spectral
+    descriptor (intrinsic: the same in every pose, blind to left and right), or both side
+    by side (``3 + n_input_descr`` channels; augmentation and heading turns move the
+    positions only).
 n_input_descr : int, default=16
-    HKS times / WKS energies of a descriptor input (``input_features`` "hks" or "wks").
+    HKS times / WKS energies of a descriptor input.
 n_iter : int, default=1000
     Training steps (one random pair per step).
 max_time : float, optional
@@ -124,9 +127,9 @@ heading_check : bool or "fitted", default=False
     fitted shapes only and reads new shapes as they come: for new shapes an aligner has
     already aligned among themselves (``AxisAligner`` fitted on them), which a network
     that barely tells its shapes' headings apart (``heading_separation_`` near 1) can
-    only turn wrongly (FAUST_r -> SCAPE_a, ``doc/estimators.md``). Needs
-    ``input_features="xyz"`` and ``rotate=None`` (or ``rotate="up"`` with ``max_angle``
-    below 90).
+    only turn wrongly (FAUST_r -> SCAPE_a, ``doc/estimators.md``). Needs an input
+    with positions (``"xyz"``, ``"xyz+hks"``, ``"xyz+wks"``) and ``rotate=None`` (or
+    ``rotate="up"`` with ``max_angle`` below 90).
 warm_start : bool, default=False
     Continue training the fitted network on a new ``fit`` (a fresh optimiser each time)
     instead of starting from a new one.
@@ -274,7 +277,7 @@ class NetworkMatcher(BaseMatcher):
         "n_blocks": _positive_int,
         "out_channels": _positive_int,
         "dropout": [Interval(Real, 0, 1, closed="left")],
-        "input_features": [StrOptions({"xyz", "hks", "wks"})],
+        "input_features": [StrOptions({"xyz", "hks", "wks", "xyz+hks", "xyz+wks"})],
         "n_input_descr": _positive_int,
         "n_iter": [Interval(Integral, 0, None, closed="left")],
         "max_time": [Interval(Real, 0, None, closed="neither"), None],
@@ -335,11 +338,12 @@ class NetworkMatcher(BaseMatcher):
             raise ValueError(f"max_angle={self.max_angle} bounds the rotation about up_axis: "
                              f"it needs rotate='up' (got rotate={self.rotate!r})")
         learns_heading = self.rotate is None or (self.rotate == "up" and self.max_angle < 90)
-        if self.heading_check and (self.input_features != "xyz" or not learns_heading):
+        if self.heading_check and (not self._input_has_xyz() or not learns_heading):
             raise ValueError(
                 f"heading_check={self.heading_check!r} compares a shape's xyz features with "
                 "its half turn's: "
-                f"it needs input_features='xyz' and rotate=None or rotate='up' with "
+                f"it needs input_features with positions ('xyz', 'xyz+hks', 'xyz+wks') "
+                "and rotate=None or rotate='up' with "
                 f"max_angle < 90 (got input_features={self.input_features!r}, rotate="
                 f"{self.rotate!r}, max_angle={self.max_angle}), whose networks do not learn "
                 "a heading")
@@ -362,6 +366,10 @@ class NetworkMatcher(BaseMatcher):
                             dropout=self.dropout, random_state=seed,
                             params=self.backbone_params)
         return net.to(resolve_device(self.device))
+
+    def _input_has_xyz(self) -> bool:
+        """Whether the network's input holds the positions (its first three columns)."""
+        return self.input_features.startswith("xyz")
 
     def _reads_positions(self) -> bool:
         """Whether the network groups points by their positions (a point backbone)."""
@@ -420,8 +428,8 @@ class NetworkMatcher(BaseMatcher):
         reads the augmented positions too, so that its neighbourhoods and the input agree.
         """
         x = self._input(tensors, augment, generator)
-        if augment and self._reads_positions() and self.input_features == "xyz":
-            tensors = tensors.with_xyz(x)
+        if augment and self._reads_positions() and self._input_has_xyz():
+            tensors = tensors.with_xyz(x[:, :3])
         return self.network_(x, tensors)
 
     # ---------------------------------------------------------------- training
@@ -460,16 +468,18 @@ class NetworkMatcher(BaseMatcher):
         with torch.no_grad(), torch_threads(self.n_threads):
             for t in tensors:
                 x = self._input(t)
+                xyz, rest = x[:, :3], x[:, 3:]  # a descriptor beside the positions stays
                 # about the area-weighted centroid, as _headed turns (and unit_area centres)
-                c = (t.mass[:, None] * x).sum(0, keepdim=True) / t.mass.sum()
+                c = (t.mass[:, None] * xyz).sum(0, keepdim=True) / t.mass.sum()
                 feats = []
                 for a, R in zip(angles, rotations):
                     if a == 0:
                         feats.append(self.network_(x, t).cpu().numpy())
                         continue
-                    turned = (x - c) @ R.to(x).T + c
+                    turned = (xyz - c) @ R.to(x).T + c
                     t_turned = t.with_xyz(turned) if self._reads_positions() else t
-                    feats.append(self.network_(turned, t_turned).cpu().numpy())
+                    feats.append(self.network_(torch.cat([turned, rest], dim=1),
+                                               t_turned).cpu().numpy())
                 out.append(feats)
         return out
 

@@ -18,8 +18,8 @@ from .losses import (cycle_loss, lie_loss, pairwise_distances, point_info_nce_lo
                      soft_map_rows, supervised_fmap_loss)
 from .point_nets import (DGCNN, POINTMLP_AUTHORS_CONFIG, PointMLP, PointNet2, ResidualMLP,
                          ball_group, farthest_point_sample, interpolate_features, knn)
-from .objectives import (INPUT_FEATURES, NCP_LOSSES, input_channels, ncp_loss, network_input,
-                         unsupervised_fmap_loss)
+from .objectives import (INPUT_FEATURES, NCP_LOSSES, descriptor_of, input_channels, ncp_loss,
+                         network_input, reads_xyz, unsupervised_fmap_loss)
 from .tensors import (ShapeBatch, ShapeTensors, SparseOperator, as_seed, seeded_global_rng,
                       sparse_mm, torch_generator)
 from .training import (TrainingDivergedWarning, TrainingResult, fit_network, resolve_device,
@@ -40,7 +40,7 @@ __all__ = [
     "point_info_nce_loss", "lie_loss", "cycle_loss", "soft_map_rows", "pairwise_distances",
     "supervised_fmap_loss",
     "INPUT_FEATURES", "NCP_LOSSES", "input_channels", "network_input", "ncp_loss",
-    "unsupervised_fmap_loss",
+    "reads_xyz", "descriptor_of", "unsupervised_fmap_loss",
     "TrainingDivergedWarning", "TrainingResult", "fit_network", "resolve_device",
     "torch_threads",
     "DenoiseResult", "denoise_map_network", "map_cycle_loss",

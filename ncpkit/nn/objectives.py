@@ -21,32 +21,52 @@ from .fmap_losses import (bijectivity_loss, coupling_loss, laplacian_commutativi
 from .losses import lie_loss, point_info_nce_loss, supervised_fmap_loss
 from .tensors import ShapeTensors
 
-__all__ = ["INPUT_FEATURES", "NCP_LOSSES", "input_channels", "network_input", "ncp_loss",
-           "unsupervised_fmap_loss"]
+__all__ = ["INPUT_FEATURES", "NCP_LOSSES", "descriptor_of", "input_channels", "network_input",
+           "ncp_loss", "reads_xyz", "unsupervised_fmap_loss"]
 
-#: What a network can read at each vertex.
-INPUT_FEATURES = ("xyz", "hks", "wks")
+#: What a network can read at each vertex: positions, a spectral descriptor, or both
+#: side by side (the positions first).
+INPUT_FEATURES = ("xyz", "hks", "wks", "xyz+hks", "xyz+wks")
 #: Stage 2's losses: LIE (Marin et al. 2020), PointInfoNCE, supervised fmap (GeomFMaps).
 NCP_LOSSES = ("lie", "nce", "fmap")
 
 
 def input_channels(kind: str, n_descr: int) -> int:
-    """Input channels of a network reading ``kind`` (3 for xyz, ``n_descr`` for HKS/WKS)."""
+    """Input channels of a network reading ``kind``: 3 for xyz, ``n_descr`` for HKS / WKS,
+    both summed for ``"xyz+hks"`` / ``"xyz+wks"``.
+
+    >>> input_channels("xyz", 16), input_channels("wks", 16), input_channels("xyz+wks", 16)
+    (3, 16, 19)
+    """
     if kind not in INPUT_FEATURES:
         raise ValueError(f"input_features must be one of {INPUT_FEATURES}, got {kind!r}")
-    return 3 if kind == "xyz" else int(n_descr)
+    return (3 if reads_xyz(kind) else 0) + (int(n_descr) if descriptor_of(kind) else 0)
+
+
+def reads_xyz(kind: str) -> bool:
+    """Whether input ``kind`` holds the positions (then in its first three columns)."""
+    return kind.startswith("xyz")
+
+
+def descriptor_of(kind: str) -> Optional[str]:
+    """The spectral descriptor input ``kind`` holds (``"hks"``, ``"wks"``), or None."""
+    return kind.rpartition("+")[2] if kind != "xyz" else None
 
 
 def network_input(tensors: ShapeTensors, kind: str = "xyz", n_descr: int = 16, *,
                   generator: Any = None, rotate: Optional[str] = None, up_axis: str = "y",
                   scale: Optional[tuple] = None, jitter: Optional[float] = None,
                   max_angle: float = math.pi) -> torch.Tensor:
-    """Network input of one shape: xyz (optionally augmented), or HKS / WKS.
+    """Network input of one shape: xyz (optionally augmented), HKS / WKS, or both.
+
+    With ``"xyz+hks"`` / ``"xyz+wks"`` the columns are the (augmented) positions, then
+    the descriptor: an extrinsic reading that tells left from right beside an intrinsic
+    one that does not change with pose.
 
     Parameters
     ----------
     tensors : ShapeTensors
-    kind : {"xyz", "hks", "wks"}, default="xyz"
+    kind : {"xyz", "hks", "wks", "xyz+hks", "xyz+wks"}, default="xyz"
     n_descr : int, default=16
         HKS times / WKS energies (descriptor input only; computed once per tensors object).
     generator : torch.Generator, optional
@@ -64,22 +84,27 @@ def network_input(tensors: ShapeTensors, kind: str = "xyz", n_descr: int = 16, *
     -------
     torch.Tensor of shape (n, input_channels(kind, n_descr))
     """
-    if kind == "xyz":
+    input_channels(kind, n_descr)
+    parts = []
+    if reads_xyz(kind):
         x = tensors.xyz
         if rotate or scale is not None or jitter is not None:
             x = augment(x, generator=generator, rotate=rotate or False, up_axis=up_axis,
                         scale=scale, jitter=jitter, max_angle=max_angle)
-        return x
-    input_channels(kind, n_descr)
-    key = (kind, int(n_descr))
-    cache = tensors.__dict__.setdefault("_descriptor_input", {})
-    if key not in cache:  # computed once per shape, not at every step
-        evals = tensors.evals.cpu().numpy().astype(float)
-        evecs = tensors.evecs.cpu().numpy().astype(float)
-        d = (hks(evals, evecs, n_times=n_descr) if kind == "hks"
-             else wks(evals, evecs, n_energies=n_descr))
-        cache[key] = torch.as_tensor(d, dtype=tensors.xyz.dtype, device=tensors.xyz.device)
-    return cache[key]
+        parts.append(x)
+    descriptor = descriptor_of(kind)
+    if descriptor is not None:
+        key = (descriptor, int(n_descr))
+        cache = tensors.__dict__.setdefault("_descriptor_input", {})
+        if key not in cache:  # computed once per shape, not at every step
+            evals = tensors.evals.cpu().numpy().astype(float)
+            evecs = tensors.evecs.cpu().numpy().astype(float)
+            d = (hks(evals, evecs, n_times=n_descr) if descriptor == "hks"
+                 else wks(evals, evecs, n_energies=n_descr))
+            cache[key] = torch.as_tensor(d, dtype=tensors.xyz.dtype,
+                                         device=tensors.xyz.device)
+        parts.append(cache[key])
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
 
 
 def unsupervised_fmap_loss(F_s: torch.Tensor, F_t: torch.Tensor, ts: ShapeTensors,
