@@ -74,6 +74,9 @@ _JOINT = ("; each test set aligned among itself first, then turned as a whole "
 _FAUST_FIT = "16 FAUST_r training shapes (the frame of `tr_reg_000`)"
 _F_ON_S_ROTATED = _BEST + _JOINT + _ROTATION.format(_FAUST_FIT)
 _S_ON_S_ROTATED = _BEST + _JOINT + _ROTATION.format(_SCAPE_FIT)
+#: both stages reading the positions and WKS side by side (``ncp_meshes.py --input xyz+wks``)
+_XYZ_WKS = ("; **both networks read the positions and 16 WKS energies side by side** "
+            "(`input_features=\"xyz+wks\"`; an option, not the paper's xyz input)")
 #: refinements chosen on FAUST_r, applied to SCAPE_r as they are
 _NOT_SCREENED = " (FAUST_r's choice, not screened on SCAPE_r)"
 _PROJECTED_128 = ("; then 8 bijective projections at 128 (dense; FAUST_r's choice, not "
@@ -438,13 +441,20 @@ HEADLINES: list[dict] = [
              "and warned, fixed since)"},
     {"benchmark": "S on S (SCAPE_r, ground truth by a fit)", "paper": "4.4 / 3.5",
      "faithful": [], "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS),
-                              ("ncp_scape_steps_rotation", "SCAPE_r", _S_ON_S_ROTATED)],
-     "note": _SCAPE_NOTE},
+                              ("ncp_scape_steps_rotation", "SCAPE_r", _S_ON_S_ROTATED),
+                              ("ncp_scape_steps_rotation_xyz_wks", "SCAPE_r",
+                               _S_ON_S_ROTATED + _XYZ_WKS)],
+     "note": "`xyz+wks` input gains on most shapes (xyz alone 6.49 / 5.82, "
+             "`ncp_scape_steps_rotation`) but not on `mesh059`, whose crossed legs stay swapped "
+             "(29.4 on its 19 pairs against 30.0; per-shape errors read with the ground truth: "
+             "a diagnosis); " + _SCAPE_NOTE},
     {"benchmark": "S on S + a label-free refinement of stage 2 (iterated projections, "
                   "FAUST_r's choice)", "paper": "2.6 / 2.4 (ZoomOut)",
      "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
      "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS + _PROJECTED_128),
               ("ncp_scape_steps_rotation", "SCAPE_r", _S_ON_S_ROTATED + _PROJECTED_128),
+              ("ncp_scape_steps_rotation_xyz_wks", "SCAPE_r",
+               _S_ON_S_ROTATED + _XYZ_WKS + _PROJECTED_128),
               ("refine_scape_r_rotation_schedule_test", "SCAPE_r",
                _S_ON_S_ROTATED + "; then" + _CHAIN + _NOT_SCREENED,
                "stage 2 (NN) + " + _CHAIN_METHOD)],
@@ -452,12 +462,29 @@ HEADLINES: list[dict] = [
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
      "best": [("ncp_scape_steps_wks_all", "FAUST_r (trained on SCAPE_r)", _WKS),
               ("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)", _S_ON_S_ROTATED),
+              ("ncp_scape_steps_rotation_xyz_wks", "FAUST_r (trained on SCAPE_r)",
+               _S_ON_S_ROTATED + _XYZ_WKS),
               ("ncp_scape_steps_rotation_supervision_projections",
                "FAUST_r (trained on SCAPE_r)",
                _REFINED_BEST + _JOINT + _ROTATION.format(_SCAPE_FIT) + "; stage 2 trained "
                "on stage 1's maps refined by 8 bijective projections at 128 (label-free, not "
                "the paper's protocol; on SCAPE_r itself 5.97 against 5.82 raw)")],
-     "note": _SCAPE_NOTE},
+     "note": "with `xyz+wks` input stage 2 ends worse than its input (5.64 against 5.27) and "
+             "its label-free check does not see it (cycle error 2.33 against 3.38 on 10 pairs): "
+             "stage 1 gains most from the descriptor (8.57 with xyz alone: `tr_reg_088` goes "
+             "from 28.5 to 5.3 on its pairs), the 8 projections at 128 then give 4.90; "
+             + _SCAPE_NOTE},
+    {"benchmark": "S on F + a label-free refinement of stage 2 (iterated projections, "
+                  "FAUST_r's choice)", "paper": "1.9 / 1.9 (ZoomOut)",
+     "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
+     "best": [("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)",
+               _S_ON_S_ROTATED + _PROJECTED_128),
+              ("ncp_scape_steps_rotation_xyz_wks", "FAUST_r (trained on SCAPE_r)",
+               _S_ON_S_ROTATED + _XYZ_WKS + _PROJECTED_128),
+              ("refine_scape_r_rotation_schedule_test", "FAUST_r (trained on SCAPE_r)",
+               _S_ON_S_ROTATED + "; then" + _CHAIN + _NOT_SCREENED,
+               "stage 2 (NN) + " + _CHAIN_METHOD)],
+     "maps_from": {"refine_scape_r_rotation_schedule_test": "ncp_scape_steps_rotation"}},
 ]
 
 
