@@ -161,6 +161,11 @@ HEADLINES: list[dict] = [
                "stage 2 repeated (NN)"),
               ("ncp_smal_steps_heading_supervision_projections_seed1", "SMAL_r",
                _SMAL_REFINED + "; seed 1", "stage 2 repeated (NN)"),
+              ("ncp_smal_steps_heading_supervision_projections_rounds4_seed1", "SMAL_r",
+               _SMAL_REFINED.replace(_rounds(2), _rounds(4, "; rounds 1-4: 4.34 / 3.19 / 3.20 "
+                                                          "/ 3.19"))
+               + "; seed 1; the four rounds read together (`rounds_ensemble`)",
+               "stage 2 rounds ensemble (NN)"),
               ("ncp_smal_steps_heading_couple1", "SMAL_r",
                _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
@@ -185,7 +190,9 @@ HEADLINES: list[dict] = [
              "27.7 min with seed 1 (`ncp_smal_steps_heading_supervision_projections_seed1`) "
              "and 5.21 / 4.20 / **3.24** with seed 0 (40.4 min, its BLAS threads not limited "
              "beside another run; `ncp_smal_steps_heading_supervision_projections`); two "
-             "rounds on raw maps 3.51-3.56"},
+             "rounds on raw maps 3.51-3.56. Two more rounds on refined maps do not gain (seed "
+             "1: 3.19 / 3.20 / 3.19, the four read together 3.03, 66.0 min; "
+             "`ncp_smal_steps_heading_supervision_projections_rounds4_seed1`)"},
     {"benchmark": "SMAL_r + a label-free refinement of stage 2 (iterated projections, chosen "
                   "on 200 training pairs)", "paper": "none (ZoomOut is worse on SMAL_r)",
      "faithful": [],
