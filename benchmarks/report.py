@@ -240,9 +240,13 @@ HEADLINES: list[dict] = [
               (_SUPSCHED, "FAUST_r", _SUPSCHED_CONFIG, "stage 2 repeated (NN)"),
               ("refine_faust_supzp_rounds_ensemble_test", "FAUST_r", _SUPZP_CONFIG
                + _ENSEMBLE, _ENSEMBLE_METHOD + " + none"),
+              ("ncp_faust_scape_r_rotation_xyz_wks", "FAUST_r", _F_ON_S_ROTATED + _XYZ_WKS),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "the best on **raw** supervision (the paper's protocol) is 3.16 / 2.12 / 1.82 / "
-             "**1.80** in three rounds (`ncp_faust_scape_a_joint_fitted_rounds`); the best "
+             "**1.80** in three rounds (`ncp_faust_scape_a_joint_fitted_rounds`); in one round, "
+             "**3.00 / 1.88 with `xyz+wks` input** (the positions and 16 WKS energies; "
+             "`ncp_faust_scape_r_rotation_xyz_wks`, after the 3-D alignment; the same recipe "
+             "with xyz alone 3.13 / 2.18, `ncp_faust_scape_r_rotation`); the best "
              "row trains every round on refined maps (round 1: 1.77; with 8 projections at "
              "128 instead of the schedule: 1.75 / 1.676, `" + _SUPZP + "`); seed 1 with the "
              "same recipe 3.17 / 1.79 / **1.78**, refined 1.64 "
@@ -281,7 +285,11 @@ HEADLINES: list[dict] = [
                    "refine_faust_rounds_schedule_test": "ncp_faust_steps_rounds_maps_rerun3",
                    "refine_faust_rounds_seed1_schedule_test":
                        "ncp_faust_steps_rounds_projections_seed1"},
-     "best": [("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
+     "best": [("ncp_faust_scape_r_rotation_xyz_wks", "FAUST_r", _F_ON_S_ROTATED + _XYZ_WKS
+               + "; one round on raw supervision; then 8 bijective projections at 128 (dense, "
+               "the training-pair choice for stage-2 maps)",
+               "stage 2 + 8 bijective projections at 128"),
+              ("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
                "ZoomOut 20 -> 128 with `sampling=\"source\"` (1000 samples of the source shape "
                "each searched against every target vertex, area-weighted)",
                "stage 2 repeated x2 (NN) + zoomout:128@source1000"),
@@ -358,8 +366,12 @@ HEADLINES: list[dict] = [
      "best": [("ncp_faust_steps_nce", "SCAPE_r (trained on FAUST_r)",
                _BEST_RESOLVENT + _F_ON_S),
               ("ncp_faust_scape_r_rotation", "SCAPE_r (trained on FAUST_r)",
-               _F_ON_S_ROTATED)],
-     "note": _F_ON_S_NOTE},
+               _F_ON_S_ROTATED),
+              ("ncp_faust_scape_r_rotation_xyz_wks", "SCAPE_r (trained on FAUST_r)",
+               _F_ON_S_ROTATED + _XYZ_WKS)],
+     "note": "with `xyz+wks` input stage 2's label-free check warns (cycle error 4.71 "
+             "against 2.87) and the projections at 128 give 12.67 (12.42 with xyz alone); "
+             + _F_ON_S_NOTE},
     {"benchmark": "F on S + a label-free refinement of stage 2 (iterated projections, "
                   "FAUST_r's choice)", "paper": "2.7 / 2.6 (ZoomOut)",
      "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
