@@ -166,6 +166,8 @@ HEADLINES: list[dict] = [
                                                           "/ 3.19"))
                + "; seed 1; the four rounds read together (`rounds_ensemble`)",
                "stage 2 rounds ensemble (NN)"),
+              ("ncp_smal_steps_heading_supervision_projections_xyz_wks_seed1", "SMAL_r",
+               _SMAL_REFINED + _XYZ_WKS + "; seed 1", "stage 2 repeated (NN)"),
               ("ncp_smal_steps_heading_couple1", "SMAL_r",
                _BEST + _HEADING + _COUPLE + "; seed 0"),
               ("ncp_smal_steps_heading_seed1", "SMAL_r", _BEST + _HEADING + "; seed 1"),
