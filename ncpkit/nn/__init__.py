@@ -1,5 +1,6 @@
 """Neural networks for ncpkit (torch): DiffusionNet, the point-cloud backbones (PointMLP,
-DGCNN, PointNet++, a residual MLP), the differentiable functional-map layer, the NCP losses, losses on functional maps, augmentation, test-time denoising.
+DGCNN, PointNet++, a residual MLP), the differentiable functional-map layer, the NCP
+losses, losses on functional maps, the networks' input, augmentation, test-time denoising.
 
 All of ncpkit's torch code lives here (and in the estimators that train networks).
 Importing this package imports torch; nothing global (threads, seeds, default dtype or
