@@ -118,6 +118,12 @@ CONFIGS = {
                                   {"cycle_tolerance": 0.02}, "orient"),
     "paper_reg_aligned_cycle05": ({"mask": "squared_difference", "lam": 1e-3}, {},
                                   {"cycle_tolerance": 0.05}, "orient"),
+    # session 24: the positions and 16 WKS energies side by side, both stages
+    "paper_reg_aligned_xyz_wks": ({"mask": "squared_difference", "lam": 1e-3,
+                                   "input_features": "xyz+wks"}, {}, {}, "orient"),
+    "paper_reg_aligned_heading_xyz_wks": ({"mask": "squared_difference", "lam": 1e-3,
+                                           "heading_check": True, "input_features": "xyz+wks"},
+                                          {}, {}, "orient"),
 }
 
 
