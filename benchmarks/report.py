@@ -243,12 +243,15 @@ HEADLINES: list[dict] = [
               ("refine_faust_supzp_rounds_ensemble_test", "FAUST_r", _SUPZP_CONFIG
                + _ENSEMBLE, _ENSEMBLE_METHOD + " + none"),
               ("ncp_faust_scape_r_rotation_xyz_wks", "FAUST_r", _F_ON_S_ROTATED + _XYZ_WKS),
+              ("ncp_faust_rotation_xyz_wks_seed1", "FAUST_r",
+               _F_ON_S_ROTATED + _XYZ_WKS + "; seed 1"),
               ("ncp_faust_steps_nce", "FAUST_r", _BEST_RESOLVENT)],
      "note": "the best on **raw** supervision (the paper's protocol) is 3.16 / 2.12 / 1.82 / "
              "**1.80** in three rounds (`ncp_faust_scape_a_joint_fitted_rounds`); in one round, "
              "**3.00 / 1.88 with `xyz+wks` input** (the positions and 16 WKS energies; "
-             "`ncp_faust_scape_r_rotation_xyz_wks`, after the 3-D alignment; the same recipe "
-             "with xyz alone 3.13 / 2.18, `ncp_faust_scape_r_rotation`); the best "
+             "`ncp_faust_scape_r_rotation_xyz_wks`, after the 3-D alignment; seed 1 3.05 / "
+             "1.97, `ncp_faust_rotation_xyz_wks_seed1`; the same recipe with xyz alone 3.13 / "
+             "2.18, `ncp_faust_scape_r_rotation`); the best "
              "row trains every round on refined maps (round 1: 1.77; with 8 projections at "
              "128 instead of the schedule: 1.75 / 1.676, `" + _SUPZP + "`); seed 1 with the "
              "same recipe 3.17 / 1.79 / **1.78**, refined 1.64 "
@@ -290,6 +293,10 @@ HEADLINES: list[dict] = [
      "best": [("ncp_faust_scape_r_rotation_xyz_wks", "FAUST_r", _F_ON_S_ROTATED + _XYZ_WKS
                + "; one round on raw supervision; then 8 bijective projections at 128 (dense, "
                "the training-pair choice for stage-2 maps)",
+               "stage 2 + 8 bijective projections at 128"),
+              ("ncp_faust_rotation_xyz_wks_seed1", "FAUST_r", _F_ON_S_ROTATED + _XYZ_WKS
+               + "; one round on raw supervision; seed 1; then 8 bijective projections at "
+               "128 (dense, the training-pair choice for stage-2 maps)",
                "stage 2 + 8 bijective projections at 128"),
               ("refine_faust_rounds_test", "FAUST_r", _BEST + _rounds(3) + "; seed 0; then "
                "ZoomOut 20 -> 128 with `sampling=\"source\"` (1000 samples of the source shape "
