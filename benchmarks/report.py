@@ -340,7 +340,10 @@ HEADLINES: list[dict] = [
                + _CHAIN, "stage 2 repeated (NN) + " + _CHAIN_METHOD),
               ("refine_faust_supzp_rounds_ensemble_test", "FAUST_r", _SUPZP_CONFIG
                + _ENSEMBLE + "; then" + _CHAIN, _ENSEMBLE_METHOD + " + " + _CHAIN_METHOD)],
-     "note": "the best row is inductive (trained on the training split only); test-time NCP "
+     "note": "one round with `xyz+wks` input on **raw** supervision (the paper's stage-2 "
+             "protocol), then 8 bijective projections at 128, gives **1.491** (seed 1: 1.623; "
+             "`ncp_faust_scape_r_rotation_xyz_wks`, `ncp_faust_rotation_xyz_wks_seed1`). "
+             "The best row is inductive (trained on the training split only); test-time NCP "
              "on the 20 test shapes (transductive) then the schedule again gives 1.466 on "
              "the same run and 1.536 on seed 1 (`refine_faust_supzp{,_ens_seed1}_test_time_"
              "ncp_test`), within the seeds' spread, so it is not the headline. "
