@@ -369,7 +369,9 @@ class NetworkMatcher(BaseMatcher):
 
     def _input_has_xyz(self) -> bool:
         """Whether the network's input holds the positions (its first three columns)."""
-        return self.input_features.startswith("xyz")
+        from ..nn import reads_xyz
+
+        return reads_xyz(self.input_features)
 
     def _reads_positions(self) -> bool:
         """Whether the network groups points by their positions (a point backbone)."""
