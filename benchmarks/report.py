@@ -144,6 +144,27 @@ _TEST_TIME = ("; then **test-time NCP, transductive**: a fresh stage 2 (the reci
 _TEST_TIME_METHOD = (_ENSEMBLE_METHOD + " + " + _CHAIN_METHOD + "+ncp:2500+" + _CHAIN_METHOD)
 
 
+def _projected_headline(name: str, paper: str, dataset: str, runs: list, schedule: tuple,
+                        config: str) -> dict:
+    """A SCAPE_r "+ a label-free refinement" headline: each of ``runs`` (``(stem, config)``)
+    with its stage 2 through 8 bijective projections at 128, and FAUST_r's 128/256
+    schedule of the maps of ``schedule`` (``(refinement stem, maps stem)``), ``config``
+    the configuration of those maps."""
+    refined, maps = schedule
+    return {"benchmark": f"{name} + a label-free refinement of stage 2 (iterated projections, "
+                         "FAUST_r's choice)",
+            "paper": paper, "method": "stage 2 + 8 bijective projections at 128",
+            "faithful": [],
+            "best": [(stem, dataset, cfg + _PROJECTED_128) for stem, cfg in runs]
+            + [(refined, dataset, config + "; then" + _CHAIN + _NOT_SCREENED,
+                "stage 2 (NN) + " + _CHAIN_METHOD)],
+            "maps_from": {refined: maps}}
+
+
+#: the 128/256 schedule of the SCAPE_r-trained run's maps (S on S and S on F)
+_SCAPE_R_SCHEDULE = ("refine_scape_r_rotation_schedule_test", "ncp_scape_steps_rotation")
+
+
 HEADLINES: list[dict] = [
     {"benchmark": "SMAL_r (staged 32/17 split, easier than the paper's)", "paper": "7.8 / 6.0",
      "faithful": [("ncp_smal_steps_faithful", "SMAL_r", _FAITHFUL)],
@@ -384,15 +405,10 @@ HEADLINES: list[dict] = [
      "note": "with `xyz+wks` input stage 2's label-free check warns (cycle error 4.71 "
              "against 2.87) and the projections at 128 give 12.67 (12.42 with xyz alone); "
              + _F_ON_S_NOTE},
-    {"benchmark": "F on S + a label-free refinement of stage 2 (iterated projections, "
-                  "FAUST_r's choice)", "paper": "2.7 / 2.6 (ZoomOut)",
-     "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
-     "best": [("ncp_faust_scape_r_rotation", "SCAPE_r (trained on FAUST_r)",
-               _F_ON_S_ROTATED + _PROJECTED_128),
-              ("refine_faust_scape_r_rotation_schedule_test", "SCAPE_r (trained on FAUST_r)",
-               _F_ON_S_ROTATED + "; then" + _CHAIN + _NOT_SCREENED,
-               "stage 2 (NN) + " + _CHAIN_METHOD)],
-     "maps_from": {"refine_faust_scape_r_rotation_schedule_test": "ncp_faust_scape_r_rotation"}},
+    _projected_headline("F on S", "2.7 / 2.6 (ZoomOut)", "SCAPE_r (trained on FAUST_r)",
+                        [("ncp_faust_scape_r_rotation", _F_ON_S_ROTATED)],
+                        ("refine_faust_scape_r_rotation_schedule_test",
+                         "ncp_faust_scape_r_rotation"), _F_ON_S_ROTATED),
     {"benchmark": "F on SCAPE_a (anisotropic remeshing, shapes facing different ways)",
      "paper": "none (4.8 / 4.2 on SCAPE_r)", "faithful": [],
      "best": [("ncp_faust_scape_a_joint", "SCAPE_a (trained on FAUST_r)",
@@ -479,17 +495,11 @@ HEADLINES: list[dict] = [
              "`ncp_scape_steps_rotation`) but not on `mesh059`, whose crossed legs stay swapped "
              "(29.4 on its 19 pairs against 30.0; per-shape errors read with the ground truth: "
              "a diagnosis); " + _SCAPE_NOTE},
-    {"benchmark": "S on S + a label-free refinement of stage 2 (iterated projections, "
-                  "FAUST_r's choice)", "paper": "2.6 / 2.4 (ZoomOut)",
-     "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
-     "best": [("ncp_scape_steps_wks_all", "SCAPE_r", _WKS + _PROJECTED_128),
-              ("ncp_scape_steps_rotation", "SCAPE_r", _S_ON_S_ROTATED + _PROJECTED_128),
-              ("ncp_scape_steps_rotation_xyz_wks", "SCAPE_r",
-               _S_ON_S_ROTATED + _XYZ_WKS + _PROJECTED_128),
-              ("refine_scape_r_rotation_schedule_test", "SCAPE_r",
-               _S_ON_S_ROTATED + "; then" + _CHAIN + _NOT_SCREENED,
-               "stage 2 (NN) + " + _CHAIN_METHOD)],
-     "maps_from": {"refine_scape_r_rotation_schedule_test": "ncp_scape_steps_rotation"}},
+    _projected_headline("S on S", "2.6 / 2.4 (ZoomOut)", "SCAPE_r",
+                        [("ncp_scape_steps_wks_all", _WKS),
+                         ("ncp_scape_steps_rotation", _S_ON_S_ROTATED),
+                         ("ncp_scape_steps_rotation_xyz_wks", _S_ON_S_ROTATED + _XYZ_WKS)],
+                        _SCAPE_R_SCHEDULE, _S_ON_S_ROTATED),
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
      "best": [("ncp_scape_steps_wks_all", "FAUST_r (trained on SCAPE_r)", _WKS),
               ("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)", _S_ON_S_ROTATED),
@@ -505,17 +515,10 @@ HEADLINES: list[dict] = [
              "stage 1 gains most from the descriptor (8.57 with xyz alone: `tr_reg_088` goes "
              "from 28.5 to 5.3 on its pairs), the 8 projections at 128 then give 4.90; "
              + _SCAPE_NOTE},
-    {"benchmark": "S on F + a label-free refinement of stage 2 (iterated projections, "
-                  "FAUST_r's choice)", "paper": "1.9 / 1.9 (ZoomOut)",
-     "method": "stage 2 + 8 bijective projections at 128", "faithful": [],
-     "best": [("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)",
-               _S_ON_S_ROTATED + _PROJECTED_128),
-              ("ncp_scape_steps_rotation_xyz_wks", "FAUST_r (trained on SCAPE_r)",
-               _S_ON_S_ROTATED + _XYZ_WKS + _PROJECTED_128),
-              ("refine_scape_r_rotation_schedule_test", "FAUST_r (trained on SCAPE_r)",
-               _S_ON_S_ROTATED + "; then" + _CHAIN + _NOT_SCREENED,
-               "stage 2 (NN) + " + _CHAIN_METHOD)],
-     "maps_from": {"refine_scape_r_rotation_schedule_test": "ncp_scape_steps_rotation"}},
+    _projected_headline("S on F", "1.9 / 1.9 (ZoomOut)", "FAUST_r (trained on SCAPE_r)",
+                        [("ncp_scape_steps_rotation", _S_ON_S_ROTATED),
+                         ("ncp_scape_steps_rotation_xyz_wks", _S_ON_S_ROTATED + _XYZ_WKS)],
+                        _SCAPE_R_SCHEDULE, _S_ON_S_ROTATED),
 ]
 
 
