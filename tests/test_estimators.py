@@ -188,12 +188,17 @@ def test_test_time_ncp_fits_a_fresh_stage_2_on_new_shapes_maps(creatures):
                                   before[(0, 1)])
 
 
-def test_reproducible_with_random_state(creatures):
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_reproducible_with_random_state(creatures, n_threads):
+    # Noisy maps send many vertices to one: on two threads the backward pass of a plain
+    # gather added their gradients in a changing order (`ncpkit demo` ended 1.75-1.89),
+    # once the gathered block passed torch's grain size (400 x 128 floats does).
     maps = noisy_maps(creatures[:3], 0.2)
-    a = NCPRefiner(n_iter=4, **TINY).fit(creatures[:3], maps).predict(creatures[3:4])[0]
-    b = NCPRefiner(n_iter=4, **TINY).fit(creatures[:3], maps).predict(creatures[3:4])[0]
+    tiny = {**TINY, "out_channels": 128, "n_threads": n_threads}
+    a = NCPRefiner(n_iter=4, **tiny).fit(creatures[:3], maps).predict(creatures[3:4])[0]
+    b = NCPRefiner(n_iter=4, **tiny).fit(creatures[:3], maps).predict(creatures[3:4])[0]
     np.testing.assert_array_equal(a, b)
-    c = NCPRefiner(n_iter=4, **{**TINY, "random_state": 1}).fit(
+    c = NCPRefiner(n_iter=4, **{**tiny, "random_state": 1}).fit(
         creatures[:3], maps).predict(creatures[3:4])[0]
     assert not np.allclose(a, c)
 

@@ -10,7 +10,8 @@ torch = pytest.importorskip("torch")
 
 from ncpkit import Shape  # noqa: E402
 from ncpkit.nn import (DiffusionNet, LearnedTimeDiffusion, ShapeBatch, ShapeTensors,  # noqa: E402
-                       SpatialGradientFeatures, augment, random_rotation, sparse_mm)
+                       SpatialGradientFeatures, augment, random_rotation, sparse_mm,
+                       take_rows, torch_threads)
 from ncpkit.nn.tensors import SparseOperator  # noqa: E402
 
 
@@ -119,6 +120,23 @@ def test_sparse_mm_gradient_is_transpose_product():
     assert torch.autograd.gradcheck(lambda v: sparse_mm(op, v), (x,))
     y = sparse_mm(op, x)
     assert torch.allclose(y, At @ x)
+
+
+
+def test_take_rows_gradient_is_the_gathers_and_repeats_exactly():
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(50, 8, generator=g, dtype=torch.float64, requires_grad=True)
+    idx = torch.randint(0, 5, (400, 3), generator=g)  # each row named about 240 times
+    w = torch.randn(400, 3, 8, generator=g, dtype=torch.float64)
+    np.testing.assert_array_equal(take_rows(x, idx).detach(), x[idx].detach())
+    assert torch.autograd.gradcheck(lambda v: take_rows(v, idx), (x,))
+    grads = []
+    with torch_threads(2):
+        for _ in range(3):
+            x.grad = None
+            (take_rows(x.float(), idx) * w.float()).sum().backward()
+            grads.append(x.grad.clone())
+    assert all(torch.equal(grads[0], gr) for gr in grads[1:])
 
 
 # ---------------------------------------------------------------------- layers

@@ -22,7 +22,7 @@ from .point_nets import (DGCNN, POINTMLP_AUTHORS_CONFIG, PointMLP, PointNet2, Re
 from .objectives import (INPUT_FEATURES, NCP_LOSSES, descriptor_of, input_channels, ncp_loss,
                          network_input, reads_xyz, unsupervised_fmap_loss)
 from .tensors import (ShapeBatch, ShapeTensors, SparseOperator, as_seed, seeded_global_rng,
-                      sparse_mm, torch_generator)
+                      sparse_mm, take_rows, torch_generator)
 from .training import (TrainingDivergedWarning, TrainingResult, fit_network, resolve_device,
                        torch_threads)
 
@@ -32,7 +32,8 @@ __all__ = [
     "PointMLP", "DGCNN", "PointNet2", "ResidualMLP", "POINTMLP_AUTHORS_CONFIG",
     "farthest_point_sample", "knn", "ball_group", "interpolate_features",
     "BACKBONES", "POINT_BACKBONES", "build_network",
-    "ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "as_seed", "torch_generator",
+    "ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "take_rows", "as_seed",
+    "torch_generator",
     "seeded_global_rng",
     "augment", "random_rotation",
     "solve_fmap_torch", "laplacian_mask_torch", "soft_p2p_torch",

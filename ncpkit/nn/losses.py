@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as nnf
 from torch.utils.checkpoint import checkpoint
 
-from .tensors import torch_generator
+from .tensors import take_rows, torch_generator
 
 __all__ = [
     "pairwise_distances",
@@ -163,7 +163,7 @@ def point_info_nce_loss(F: torch.Tensor, G: torch.Tensor, pairs_i: Any, pairs_j:
     if pi.numel() == 0:
         raise ValueError("point_info_nce_loss needs at least one matched pair")
     sel = _sample_rows(pi.numel(), n_samples, generator, F.device)
-    a, b = F[pi[sel]], G[pj[sel]]
+    a, b = take_rows(F, pi[sel]), take_rows(G, pj[sel])  # pj repeats: see take_rows
     if normalize:
         a, b = nnf.normalize(a, dim=1), nnf.normalize(b, dim=1)
     logits = -pairwise_distances(a, b, squared=True) / tau

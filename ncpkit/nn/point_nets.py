@@ -30,7 +30,7 @@ from typing import Any, Optional, Sequence, Union
 import torch
 import torch.nn as nn
 
-from .tensors import ShapeTensors, as_seed, seeded_global_rng
+from .tensors import ShapeTensors, as_seed, seeded_global_rng, take_rows
 
 __all__ = [
     "farthest_point_sample",
@@ -215,7 +215,7 @@ def interpolate_features(xyz_to: torch.Tensor, xyz_from: torch.Tensor, feat_from
     d2 = (xyz_from[idx] - xyz_to[:, None, :]).square().sum(-1)
     w = 1.0 / (d2 + 1e-8)
     w = w / w.sum(1, keepdim=True)
-    return (feat_from[idx] * w[..., None]).sum(1)
+    return (take_rows(feat_from, idx) * w[..., None]).sum(1)
 
 
 # ---------------------------------------------------------------------- layers
@@ -395,7 +395,7 @@ class _GeometricAffine(nn.Module):
         anchors = farthest_point_sample(xyz, m)
         new_xyz, new_feat = xyz[anchors], feat[anchors]
         idx = knn(new_xyz, xyz, min(self.k, n))           # (m, k)
-        grouped = feat[idx]                                 # (m, k, d)
+        grouped = take_rows(feat, idx)                      # (m, k, d)
         center = new_feat
         if self.use_xyz:
             grouped = torch.cat([grouped, xyz[idx]], -1)   # (m, k, d + 3)
@@ -640,7 +640,8 @@ class DGCNN(PointBackbone):
         graph_space = xyz
         for conv in self.edge_convs:
             idx = knn(graph_space, graph_space, k)           # (n, k), itself first
-            edge = torch.cat([x[idx] - x[:, None, :], x[:, None, :].expand(-1, k, -1)], -1)
+            edge = torch.cat([take_rows(x, idx) - x[:, None, :],
+                              x[:, None, :].expand(-1, k, -1)], -1)
             x = conv(edge).amax(1)
             outs.append(x)
             graph_space = x
@@ -743,7 +744,7 @@ class PointNet2(PointBackbone):
             c_idx = farthest_point_sample(p, m)
             centers = p[c_idx]
             idx = ball_group(centers, p, cfg["n_neighbors"][i], cfg["radii"][i])  # (m, k)
-            grouped = torch.cat([p[idx] - centers[:, None, :], f[idx]], -1)
+            grouped = torch.cat([p[idx] - centers[:, None, :], take_rows(f, idx)], -1)
             f = mlp(grouped).amax(1)
             p = centers
             xyzs.append(p)

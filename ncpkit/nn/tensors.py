@@ -26,7 +26,7 @@ import torch
 from ..geometry import compute_operators
 from ..shape import Shape
 
-__all__ = ["ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "as_seed",
+__all__ = ["ShapeTensors", "ShapeBatch", "SparseOperator", "sparse_mm", "take_rows", "as_seed",
            "torch_generator", "seeded_global_rng"]
 
 
@@ -109,6 +109,35 @@ def seeded_global_rng(seed: Optional[int]) -> Iterator[None]:
     with _GLOBAL_RNG_LOCK, torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         yield
+
+
+# ---------------------------------------------------------------------- gathers
+def take_rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``x[index]`` along the first axis, with a backward pass that is reproducible.
+
+    On the CPU the backward pass of ``x[index]`` adds the gradients of repeated indices
+    with atomic additions from several threads, in an order that changes from run to run
+    (a noisy map sends many vertices to one, a k-NN table names a point many times), so
+    two fits with the same seed ended apart. :meth:`torch.Tensor.index_select` adds them
+    in index order: the same result at every call, at about the same cost.
+
+    Parameters
+    ----------
+    x : torch.Tensor of shape (n, ...)
+    index : torch.Tensor of int64, any shape
+        Rows of ``x``; repeated entries allowed.
+
+    Returns
+    -------
+    torch.Tensor of shape ``index.shape + x.shape[1:]``
+
+    Examples
+    --------
+    >>> import torch
+    >>> take_rows(torch.arange(6.0).reshape(3, 2), torch.tensor([[2, 0], [2, 2]])).shape
+    torch.Size([2, 2, 2])
+    """
+    return x.index_select(0, index.reshape(-1)).reshape(*index.shape, *x.shape[1:])
 
 
 # ---------------------------------------------------------------------- sparse
