@@ -27,6 +27,9 @@ from .shape import Shape, ShapeError, load_shape, shape_problems
 
 #: The feature networks ``ncpkit fit --backbone`` offers (the estimators' ``backbone``).
 BACKBONE_CHOICES = tuple(sorted(NetworkMatcher._parameter_constraints["backbone"][0].options))
+INPUT_CHOICES = tuple(sorted(NetworkMatcher._parameter_constraints["input_features"][0].options))
+_INPUT_HELP = ("network input (default xyz, the paper's; xyz+wks adds WKS beside the "
+               "positions: doc/estimators.md)")
 
 #: Point sets read as text, one point ``x y z`` a line (``.xyz`` goes through trimesh).
 POINT_TEXT_EXTENSIONS = (".txt", ".pts")
@@ -82,7 +85,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     report("WKS + FMAP (axiomatic)", base, time.perf_counter() - t0)
     pipe = make_ncp_pipeline(k=args.k, width=args.width, n_blocks=4, n_iter=args.n_iter,
                              random_state=args.seed, verbose=args.verbose,
-                             n_threads=args.threads, stage2_rounds=args.stage2_rounds)
+                             n_threads=args.threads, stage2_rounds=args.stage2_rounds,
+                             input_features=args.input)
     t0 = time.perf_counter()
     stage1 = pipe.named_steps["stage1"].fit(train)
     report("stage 1 (unsup. deep fmaps)", stage1, time.perf_counter() - t0)
@@ -229,7 +233,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
                              stage2={"n_iter": n2, "map_method": args.map_method},
                              stage2_rounds=args.stage2_rounds, supervision_refiner=refiner,
                              k=args.k, width=args.width, backbone=args.backbone,
-                             random_state=args.seed,
+                             input_features=args.input, random_state=args.seed,
                              verbose=True, train_vertices=args.train_vertices,
                              max_time=args.max_time, n_threads=args.threads)
     pipe.fit(shapes)
@@ -316,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's; 1 on a busy machine)")
+    d.add_argument("--input", choices=INPUT_CHOICES, default="xyz", help=_INPUT_HELP)
     d.add_argument("--stage2-rounds", type=_positive_int, default=1,
                    help="rounds of stage 2, each trained on the previous round's maps")
     d.add_argument("--verbose", action="store_true")
@@ -338,6 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--width", type=int, default=128, help="network width")
     f.add_argument("--backbone", choices=BACKBONE_CHOICES, default="diffusionnet",
                    help="feature network (pointmlp: the paper's for point clouds)")
+    f.add_argument("--input", choices=INPUT_CHOICES, default="xyz", help=_INPUT_HELP)
     f.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's; 1 on a busy machine)")
     f.add_argument("--train-vertices", type=int, default=2000)

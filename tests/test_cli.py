@@ -56,6 +56,18 @@ def test_demo_runs_small(capsys):
     assert "round 2" not in out and "read together" not in out
 
 
+def test_input_option_reaches_both_stages(mesh_dir, tmp_path, capsys):
+    assert main(["demo", "--n-train", "3", "--n-test", "2", "--n-vertices", "300",
+                 "--n-iter", "2", "--k", "40", "--width", "16", "--input", "xyz+wks"]) == 0
+    model = tmp_path / "m.ncp"
+    assert main(["fit", str(mesh_dir), "--n-iter", "2", "--k", "40", "--train-vertices", "200",
+                 "--input", "xyz+wks", "--out", str(model)]) == 0
+    assert load_model(model).input_features == "xyz+wks"
+    with pytest.raises(SystemExit):
+        main(["demo", "--input", "normals"])
+    assert "--input" in capsys.readouterr().err
+
+
 def test_stage2_rounds(mesh_dir, tmp_path, capsys):
     assert main(["demo", "--n-train", "3", "--n-test", "2", "--n-vertices", "300",
                  "--n-iter", "2", "--k", "40", "--width", "16", "--stage2-rounds", "2"]) == 0
