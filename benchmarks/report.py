@@ -77,6 +77,10 @@ _S_ON_S_ROTATED = _BEST + _JOINT + _ROTATION.format(_SCAPE_FIT)
 #: both stages reading the positions and WKS side by side (``ncp_meshes.py --input xyz+wks``)
 _XYZ_WKS = ("; **both networks read the positions and 16 WKS energies side by side** "
             "(`input_features=\"xyz+wks\"`; an option, not the paper's xyz input)")
+#: F on SCAPE_a with both networks reading positions and WKS (one round, raw supervision)
+_SCAPE_A_XYZ_WKS = "ncp_faust_scape_a_joint_fitted_xyz_wks"
+_SCAPE_A_XYZ_WKS_CONFIG = (_BEST + _JOINT + "; `heading_check=\"fitted\"`; all 190 pairs"
+                           + _XYZ_WKS)
 #: refinements chosen on FAUST_r, applied to SCAPE_r as they are
 _NOT_SCREENED = " (FAUST_r's choice, not screened on SCAPE_r)"
 _PROJECTED_128 = ("; then 8 bijective projections at 128 (dense; FAUST_r's choice, not "
@@ -428,8 +432,13 @@ HEADLINES: list[dict] = [
                "checked, the jointly aligned test shapes read as they come); all 190 pairs"),
               ("ncp_faust_scape_a_joint_limit", "SCAPE_a (trained on FAUST_r)",
                _BEST + _HEADING + _JOINT + "; all 190 pairs; new shapes turned only into a "
-               "reading as consistent as the training shapes' (`heading_limit_`)")],
-     "note": "with the limit alone seed 1 gave 12.17 / 23.03 "
+               "reading as consistent as the training shapes' (`heading_limit_`)"),
+              (_SCAPE_A_XYZ_WKS, "SCAPE_a (trained on FAUST_r)", _SCAPE_A_XYZ_WKS_CONFIG)],
+     "note": "with `xyz+wks` input stage 2 ends worse than its input (stage 1 4.47, median "
+             "3.81; stage 2's median 3.34 is better, but `mesh059`'s legs swap: 21.1 on its "
+             "pairs after 4.9 or less in stage 1, `mesh055` 9.7 -> 18.6) and its label-free "
+             "check does not see it (cycle error 3.15 against 3.48). With xyz alone "
+             "the limit alone seed 1 gave 12.17 / 23.03 "
              "(`ncp_faust_scape_a_joint_limit_seed1`: stage 2's check turned 5 test shapes); "
              "with `heading_check=\"fitted\"` seed 1 gives 7.74 / 8.02 "
              "(`ncp_faust_scape_a_joint_fitted_seed1`). Stage 1 with the test shapes "
@@ -461,6 +470,9 @@ HEADLINES: list[dict] = [
                _SUPZP_CONFIG + _ENSEMBLE.replace("60 training", "60 FAUST_r training")
                + "; then the schedule" + _TEST_TIME.format(20) + ", twice",
                _TEST_TIME_METHOD + "+ncp:2500+" + _CHAIN_METHOD),
+              (_SCAPE_A_XYZ_WKS, "SCAPE_a (trained on FAUST_r)", _SCAPE_A_XYZ_WKS_CONFIG
+               + "; then 8 bijective projections at 128 (dense; FAUST_r's choice, not "
+               "screened on SCAPE_a)", "stage 2 + 8 bijective projections at 128"),
               ("refine_scape_a_supzp_test_time_ncp3_test", "SCAPE_a (trained on FAUST_r)",
                _SUPZP_CONFIG + _ENSEMBLE.replace("60 training", "60 FAUST_r training")
                + "; then the schedule" + _TEST_TIME.format(20) + ", three times (the third "
@@ -474,7 +486,9 @@ HEADLINES: list[dict] = [
                    "refine_scape_a_supzp_test_time_ncp2_test": _SUPZP,
                    "refine_scape_a_supzp_test_time_ncp3_test": _SUPZP},
      "note": "the best row is transductive (test-time NCP on the 20 SCAPE_a shapes); the "
-             "best inductive row is 6.498 (median 2.79, "
+             "best inductive row is 5.555 (median 2.43, one round with `xyz+wks` input, "
+             "`ncp_faust_scape_a_joint_fitted_xyz_wks`; `mesh059` 23.5 on its pairs); with xyz "
+             "6.498 (median 2.79, "
              "`ncp_faust_scape_a_joint_fitted_supervision_zoomout_schedule`). Test-time NCP "
              "takes `mesh055` from 13.9 to 7.6 on its 19 pairs and leaves `mesh059` at 28.4: "
              "without its 19 pairs the other 171 average 3.04 (4.05 before; 2.78 after a second "
