@@ -33,6 +33,7 @@ import argparse
 import resource
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -458,9 +459,17 @@ def check_input(run: Runner, dataset: str, given, stage2, *, given_by: str,
     truth). ``fitted`` / ``versus`` name the two in the row's method (a repeated stage 2
     against stage 2), ``given_by`` the input maps as made (refined or not); with refined
     input maps the fitted maps are refined the same way before the comparison
-    (``MatchedShapes.refiners``; the row's ``refined_both``)."""
+    (``MatchedShapes.refiners``; the row's ``refined_both``). The row also says whether
+    the shape-by-shape check warned (``disagreement_warns``, its message beside it:
+    shapes where the two sets of maps disagree far more than on the others)."""
+    from ncpkit.estimators import MapDisagreementWarning
+
     t0 = time.perf_counter()
-    result = stage2.compare_with_input(given)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MapDisagreementWarning)
+        result = stage2.compare_with_input(given, warn=True)
+    disagreement = [str(w.message) for w in caught
+                    if issubclass(w.category, MapDisagreementWarning)]
     if result is None:
         return
     own, given_error, n = result
@@ -470,11 +479,15 @@ def check_input(run: Runner, dataset: str, given, stage2, *, given_by: str,
                      "input_value": round(given_error, 3), "input": given_by, "n_pairs": n,
                      "both_ways": True, "refined_both": bool(given.refiners),
                      "warns": bool(own > given_error),
+                     "disagreement_warns": bool(disagreement),
+                     "disagreement": disagreement[0] if disagreement else None,
                      "seconds": round(time.perf_counter() - t0, 1)})
     both = " (both refined)" if given.refiners else ""
     print(f"  {dataset:<30} cycle error {fitted}{both} {own:.2f} / {given_by} {given_error:.2f} "
           f"on {n} pairs both ways{' (a Pipeline warns)' if own > given_error else ''}",
           flush=True)
+    if disagreement:
+        print(f"  {dataset:<30} {disagreement[0]}", flush=True)
 
 
 def rotation_align(run: Runner, train, test_sets):

@@ -277,6 +277,36 @@ def test_stage2_less_consistent_than_its_input_on_new_shapes_warns(small):
         fitted.compare_with_input(list(new))
 
 
+def test_shapes_where_stage2_and_its_input_disagree_warn(small):
+    # a part swapped in every pair of one shape keeps the cycle error low; the maps move
+    from ncpkit.estimators import MapDisagreementWarning
+    from ncpkit.maps import MatchedShapes, PairMaps
+
+    shapes = make_creatures(6, 200, random_state=3)
+    rng = np.random.default_rng(3)
+    n = shapes[0].n_vertices
+    fitted = estimators.NCPRefiner(n_iter=2, **TINY).fit(
+        shapes[:2], {(0, 1): rng.integers(0, n, n), (1, 0): rng.integers(0, n, n)})
+    new = shapes[2:]
+    own = fitted.transform(new)  # input maps equal to the fitted ones: nothing to say
+    pairs = [(s, t) for s in range(4) for t in range(4) if s != t]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MapDisagreementWarning)
+        fitted.match(own, pairs)
+    # the input sends every vertex of new[1] somewhere else, and every vertex to new[1]'s
+    # far end: only that shape's pairs disagree
+    moved = {p: own.maps[p] if 1 not in p else
+             np.full(new[p[0]].n_vertices, np.argmax(new[p[1]].vertices[:, 0]))
+             for p in pairs}
+    given = MatchedShapes(new, own.features, PairMaps.from_dict(new, moved), source="swapped")
+    with pytest.warns(MapDisagreementWarning, match=f"on 1 of 4 shapes.*swapped.*"
+                      f"'{new[1].name}'"):
+        fitted.match(given, pairs)
+    with warnings.catch_warnings():  # check_pairs=0 skips it
+        warnings.simplefilter("error", MapDisagreementWarning)
+        fitted.set_params(check_pairs=0).match(given, pairs)
+
+
 def _stage2_on_new_shapes(small, seed):
     """A tiny stage 2 fitted on random maps of two shapes, the other two shapes and its
     own (unrefined) ``MatchedShapes`` of them."""

@@ -29,14 +29,15 @@ from .baselines import DescriptorMatcher
 from .clusterwise import ClusterwiseMatcher
 from .denoise import PairDenoiser
 from .ensemble import FeatureEnsemble, rounds_ensemble
-from .ncp import CycleConsistencyWarning, NCPRefiner, make_ncp_pipeline
+from .ncp import (CycleConsistencyWarning, MapDisagreementWarning, NCPRefiner,
+                  make_ncp_pipeline)
 from .refine import ZoomOutRefiner, iterated_projections, projection_params
 from .rotation_align import RotationAligner
 from .stage1 import UnsupervisedFMapMatcher
 from .transfer import FewShotKeypointDetector, LabelTransfer, default_transfer_matcher
 
 __all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "ClusterwiseMatcher",
-           "CycleConsistencyWarning",
+           "CycleConsistencyWarning", "MapDisagreementWarning",
            "DescriptorMatcher", "FeatureEnsemble", "FewShotKeypointDetector", "LabelTransfer",
            "NCPRefiner",
            "NetworkMatcher", "PairDenoiser", "RotationAligner", "UnsupervisedFMapMatcher",

@@ -24,18 +24,40 @@ from sklearn.utils.validation import check_is_fitted
 
 from ..fmaps import features_to_p2p, p2p_to_fmap
 from ..maps import MatchedShapes, PairMaps, evenly_spread
-from ..metrics import cycle_distances, cycle_error
+from ..metrics import cycle_distances, cycle_error, disagreeing_shapes
 from ..shape import Shape
 from ..validation import check_maps, check_pairs, check_shapes
 from ._base import BaseMapRefiner, unit_area
 from ._network import NetworkMatcher
 from .stage1 import UnsupervisedFMapMatcher
 
-__all__ = ["CycleConsistencyWarning", "NCPRefiner", "make_ncp_pipeline"]
+__all__ = ["CycleConsistencyWarning", "MapDisagreementWarning", "NCPRefiner",
+           "make_ncp_pipeline"]
 
 
 class CycleConsistencyWarning(UserWarning):
     """A fitted NCPRefiner's maps are less cycle-consistent than its supervision."""
+
+
+class MapDisagreementWarning(UserWarning):
+    """On a few new shapes a fitted NCPRefiner's maps and the input maps disagree far more
+    than on the others (:func:`ncpkit.metrics.disagreeing_shapes`)."""
+
+
+#: pairs per shape that the disagreement check reads (as source or target)
+_DISAGREEMENT_PAIRS_PER_SHAPE = 4
+
+
+def _pairs_covering(pairs: list, per_shape: int) -> list:
+    """Pairs of ``pairs`` (evenly spread first) taken while one of their shapes is in fewer
+    than ``per_shape`` of those taken: every shape in a few pairs, few pairs in all."""
+    count: dict = {}
+    out = []
+    for s, t in evenly_spread(pairs, len(pairs)):
+        if count.get(s, 0) < per_shape or count.get(t, 0) < per_shape:
+            out.append((s, t))
+            count[s], count[t] = count.get(s, 0) + 1, count.get(t, 0) + 1
+    return out
 
 
 def _mean_cycle_error(maps: Any, shapes: Sequence[Shape], pairs: list) -> float:
@@ -105,7 +127,11 @@ class NCPRefiner(NetworkMatcher):
         maps (``MatchedShapes.refiners`` not empty: a map refiner before this step), both
         checks first refine the fitted maps of those pairs by the same refiners (their
         cost for ``2 * check_pairs`` maps), unless ``zoomout`` refines them already.
-        ``0`` skips both checks.
+        On new shapes a second check compares the two sets of maps shape by shape, on
+        asked pairs that put every shape in about four of them, and names the shapes
+        where they disagree far more than on the others (:class:`MapDisagreementWarning`:
+        a part swapped in every pair of a shape, which the cycle error does not see).
+        ``0`` skips every check.
     select_every : int, optional
         Label-free checkpoint selection: every this many steps, the cycle error of the
         network's own maps between ``check_pairs`` pairs of training shapes (10 when
@@ -350,7 +376,10 @@ class NCPRefiner(NetworkMatcher):
 
         Given the :class:`~ncpkit.maps.MatchedShapes` of the previous stage (a
         ``Pipeline``'s stage 1), the maps are also checked against the input maps on up to
-        ``check_pairs`` of the asked pairs (label-free, see ``check_pairs``).
+        ``check_pairs`` of the asked pairs (label-free, see ``check_pairs``), and shape by
+        shape on pairs that put every shape in about four of them (a
+        :class:`MapDisagreementWarning` names the shapes where the two disagree far more
+        than elsewhere: :meth:`compare_with_input`).
         """
         maps = super().match(shapes, pairs)
         if isinstance(shapes, MatchedShapes) and self.check_pairs:
@@ -371,7 +400,11 @@ class NCPRefiner(NetworkMatcher):
             (evenly spread, at least 1) are read both ways, from both sets of maps.
         warn : bool, default=False
             Warn (:class:`CycleConsistencyWarning`) when the fitted maps are less
-            cycle-consistent than the input's.
+            cycle-consistent than the input's, and (:class:`MapDisagreementWarning`)
+            when on a few shapes they disagree with the input maps far more than on the
+            others (:func:`~ncpkit.metrics.disagreeing_shapes` over pairs that put every
+            shape in about four of them, both sets read raw): the check that sees a part
+            swapped the same way in every pair of a shape, which the cycle error does not.
 
         When the input maps were refined (``shapes.refiners``: a map refiner between the
         stages, as ``make_ncp_pipeline(supervision_refiner=...)`` puts it), the fitted maps
@@ -397,6 +430,8 @@ class NCPRefiner(NetworkMatcher):
             raise TypeError("compare_with_input needs the MatchedShapes of the previous stage "
                             f"(its transform output), got {type(shapes).__name__}")
         pairs = check_pairs(pairs, len(shapes))
+        if warn:
+            self._warn_disagreeing(shapes, pairs, computed)
         both = sorted({(min(p), max(p)) for p in pairs
                        if (p[0], p[1]) in shapes.maps and (p[1], p[0]) in shapes.maps})
         if not both:
@@ -418,6 +453,36 @@ class NCPRefiner(NetworkMatcher):
                 "may be worse than its input here; compare with the previous stage's maps",
                 CycleConsistencyWarning, stacklevel=3)
         return result
+
+    def _warn_disagreeing(self, shapes: MatchedShapes, pairs: list,
+                          computed: Optional[PairMaps]) -> None:
+        """Warn (:class:`MapDisagreementWarning`) about the new shapes on which the fitted
+        maps and the input maps disagree far more than on the others. A part swapped the
+        same way in every pair of a shape (crossed legs, a pose unlike the training
+        shapes') keeps the cycle error low, so the cycle check misses it; the maps move.
+        The fitted maps are read raw (a refinement of the input adds about the same to
+        every shape, which only makes the test stricter)."""
+        given = [(int(s), int(t)) for s, t in pairs if (s, t) in shapes.maps]
+        chosen = _pairs_covering(given, _DISAGREEMENT_PAIRS_PER_SHAPE)
+        if len({i for p in chosen for i in p}) < 3:  # no "typical shape" to compare with
+            return
+        extra = [p for p in chosen if computed is None or p not in computed]
+        fresh = super().match(shapes, extra) if extra else {}
+        own = {p: (fresh if p in fresh else computed)[p] for p in chosen}
+        plain = list(shapes)
+        flagged = disagreeing_shapes(own, shapes.maps, plain, chosen)
+        if flagged:
+            named = ", ".join(f"{plain[i].name!r} ({v:.1f})" for i, v in flagged.items())
+            source = shapes.source or "the previous stage"
+            warnings.warn(
+                f"NCPRefiner: on {len(flagged)} of {len({i for p in chosen for i in p})} "
+                f"shapes the maps disagree with the input maps ({source}) far more than on "
+                f"the others: {named} (median distance "
+                "x100 between the two maps' images over the shape's pairs; see "
+                "ncpkit.metrics.disagreeing_shapes). One of the two is wrong there, "
+                "often stage 2 on a pose unlike its training shapes' (a part swapped "
+                "consistently, which the cycle error does not see); compare those shapes' "
+                "maps with the previous stage's", MapDisagreementWarning, stacklevel=4)
 
     def _trusted_vertices(self, shapes: list[Shape], shapes_in: Any, maps: dict,
                           given: Any) -> dict:

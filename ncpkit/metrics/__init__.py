@@ -20,7 +20,8 @@ from .errors import (cloud_geodesic_errors, evaluate_maps, geodesic_errors,
 from .keypoints import (KEYPOINT_IOU_THRESHOLDS, keypoint_id_matches, keypoint_iou,
                         keypoint_iou_curve, keypoint_transfer_errors)
 from .quality import (bijectivity, coverage, cycle_distances, cycle_error,
-                      embedding_dirichlet, embedding_min_distance, map_smoothness)
+                      disagreeing_shapes, embedding_dirichlet, embedding_min_distance,
+                      map_disagreement, map_smoothness)
 from .scorers import cycle_consistency_scorer, geodesic_error_scorer, match_maps
 
 from . import errors, keypoints, quality, scorers

@@ -18,7 +18,8 @@ from ..shape import Shape
 from ._common import _check_index_array, _check_map, _check_shape, _distances, _sqrt_area
 
 __all__ = ["map_smoothness", "coverage", "bijectivity", "cycle_distances", "cycle_error",
-           "embedding_dirichlet", "embedding_min_distance"]
+           "map_disagreement", "disagreeing_shapes", "embedding_dirichlet",
+           "embedding_min_distance"]
 
 
 def map_smoothness(p2p_st: Any, shape_s: Shape, shape_t: Shape) -> float:
@@ -148,6 +149,98 @@ def cycle_error(p2p_st: Any, p2p_ts: Any, shape_s: Shape, *, metric: str = "eucl
     """
     d = cycle_distances(p2p_st, p2p_ts, shape_s, metric=metric, solver=solver)
     return float(100.0 * d.mean())
+
+
+def map_disagreement(p2p_st_a: Any, p2p_st_b: Any, shape_s: Shape, shape_t: Shape) -> float:
+    """Mean distance x100 between where two maps of the same pair send each vertex.
+
+    ``mean_i ||X_t[a[i]] - X_t[b[i]]|| / sqrt(area_t) x100``, Euclidean on the target: the
+    unit of :func:`mean_geodesic_error`, with no ground truth. Two maps that are both
+    right agree to within a few edge lengths; a large value says that at least one of
+    them is wrong on this pair, not which.
+
+    Parameters
+    ----------
+    p2p_st_a, p2p_st_b : array-like of int, shape (n_s,)
+        Two maps from ``shape_s`` to ``shape_t`` (say stage 2's and its input's).
+    shape_s, shape_t : Shape
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ncpkit.datasets import make_creature_pair
+    >>> s, t = make_creature_pair(random_state=0)
+    >>> p2p = np.arange(s.n_vertices) % t.n_vertices
+    >>> map_disagreement(p2p, p2p, s, t)
+    0.0
+    """
+    a = _check_map(p2p_st_a, shape_s, shape_t)
+    b = _check_map(p2p_st_b, shape_s, shape_t)
+    X = shape_t.vertices
+    return float(100.0 * np.linalg.norm(X[a] - X[b], axis=1).mean() / _sqrt_area(shape_t))
+
+
+def disagreeing_shapes(maps_a: Any, maps_b: Any, shapes: Any, pairs: Any = None, *,
+                       factor: float = 3.0, floor: float = 2.0) -> dict:
+    """The shapes on which two sets of maps disagree far more than on the others.
+
+    Each shape's disagreement is the median of :func:`map_disagreement` over the pairs
+    it is in (as source or as target); a shape is returned when that exceeds ``factor``
+    times the median shape's and ``floor``. Label-free: neither set is taken as right.
+    Read with stage 2 and its input (the maps it was trained on, or the previous stage's
+    maps of new shapes), these are the shapes where one of the two went wrong: a part
+    swapped consistently (crossed legs, a pose far from the training shapes') leaves the
+    cycle error low, so :func:`cycle_error` does not see it, but it moves the maps.
+
+    Parameters
+    ----------
+    maps_a, maps_b : mapping (s, t) -> p2p_st
+        Two sets of maps between ``shapes`` (:class:`~ncpkit.maps.PairMaps` or dicts).
+    shapes : sequence of Shape
+    pairs : iterable of (s, t), optional
+        The pairs to compare; default every pair in both sets.
+    factor : float, default=3.0
+        How many times the median shape's disagreement a shape must pass.
+    floor : float, default=2.0
+        ... and this (x100 units), so that maps agreeing almost everywhere flag nothing.
+
+    Returns
+    -------
+    dict
+        ``{shape index: its median disagreement}``, largest first; empty when none.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ncpkit.datasets import make_creatures
+    >>> shapes = make_creatures(4, 300, random_state=0)
+    >>> rng = np.random.default_rng(0)
+    >>> a = {(s, t): rng.integers(0, shapes[t].n_vertices, shapes[s].n_vertices)
+    ...      for s in range(4) for t in range(4) if s != t}
+    >>> b = {(s, t): m if 2 not in (s, t) else np.zeros_like(m)  # shape 2's maps differ
+    ...      for (s, t), m in a.items()}
+    >>> list(disagreeing_shapes(a, b, shapes))
+    [2]
+    """
+    if factor <= 0 or floor < 0:
+        raise ValueError(f"factor must be > 0 and floor >= 0, got {factor} and {floor}")
+    pairs = ([p for p in maps_a if p in maps_b] if pairs is None
+             else [tuple(int(i) for i in p) for p in pairs])
+    per: dict = {}
+    for s, t in pairs:
+        d = map_disagreement(maps_a[(s, t)], maps_b[(s, t)], shapes[s], shapes[t])
+        per.setdefault(s, []).append(d)
+        per.setdefault(t, []).append(d)
+    if not per:
+        return {}
+    median = {i: float(np.median(v)) for i, v in per.items()}
+    typical = float(np.median(list(median.values())))
+    out = {i: v for i, v in median.items() if v > factor * typical and v > floor}
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
 def _check_embedding(G: Any, n: int, name: str) -> np.ndarray:

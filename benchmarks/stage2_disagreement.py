@@ -1,0 +1,120 @@
+"""Does the shape-by-shape disagreement check see where stage 2 ends worse than its input?
+
+For saved runs of ``ncp_meshes.py --save-maps`` (stage 1 and stage 2 maps of every test
+pair), the label-free :func:`ncpkit.metrics.disagreeing_shapes` (stage 2 against stage 1,
+the defaults ``NCPRefiner``'s :class:`~ncpkit.estimators.MapDisagreementWarning` uses) is
+set beside what the ground truth says: the mean error of both stages and, for each flagged
+shape, its mean error over its pairs in both stages (a diagnosis: the check itself reads no
+labels). One row per run and test set.
+
+Usage::
+
+    python benchmarks/stage2_disagreement.py --data ../shared/data \
+        --runs ~/.cache/ncpkit/maps/ncp_faust_scape_a_joint_fitted_xyzwks.npz:"SCAPE_a (trained on FAUST_r)"
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import DEFAULT_DATA, load_maps, print_table, start_run, write_results  # noqa: E402
+
+#: the saved runs read by default: (maps file in ~/.cache/ncpkit/maps, test set)
+RUNS = [
+    ("ncp_faust_scape_a_joint_fitted_xyzwks", "SCAPE_a (trained on FAUST_r)"),
+    ("ncp_faust_scape_a_joint_fitted_xyzwks", "FAUST_r"),
+    ("ncp_scape_steps_rotation_xyzwks_maps", "FAUST_r (trained on SCAPE_r)"),
+    ("ncp_scape_steps_rotation_xyzwks_maps", "SCAPE_r"),
+    ("ncp_faust_scape_r_rotation_xyzwks_maps", "SCAPE_r (trained on FAUST_r)"),
+    ("ncp_smal_supproj_xyzwks_seed0_maps", "SMAL_r"),
+    ("ncp_smal_rounds2_seed1_maps", "SMAL_r"),
+    ("ncp_scape_steps_rotation_maps", "FAUST_r (trained on SCAPE_r)"),
+    ("ncp_scape_steps_rotation_maps", "SCAPE_r"),
+    ("ncp_faust_scape_r_rotation_maps", "SCAPE_r (trained on FAUST_r)"),
+    ("ncp_faust_rounds_seed1_maps", "FAUST_r"),
+]
+
+
+def _loader(group: str):
+    from ncpkit.datasets import load_faust_r, load_scape_a, load_scape_r, load_smal_r
+
+    for prefix, load in (("SCAPE_a", load_scape_a), ("SCAPE_r", load_scape_r),
+                         ("SMAL_r", load_smal_r), ("FAUST_r", load_faust_r)):
+        if group.startswith(prefix):
+            return prefix, load
+    raise ValueError(f"no loader for the test set {group!r}")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    p.add_argument("--maps-dir", type=Path, default=Path.home() / ".cache" / "ncpkit" / "maps")
+    p.add_argument("--runs", nargs="*", default=None,
+                   help="FILE.npz:TEST SET entries (default: the runs of RUNS)")
+    p.add_argument("--factor", type=float, default=3.0)
+    p.add_argument("--floor", type=float, default=2.0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--name", default="stage2_disagreement")
+    args = p.parse_args(argv)
+
+    from ncpkit.geometry import GeodesicCache
+    from ncpkit.metrics import disagreeing_shapes, pair_errors
+
+    if not start_run(args):
+        return 2
+    runs = ([tuple(r.rsplit(":", 1)) for r in args.runs] if args.runs else
+            [(str(args.maps_dir / f"{stem}.npz"), group) for stem, group in RUNS])
+    cache = GeodesicCache(max_bytes=2 * 2**30, disk=True)
+    loaded: dict = {}
+    rows = []
+    for path, group in runs:
+        if not Path(path).is_file():
+            print(f"skipped (not found): {path}")
+            continue
+        t0 = time.perf_counter()
+        maps, _ = load_maps(Path(path))
+        names, first = maps[(group, "stage 1")]
+        _, second = maps[(group, "stage 2 (NN)")]
+        prefix, load = _loader(group)
+        if prefix not in loaded:
+            loaded[prefix] = {s.name: s for s in load(args.data).shapes}
+        shapes = [loaded[prefix][n] for n in names]
+        flagged = disagreeing_shapes(second, first, shapes, factor=args.factor,
+                                     floor=args.floor)
+        e1 = pair_errors(first, shapes, pairs=list(first), cache=cache)
+        e2 = pair_errors(second, shapes, pairs=list(second), cache=cache)
+
+        def on(errs, i):  # a shape's mean error over its pairs (ground truth: diagnosis)
+            return round(float(np.mean([v for q, v in errs.items() if i in q])), 2)
+
+        m1, m2 = float(np.mean(list(e1.values()))), float(np.mean(list(e2.values())))
+        rows.append({
+            "dataset": group, "method": "stage 2 vs stage 1: shapes the check flags",
+            "metric": "flagged shapes", "value": len(flagged),
+            "seconds": round(time.perf_counter() - t0, 1), "run": Path(path).stem,
+            "n_pairs": len(second), "stage1_error": round(m1, 3),
+            "stage2_error": round(m2, 3), "stage2_worse": bool(m2 >= m1),
+            "flagged": {names[i]: {"disagreement": round(v, 1), "stage1_error": on(e1, i),
+                                   "stage2_error": on(e2, i)} for i, v in flagged.items()},
+            "factor": args.factor, "floor": args.floor, "geodesics": "heat"})
+        print(f"{group:<30} {Path(path).stem:<42} stage 1 {m1:6.2f} stage 2 {m2:6.2f} "
+              f"flagged {rows[-1]['flagged']}", flush=True)
+    print_table([{k: r[k] for k in ("dataset", "run", "stage1_error", "stage2_error",
+                                    "value")} for r in rows])
+    caught = sum(r["value"] > 0 for r in rows if r["stage2_worse"])
+    false = sum(r["value"] > 0 for r in rows if not r["stage2_worse"])
+    print(f"runs where stage 2 ends no better than stage 1: {sum(r['stage2_worse'] for r in rows)}"
+          f", flagged {caught}; runs where it is better: "
+          f"{sum(not r['stage2_worse'] for r in rows)}, flagged {false}")
+    print(write_results(args.name, rows, argv))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
