@@ -149,20 +149,29 @@ _TEST_TIME_METHOD = (_ENSEMBLE_METHOD + " + " + _CHAIN_METHOD + "+ncp:2500+" + _
 
 
 def _projected_headline(name: str, paper: str, dataset: str, runs: list, schedule: tuple,
-                        config: str) -> dict:
+                        config: str, test_time: "tuple | None" = None) -> dict:
     """A SCAPE_r "+ a label-free refinement" headline: each of ``runs`` (``(stem, config)``)
     with its stage 2 through 8 bijective projections at 128, and FAUST_r's 128/256
     schedule of the maps of ``schedule`` (``(refinement stem, maps stem)``), ``config``
-    the configuration of those maps."""
+    the configuration of those maps; ``test_time``: ``(refinement stem, maps stem,
+    config)`` of a test-time NCP run (``refine_maps.py`` schedule + ``ncp:2500`` +
+    schedule, the shapes turned into one frame in 3-D first)."""
     refined, maps = schedule
+    best = ([(stem, dataset, cfg + _PROJECTED_128) for stem, cfg in runs]
+            + [(refined, dataset, config + "; then" + _CHAIN + _NOT_SCREENED,
+                "stage 2 (NN) + " + _CHAIN_METHOD)])
+    maps_from = {refined: maps}
+    if test_time is not None:
+        stem, of, cfg = test_time
+        best.append((stem, dataset, cfg + "; then" + _CHAIN + _NOT_SCREENED
+                     + _TEST_TIME.format(20) + " (the shapes first turned into one frame in "
+                     "3-D, `--ncp-rotation-align`)",
+                     "stage 2 (NN) + " + _CHAIN_METHOD + "+ncp:2500+" + _CHAIN_METHOD))
+        maps_from[stem] = of
     return {"benchmark": f"{name} + a label-free refinement of stage 2 (iterated projections, "
                          "FAUST_r's choice)",
             "paper": paper, "method": "stage 2 + 8 bijective projections at 128",
-            "faithful": [],
-            "best": [(stem, dataset, cfg + _PROJECTED_128) for stem, cfg in runs]
-            + [(refined, dataset, config + "; then" + _CHAIN + _NOT_SCREENED,
-                "stage 2 (NN) + " + _CHAIN_METHOD)],
-            "maps_from": {refined: maps}}
+            "faithful": [], "best": best, "maps_from": maps_from}
 
 
 #: the 128/256 schedule of the SCAPE_r-trained run's maps (S on S and S on F)
@@ -513,7 +522,9 @@ HEADLINES: list[dict] = [
                         [("ncp_scape_steps_wks_all", _WKS),
                          ("ncp_scape_steps_rotation", _S_ON_S_ROTATED),
                          ("ncp_scape_steps_rotation_xyz_wks", _S_ON_S_ROTATED + _XYZ_WKS)],
-                        _SCAPE_R_SCHEDULE, _S_ON_S_ROTATED),
+                        _SCAPE_R_SCHEDULE, _S_ON_S_ROTATED,
+                        ("refine_scape_r_xyz_wks_test_time_ncp_test",
+                         "ncp_scape_steps_rotation_xyz_wks", _S_ON_S_ROTATED + _XYZ_WKS)),
     {"benchmark": "S on F", "paper": "3.6 / 2.9", "faithful": [],
      "best": [("ncp_scape_steps_wks_all", "FAUST_r (trained on SCAPE_r)", _WKS),
               ("ncp_scape_steps_rotation", "FAUST_r (trained on SCAPE_r)", _S_ON_S_ROTATED),
@@ -532,7 +543,9 @@ HEADLINES: list[dict] = [
     _projected_headline("S on F", "1.9 / 1.9 (ZoomOut)", "FAUST_r (trained on SCAPE_r)",
                         [("ncp_scape_steps_rotation", _S_ON_S_ROTATED),
                          ("ncp_scape_steps_rotation_xyz_wks", _S_ON_S_ROTATED + _XYZ_WKS)],
-                        _SCAPE_R_SCHEDULE, _S_ON_S_ROTATED),
+                        _SCAPE_R_SCHEDULE, _S_ON_S_ROTATED,
+                        ("refine_scape_r_xyz_wks_test_time_ncp_test",
+                         "ncp_scape_steps_rotation_xyz_wks", _S_ON_S_ROTATED + _XYZ_WKS)),
 ]
 
 

@@ -9,8 +9,8 @@ labels). One row per run and test set.
 
 Usage::
 
-    python benchmarks/stage2_disagreement.py --data ../shared/data \
-        --runs ~/.cache/ncpkit/maps/ncp_faust_scape_a_joint_fitted_xyzwks.npz:"SCAPE_a (trained on FAUST_r)"
+    python benchmarks/stage2_disagreement.py --data ../shared/data   # the runs of RUNS
+    python benchmarks/stage2_disagreement.py --runs "maps.npz:SCAPE_a (trained on FAUST_r)"
 """
 
 from __future__ import annotations
