@@ -498,7 +498,10 @@ HEADLINES: list[dict] = [
                    "refine_scape_a_supzp_test_time_ncp3_test": _SUPZP},
      "note": "the best row is transductive (test-time NCP on the 20 SCAPE_a shapes); the "
              "best inductive row is 5.555 (median 2.43, one round with `xyz+wks` input, "
-             "`ncp_faust_scape_a_joint_fitted_xyz_wks`; `mesh059` 23.5 on its pairs); with xyz "
+             "`ncp_faust_scape_a_joint_fitted_xyz_wks`; `mesh059` 23.5 on its pairs); that "
+             "run's *stage-1* maps, refined the same way with test-time NCP, give 2.57 "
+             "(`refine_scape_a_xyz_wks_stage1_test`: stage 2 left out knowing the ground "
+             "truth, a diagnosis; seed 1's stage 1 is 8.60); with xyz "
              "6.498 (median 2.79, "
              "`ncp_faust_scape_a_joint_fitted_supervision_zoomout_schedule`). Test-time NCP "
              "takes `mesh055` from 13.9 to 7.6 on its 19 pairs and leaves `mesh059` at 28.4: "
