@@ -233,3 +233,12 @@ def load_maps(path: Path) -> tuple[dict, dict]:
             out[(entry["dataset"], entry["method"])] = (
                 entry["names"], {(int(s), int(t)): m for (s, t), m in zip(pairs, chunks)})
     return out, feats
+
+
+def mean_by_shape(values: Mapping[tuple[int, int], float]) -> dict[int, float]:
+    """``{shape index: mean of the values of the pairs it is in (source or target)}``, in
+    index order: which shapes a large mean over pairs comes from."""
+    import numpy as np
+
+    shapes = sorted({i for pair in values for i in pair})
+    return {i: float(np.mean([v for pair, v in values.items() if i in pair])) for i in shapes}

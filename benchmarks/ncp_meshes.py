@@ -41,8 +41,8 @@ import numpy as np
 from ncpkit.cli import parse_projections
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (DEFAULT_DATA, axis_aligner, print_table, save_maps,  # noqa: E402
-                     stage2_label, start_run, write_results)
+from _common import (DEFAULT_DATA, axis_aligner, mean_by_shape, print_table,  # noqa: E402
+                     save_maps, stage2_label, start_run, write_results)
 
 PAPER = {
     ("FAUST_r", "DiffusionNet rand. init + NN"): "17.8 +- 0.1",
@@ -120,9 +120,7 @@ class Runner:
         e = np.array(list(errs.values()))
         err = float(e.mean())
         # per shape, the mean over its pairs: names the shapes a large mean comes from
-        per_shape = {sh.name: round(float(np.mean([v for (s, t), v in errs.items()
-                                                   if i in (s, t)])), 2)
-                     for i, sh in enumerate(shapes) if any(i in p for p in errs)}
+        per_shape = {shapes[i].name: round(v, 2) for i, v in mean_by_shape(errs).items()}
         worst = sorted(per_shape.items(), key=lambda kv: -kv[1])[:3]
         row = {"dataset": dataset, "method": method, "metric": "geodesic_error_x100",
                "value": round(err, 3), "seconds": round(seconds, 1), "n_pairs": len(pairs),

@@ -23,7 +23,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import DEFAULT_DATA, load_maps, print_table, start_run, write_results  # noqa: E402
+from _common import (DEFAULT_DATA, load_maps, mean_by_shape, print_table,  # noqa: E402
+                     start_run, write_results)
+from refine_maps import dataset_key, load_by_name  # noqa: E402
 
 #: the saved runs read by default: (maps file in ~/.cache/ncpkit/maps, test set)
 RUNS = [
@@ -39,16 +41,6 @@ RUNS = [
     ("ncp_faust_scape_r_rotation_maps", "SCAPE_r (trained on FAUST_r)"),
     ("ncp_faust_rounds_seed1_maps", "FAUST_r"),
 ]
-
-
-def _loader(group: str):
-    from ncpkit.datasets import load_faust_r, load_scape_a, load_scape_r, load_smal_r
-
-    for prefix, load in (("SCAPE_a", load_scape_a), ("SCAPE_r", load_scape_r),
-                         ("SMAL_r", load_smal_r), ("FAUST_r", load_faust_r)):
-        if group.startswith(prefix):
-            return prefix, load
-    raise ValueError(f"no loader for the test set {group!r}")
 
 
 def main(argv=None) -> int:
@@ -81,18 +73,15 @@ def main(argv=None) -> int:
         maps, _ = load_maps(Path(path))
         names, first = maps[(group, "stage 1")]
         _, second = maps[(group, "stage 2 (NN)")]
-        prefix, load = _loader(group)
-        if prefix not in loaded:
-            loaded[prefix] = {s.name: s for s in load(args.data).shapes}
-        shapes = [loaded[prefix][n] for n in names]
+        key = dataset_key(group)
+        if key not in loaded:
+            loaded[key] = load_by_name(args.data, key)
+        shapes = [loaded[key][n] for n in names]
         flagged = disagreeing_shapes(second, first, shapes, factor=args.factor,
                                      floor=args.floor)
         e1 = pair_errors(first, shapes, pairs=list(first), cache=cache)
         e2 = pair_errors(second, shapes, pairs=list(second), cache=cache)
-
-        def on(errs, i):  # a shape's mean error over its pairs (ground truth: diagnosis)
-            return round(float(np.mean([v for q, v in errs.items() if i in q])), 2)
-
+        on1, on2 = mean_by_shape(e1), mean_by_shape(e2)  # ground truth: the diagnosis
         m1, m2 = float(np.mean(list(e1.values()))), float(np.mean(list(e2.values())))
         rows.append({
             "dataset": group, "method": "stage 2 vs stage 1: shapes the check flags",
@@ -100,8 +89,10 @@ def main(argv=None) -> int:
             "seconds": round(time.perf_counter() - t0, 1), "run": Path(path).stem,
             "n_pairs": len(second), "stage1_error": round(m1, 3),
             "stage2_error": round(m2, 3), "stage2_worse": bool(m2 >= m1),
-            "flagged": {names[i]: {"disagreement": round(v, 1), "stage1_error": on(e1, i),
-                                   "stage2_error": on(e2, i)} for i, v in flagged.items()},
+            "flagged": {names[i]: {"disagreement": round(v, 1),
+                                   "stage1_error": round(on1[i], 2),
+                                   "stage2_error": round(on2[i], 2)}
+                        for i, v in flagged.items()},
             "factor": args.factor, "floor": args.floor, "geodesics": "heat"})
         print(f"{group:<30} {Path(path).stem:<42} stage 1 {m1:6.2f} stage 2 {m2:6.2f} "
               f"flagged {rows[-1]['flagged']}", flush=True)
