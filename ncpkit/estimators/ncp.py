@@ -437,10 +437,7 @@ class NCPRefiner(NetworkMatcher):
         if not both:
             return None
         chosen = evenly_spread(both, max(1, self.check_pairs))
-        ordered = chosen + [(t, s) for s, t in chosen]
-        extra = [p for p in ordered if computed is None or p not in computed]
-        fresh = super().match(shapes, extra) if extra else {}
-        own = {p: (fresh if p in fresh else computed)[p] for p in ordered}
+        own = self._fitted_maps(shapes, chosen + [(t, s) for s, t in chosen], computed)
         plain = list(shapes)
         own, refined = self._like_input(own, plain, getattr(shapes, "refiners", ()))
         result = (_mean_cycle_error(own, plain, chosen),
@@ -454,6 +451,14 @@ class NCPRefiner(NetworkMatcher):
                 CycleConsistencyWarning, stacklevel=3)
         return result
 
+    def _fitted_maps(self, shapes: MatchedShapes, pairs: list,
+                     computed: Optional[PairMaps]) -> dict:
+        """``{pair: this model's map}`` of ``pairs``, read from ``computed`` (the maps
+        :meth:`match` returns) where it holds them, the others computed here."""
+        extra = [p for p in pairs if computed is None or p not in computed]
+        fresh = super().match(shapes, extra) if extra else {}
+        return {p: (fresh if p in fresh else computed)[p] for p in pairs}
+
     def _warn_disagreeing(self, shapes: MatchedShapes, pairs: list,
                           computed: Optional[PairMaps]) -> None:
         """Warn (:class:`MapDisagreementWarning`) about the new shapes on which the fitted
@@ -464,18 +469,17 @@ class NCPRefiner(NetworkMatcher):
         every shape, which only makes the test stricter)."""
         given = [(int(s), int(t)) for s, t in pairs if (s, t) in shapes.maps]
         chosen = _pairs_covering(given, _DISAGREEMENT_PAIRS_PER_SHAPE)
-        if len({i for p in chosen for i in p}) < 3:  # no "typical shape" to compare with
+        n_read = len({i for p in chosen for i in p})
+        if n_read < 3:  # no "typical shape" to compare with
             return
-        extra = [p for p in chosen if computed is None or p not in computed]
-        fresh = super().match(shapes, extra) if extra else {}
-        own = {p: (fresh if p in fresh else computed)[p] for p in chosen}
         plain = list(shapes)
-        flagged = disagreeing_shapes(own, shapes.maps, plain, chosen)
+        flagged = disagreeing_shapes(self._fitted_maps(shapes, chosen, computed), shapes.maps,
+                                     plain, chosen)
         if flagged:
             named = ", ".join(f"{plain[i].name!r} ({v:.1f})" for i, v in flagged.items())
             source = shapes.source or "the previous stage"
             warnings.warn(
-                f"NCPRefiner: on {len(flagged)} of {len({i for p in chosen for i in p})} "
+                f"NCPRefiner: on {len(flagged)} of {n_read} "
                 f"shapes the maps disagree with the input maps ({source}) far more than on "
                 f"the others: {named} (median distance "
                 "x100 between the two maps' images over the shape's pairs; see "
