@@ -51,10 +51,13 @@ def main(argv=None) -> int:
                    help="FILE.npz:TEST SET entries (default: the runs of RUNS)")
     p.add_argument("--factor", type=float, default=3.0)
     p.add_argument("--floor", type=float, default=2.0)
+    p.add_argument("--n-samples", type=int, default=50,
+                   help="sample points of the geodesic distortion (default 50)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--name", default="stage2_disagreement")
     args = p.parse_args(argv)
 
+    from ncpkit.consensus import less_distorted
     from ncpkit.geometry import GeodesicCache
     from ncpkit.metrics import disagreeing_shapes, pair_errors
 
@@ -81,6 +84,14 @@ def main(argv=None) -> int:
                                      floor=args.floor)
         e1 = pair_errors(first, shapes, pairs=list(first), cache=cache)
         e2 = pair_errors(second, shapes, pairs=list(second), cache=cache)
+        # distortion rows of arbitrary image vertices: in memory, not in the disk cache
+        _, chosen = less_distorted([second, first], shapes, list(second),
+                                   n_samples=args.n_samples,
+                                   cache=GeodesicCache(max_bytes=2**30))
+        touching = {p for p in second if p[0] in flagged or p[1] in flagged}
+        fallback = np.mean([e1[p] if p in touching and chosen[p] else e2[p] for p in second])
+        everywhere = np.mean([e1[p] if chosen[p] else e2[p] for p in second])
+        oracle = np.mean([min(e1[p], e2[p]) for p in second])
         on1, on2 = mean_by_shape(e1), mean_by_shape(e2)  # ground truth: the diagnosis
         m1, m2 = float(np.mean(list(e1.values()))), float(np.mean(list(e2.values())))
         rows.append({
@@ -89,20 +100,30 @@ def main(argv=None) -> int:
             "seconds": round(time.perf_counter() - t0, 1), "run": Path(path).stem,
             "n_pairs": len(second), "stage1_error": round(m1, 3),
             "stage2_error": round(m2, 3), "stage2_worse": bool(m2 >= m1),
+            "fallback_error": round(float(fallback), 3),
+            "fallback_pairs": int(sum(bool(chosen[p]) for p in touching)),
+            "choice_everywhere_error": round(float(everywhere), 3),
+            "oracle_error": round(float(oracle), 3), "n_samples": args.n_samples,
             "flagged": {names[i]: {"disagreement": round(v, 1),
                                    "stage1_error": round(on1[i], 2),
                                    "stage2_error": round(on2[i], 2)}
                         for i, v in flagged.items()},
             "factor": args.factor, "floor": args.floor, "geodesics": "heat"})
         print(f"{group:<30} {Path(path).stem:<42} stage 1 {m1:6.2f} stage 2 {m2:6.2f} "
+              f"fallback {fallback:6.2f} (everywhere {everywhere:6.2f}, oracle {oracle:6.2f}) "
               f"flagged {rows[-1]['flagged']}", flush=True)
     print_table([{k: r[k] for k in ("dataset", "run", "stage1_error", "stage2_error",
-                                    "value")} for r in rows])
+                                    "value", "fallback_error", "choice_everywhere_error")}
+                 for r in rows])
     caught = sum(r["value"] > 0 for r in rows if r["stage2_worse"])
     false = sum(r["value"] > 0 for r in rows if not r["stage2_worse"])
     print(f"runs where stage 2 ends no better than stage 1: {sum(r['stage2_worse'] for r in rows)}"
           f", flagged {caught}; runs where it is better: "
           f"{sum(not r['stage2_worse'] for r in rows)}, flagged {false}")
+    print("with the fallback: no worse than both stages in "
+          f"{sum(r['fallback_error'] <= min(r['stage1_error'], r['stage2_error']) for r in rows)}"
+          f" of {len(rows)} runs; worse than stage 2 in "
+          f"{sum(r['fallback_error'] > r['stage2_error'] for r in rows)}")
     print(write_results(args.name, rows, argv))
     return 0
 

@@ -1,4 +1,5 @@
-"""Map consensus over a collection: each map voted on by its compositions (numpy only).
+"""Label-free ways to combine maps of a collection: each map voted on by its compositions
+(consensus), and, between candidate maps of the same pair, the less distorted one.
 
 A map ``p2p_st`` of a collection has a second opinion in every other shape ``u``: the
 composition ``s -> u -> t``, ``p2p_ut[p2p_su]``. Where the maps' errors differ from pair to
@@ -24,6 +25,11 @@ For vertex ``v`` of ``s`` with candidates ``c_0 = p2p_st[v]`` and ``c_u = p2p_ut
 with ``w_0 = self_weight`` (the direct map's votes) and ``w_u = 1``; ties go to the direct
 map. ``n_rounds > 1`` repeats it on the previous round's maps of every ordered pair.
 
+:func:`less_distorted` keeps, pair by pair, whichever of several candidate maps (stage 2's
+and its input's, or several runs') has the lowest :func:`~ncpkit.metrics.geodesic_distortion`:
+the choice ``NCPRefiner(fallback="distortion")`` makes on the shapes where stage 2 and its
+input disagree.
+
 Conventions (``DEVELOPERS.md``): ``maps[(s, t)]`` is ``p2p_st``, sending each vertex of
 ``s`` to a vertex of ``t``.
 """
@@ -35,11 +41,13 @@ from typing import Any, Optional
 
 import numpy as np
 
+from .geometry.geodesics import GeodesicCache
 from .maps import evenly_spread
+from .metrics.quality import geodesic_distortion
 from .shape import Shape
 from .validation import check_pairs
 
-__all__ = ["consensus_map", "consensus_maps", "intermediates"]
+__all__ = ["consensus_map", "consensus_maps", "intermediates", "less_distorted"]
 
 _BLOCK = 4096  # vertices per block of the (block, U, U) distance tensor
 
@@ -166,3 +174,54 @@ def consensus_maps(maps: Mapping, shapes: Sequence[Shape], pairs: Any = None, *,
         current = {p: consensus_map(current, shapes, *p, max_via=max_via,
                                     self_weight=self_weight) for p in todo}
     return dict(current)
+
+
+def less_distorted(candidates: Sequence[Mapping], shapes: Sequence[Shape], pairs: Any = None,
+                   *, n_samples: int = 50, cache: Optional[GeodesicCache] = None
+                   ) -> tuple[dict[tuple[int, int], np.ndarray], dict[tuple[int, int], int]]:
+    """Pair by pair, the candidate map with the lowest geodesic distortion (no labels).
+
+    Parameters
+    ----------
+    candidates : sequence of Mapping {(s, t): p2p_st}
+        Two or more sets of maps of the same collection (stage 2's and its input's,
+        several seeds'); ties go to the earlier set.
+    shapes : sequence of Shape
+    pairs : iterable of (s, t), optional
+        The pairs to choose on (default: those of the first set); every set must hold them.
+    n_samples, cache
+        See :func:`~ncpkit.metrics.geodesic_distortion` (one ``cache`` for all pairs, so
+        each source's distance rows are computed once; default: a fresh in-memory one).
+
+    Returns
+    -------
+    maps : dict {(s, t): p2p_st}
+        The chosen map of each pair.
+    chosen : dict {(s, t): int}
+        The index in ``candidates`` of the set each map comes from.
+
+    Examples
+    --------
+    >>> from ncpkit.datasets import make_creatures
+    >>> from ncpkit.metrics import ground_truth_map
+    >>> shapes = make_creatures(2, 300, random_state=0)
+    >>> right = {(0, 1): ground_truth_map(*shapes)}
+    >>> noisy = {(0, 1): np.random.default_rng(0).permutation(300)}
+    >>> less_distorted([noisy, right], shapes)[1]
+    {(0, 1): 1}
+    """
+    if len(candidates) < 2:
+        raise ValueError(f"less_distorted needs at least two sets of maps, got {len(candidates)}")
+    wanted = list(candidates[0]) if pairs is None else check_pairs(pairs, len(shapes))
+    for k, maps in enumerate(candidates):
+        missing = [p for p in wanted if p not in maps]
+        if missing:
+            raise KeyError(f"candidates[{k}] holds no map for pairs {missing[:3]}")
+    cache = GeodesicCache() if cache is None else cache
+    out, chosen = {}, {}
+    for s, t in wanted:
+        scores = [geodesic_distortion(maps[(s, t)], shapes[s], shapes[t], n_samples=n_samples,
+                                      cache=cache) for maps in candidates]
+        best = int(np.argmin(scores))  # first of equal scores
+        out[(s, t)], chosen[(s, t)] = candidates[best][(s, t)], best
+    return out, chosen

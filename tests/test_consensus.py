@@ -61,3 +61,39 @@ def test_consensus_maps_refuses_what_it_cannot_do(noisy):
         consensus_maps(maps, shapes, n_rounds=0)
     with pytest.raises(KeyError, match="no input map"):
         consensus_maps({(0, 1): maps[(0, 1)]}, shapes, [(1, 0)])
+
+
+def test_geodesic_distortion_is_zero_for_an_isometry_and_grows_with_noise(noisy):
+    from ncpkit.metrics import geodesic_distortion
+
+    shapes, truth, maps = noisy
+    s = shapes[0]
+    n = s.n_vertices
+    assert geodesic_distortion(np.arange(n), s, s) == pytest.approx(0.0, abs=1e-6)
+    # unit-area units: scaling the target changes nothing
+    big = s.with_vertices(3.0 * s.vertices, name="big")
+    assert geodesic_distortion(np.arange(n), s, big) == pytest.approx(0.0, abs=1e-4)
+    true, bad = (geodesic_distortion(m[(0, 1)], shapes[0], shapes[1])
+                 for m in (truth, maps))
+    assert 0 < true < bad
+    with pytest.raises(ValueError, match="n_samples"):
+        geodesic_distortion(np.arange(n), s, s, n_samples=1)
+    with pytest.raises(ValueError, match=s.name):
+        geodesic_distortion(np.arange(n - 1), s, s)
+
+
+def test_less_distorted_chooses_pair_by_pair(noisy):
+    from ncpkit.consensus import less_distorted
+
+    shapes, truth, maps = noisy
+    mixed = {p: truth[p] if p[0] == 0 else maps[p] for p in maps}  # right only from 0
+    pairs = [(0, 1), (1, 0), (0, 2), (2, 0)]
+    out, chosen = less_distorted([mixed, maps], shapes, pairs)
+    assert chosen == {(0, 1): 0, (1, 0): 0, (0, 2): 0, (2, 0): 0}  # ties: the first set
+    out, chosen = less_distorted([maps, mixed], shapes, pairs)
+    assert chosen == {(0, 1): 1, (1, 0): 0, (0, 2): 1, (2, 0): 0}
+    assert np.array_equal(out[(0, 1)], truth[(0, 1)])
+    with pytest.raises(ValueError, match="at least two"):
+        less_distorted([maps], shapes)
+    with pytest.raises(KeyError, match=r"candidates\[1\]"):
+        less_distorted([maps, {(0, 1): truth[(0, 1)]}], shapes, [(1, 0)])

@@ -277,19 +277,26 @@ def test_stage2_less_consistent_than_its_input_on_new_shapes_warns(small):
         fitted.compare_with_input(list(new))
 
 
-def test_shapes_where_stage2_and_its_input_disagree_warn(small):
-    # a part swapped in every pair of one shape keeps the cycle error low; the maps move
-    from ncpkit.estimators import MapDisagreementWarning
-    from ncpkit.maps import MatchedShapes, PairMaps
-
+def _tiny_stage2_and_four_new_shapes():
+    """A 2-step stage 2 fitted on random maps of two creatures, four new creatures, its own
+    ``MatchedShapes`` of them and their ordered pairs."""
     shapes = make_creatures(6, 200, random_state=3)
     rng = np.random.default_rng(3)
     n = shapes[0].n_vertices
     fitted = estimators.NCPRefiner(n_iter=2, **TINY).fit(
         shapes[:2], {(0, 1): rng.integers(0, n, n), (1, 0): rng.integers(0, n, n)})
     new = shapes[2:]
-    own = fitted.transform(new)  # input maps equal to the fitted ones: nothing to say
     pairs = [(s, t) for s in range(4) for t in range(4) if s != t]
+    return fitted, new, fitted.transform(new), pairs
+
+
+def test_shapes_where_stage2_and_its_input_disagree_warn(small):
+    # a part swapped in every pair of one shape keeps the cycle error low; the maps move
+    from ncpkit.estimators import MapDisagreementWarning
+    from ncpkit.maps import MatchedShapes, PairMaps
+
+    # input maps equal to the fitted ones: nothing to say
+    fitted, new, own, pairs = _tiny_stage2_and_four_new_shapes()
     with warnings.catch_warnings():
         warnings.simplefilter("error", MapDisagreementWarning)
         fitted.match(own, pairs)
@@ -305,6 +312,37 @@ def test_shapes_where_stage2_and_its_input_disagree_warn(small):
     with warnings.catch_warnings():  # check_pairs=0 skips it
         warnings.simplefilter("error", MapDisagreementWarning)
         fitted.set_params(check_pairs=0).match(given, pairs)
+
+
+def test_fallback_keeps_the_less_distorted_map_on_flagged_shapes():
+    # the input holds other maps (the true ones) of new[1]'s pairs: the check flags new[1],
+    # and each of its pairs gets whichever of the two maps is less distorted, the other
+    # pairs the model's
+    from ncpkit.estimators import MapDisagreementWarning
+    from ncpkit.maps import MatchedShapes, PairMaps
+    from ncpkit.metrics import geodesic_distortion, ground_truth_map
+
+    fitted, new, own, pairs = _tiny_stage2_and_four_new_shapes()
+    given = {p: ground_truth_map(new[p[0]], new[p[1]]) if 1 in p else own.maps[p]
+             for p in pairs}
+    given = MatchedShapes(new, own.features, PairMaps.from_dict(new, given), source="true")
+    with pytest.warns(MapDisagreementWarning, match="less distorted"):
+        out = fitted.match(given, pairs)
+    took_input = 0
+    for p in pairs:
+        d_own, d_given = (geodesic_distortion(m[p], new[p[0]], new[p[1]])
+                          for m in (own.maps, given.maps))
+        expected = given.maps[p] if 1 in p and d_given < d_own else own.maps[p]
+        assert np.array_equal(out[p], expected), p
+        took_input += 1 in p and d_given < d_own
+    assert 0 < took_input < 6  # both kinds of choice happen here
+    with pytest.warns(MapDisagreementWarning, match="compare those shapes"):
+        kept = fitted.set_params(fallback=None).match(given, pairs)
+    assert all(np.array_equal(kept[p], own.maps[p]) for p in pairs)
+    assert pickle.loads(pickle.dumps(out))[(0, 1)].shape == (new[0].n_vertices,)
+    with pytest.raises(ValueError, match="fallback"):
+        estimators.NCPRefiner(n_iter=1, fallback="cycle", **TINY).fit(
+            new[:2], {(0, 1): own.maps[(0, 1)]})
 
 
 def _stage2_on_new_shapes(small, seed):

@@ -22,12 +22,14 @@ from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
+from ..consensus import less_distorted
 from ..fmaps import features_to_p2p, p2p_to_fmap
+from ..geometry.geodesics import GeodesicCache
 from ..maps import MatchedShapes, PairMaps, evenly_spread
 from ..metrics import cycle_distances, cycle_error, disagreeing_shapes
 from ..shape import Shape
 from ..validation import check_maps, check_pairs, check_shapes
-from ._base import BaseMapRefiner, unit_area
+from ._base import MAX_CACHED_MAPS, BaseMapRefiner, unit_area
 from ._network import NetworkMatcher
 from .stage1 import UnsupervisedFMapMatcher
 
@@ -58,6 +60,32 @@ def _pairs_covering(pairs: list, per_shape: int) -> list:
             out.append((s, t))
             count[s], count[t] = count.get(s, 0) + 1, count.get(t, 0) + 1
     return out
+
+
+class _FallbackCompute:
+    """The ``compute`` of :meth:`NCPRefiner.match` with ``fallback="distortion"``: a pair
+    that touches one of the ``flagged`` shapes gets the less distorted of the fitted map
+    and the input map (:func:`~ncpkit.consensus.less_distorted`), any other pair the fitted
+    map. Pickles with both sets of maps (not the geodesic rows, computed again)."""
+
+    def __init__(self, own: Mapping, given: Mapping, shapes: Sequence[Shape],
+                 flagged: set) -> None:
+        self.own, self.given, self.shapes, self.flagged = own, given, list(shapes), flagged
+        self._cache = GeodesicCache()
+
+    def __call__(self, s: int, t: int) -> np.ndarray:
+        p2p = self.own[(s, t)]
+        if (s in self.flagged or t in self.flagged) and (s, t) in self.given:
+            p2p = less_distorted([{(s, t): p2p}, self.given], self.shapes, [(s, t)],
+                                 cache=self._cache)[0][(s, t)]
+        return p2p
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_cache"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._cache = GeodesicCache()
 
 
 def _mean_cycle_error(maps: Any, shapes: Sequence[Shape], pairs: list) -> float:
@@ -131,7 +159,19 @@ class NCPRefiner(NetworkMatcher):
         asked pairs that put every shape in about four of them, and names the shapes
         where they disagree far more than on the others (:class:`MapDisagreementWarning`:
         a part swapped in every pair of a shape, which the cycle error does not see).
-        ``0`` skips every check.
+        ``0`` skips every check (and ``fallback``).
+    fallback : {"distortion"} or None, default="distortion"
+        What :meth:`match` does on the shapes the shape-by-shape check flags: with
+        ``"distortion"``, each asked pair that touches one of them gets the less distorted
+        of the fitted map and the input map (:func:`~ncpkit.consensus.less_distorted`:
+        the change of geodesic distances between 50 sample points, label-free), every
+        other pair the fitted map. On 11 saved runs (every test pair; ``python
+        benchmarks/stage2_disagreement.py``) it changes nothing on the 7 where stage 2 is
+        better than its input and lowers the 4 where it is not, below both stages on 3
+        (stage 1 / stage 2 / with it: SCAPE_a trained on FAUST_r 4.47 / 7.02 / 4.40,
+        FAUST_r trained on SCAPE_r 5.27 / 5.64 / 5.05, SCAPE_r trained on FAUST_r 13.93 /
+        13.95 / 13.49 and 12.63 / 13.70 / 13.47).
+        ``None``: the fitted maps everywhere (the paper's stage 2).
     select_every : int, optional
         Label-free checkpoint selection: every this many steps, the cycle error of the
         network's own maps between ``check_pairs`` pairs of training shapes (10 when
@@ -204,6 +244,7 @@ class NCPRefiner(NetworkMatcher):
     select_every: Optional[int] = None
     validation_fraction: float = 0.0
     cycle_tolerance: Optional[float] = None
+    fallback: Optional[str] = "distortion"
 
     _parameter_constraints: ClassVar[dict] = {
         **NetworkMatcher._parameter_constraints,
@@ -215,6 +256,7 @@ class NCPRefiner(NetworkMatcher):
         "select_every": [Interval(Integral, 1, None, closed="left"), None],
         "validation_fraction": [Interval(Real, 0, 1, closed="left")],
         "cycle_tolerance": [Interval(Real, 0, None, closed="left"), None],
+        "fallback": [StrOptions({"distortion"}), None],
     }
 
     def _uses_fmap(self) -> bool:
@@ -379,11 +421,18 @@ class NCPRefiner(NetworkMatcher):
         ``check_pairs`` of the asked pairs (label-free, see ``check_pairs``), and shape by
         shape on pairs that put every shape in about four of them (a
         :class:`MapDisagreementWarning` names the shapes where the two disagree far more
-        than elsewhere: :meth:`compare_with_input`).
+        than elsewhere: :meth:`compare_with_input`); with ``fallback="distortion"`` the
+        pairs of those shapes get the less distorted of the two maps.
         """
         maps = super().match(shapes, pairs)
         if isinstance(shapes, MatchedShapes) and self.check_pairs:
-            self._compare_with_input(shapes, maps.pairs, maps, warn=True)
+            falls_back = self.fallback == "distortion"
+            flagged = self._compare_with_input(shapes, maps.pairs, maps, warn=True,
+                                               falls_back=falls_back)[1]
+            if flagged and falls_back:
+                maps = PairMaps(maps.shapes, maps.pairs, max_cached=MAX_CACHED_MAPS,
+                                compute=_FallbackCompute(maps, shapes.maps, maps.shapes,
+                                                         set(flagged)))
         return maps
 
     def compare_with_input(self, shapes: MatchedShapes, pairs: Optional[Any] = None, *,
@@ -418,24 +467,26 @@ class NCPRefiner(NetworkMatcher):
             The fitted maps' mean cycle error, the input maps' and the number of pairs;
             ``None`` when the input holds no pair both ways.
         """
-        return self._compare_with_input(shapes, pairs, None, warn=warn)
+        return self._compare_with_input(shapes, pairs, None, warn=warn)[0]
 
     def _compare_with_input(self, shapes: MatchedShapes, pairs: Optional[Any],
-                            computed: Optional[PairMaps], *, warn: bool
-                            ) -> Optional[tuple[float, float, int]]:
+                            computed: Optional[PairMaps], *, warn: bool,
+                            falls_back: bool = False
+                            ) -> tuple[Optional[tuple[float, float, int]], dict]:
         """:meth:`compare_with_input`, reading the fitted maps from ``computed`` (the maps
-        :meth:`match` returns) where it holds them."""
+        :meth:`match` returns) where it holds them; also the shapes the disagreement check
+        flagged (with ``warn``; empty otherwise). ``falls_back``: the warning says that
+        :meth:`match` replaces their maps."""
         check_is_fitted(self, "network_")
         if not isinstance(shapes, MatchedShapes):
             raise TypeError("compare_with_input needs the MatchedShapes of the previous stage "
                             f"(its transform output), got {type(shapes).__name__}")
         pairs = check_pairs(pairs, len(shapes))
-        if warn:
-            self._warn_disagreeing(shapes, pairs, computed)
+        flagged = self._warn_disagreeing(shapes, pairs, computed, falls_back) if warn else {}
         both = sorted({(min(p), max(p)) for p in pairs
                        if (p[0], p[1]) in shapes.maps and (p[1], p[0]) in shapes.maps})
         if not both:
-            return None
+            return None, flagged
         chosen = evenly_spread(both, max(1, self.check_pairs))
         own = self._fitted_maps(shapes, chosen + [(t, s) for s, t in chosen], computed)
         plain = list(shapes)
@@ -449,7 +500,7 @@ class NCPRefiner(NetworkMatcher):
                 f"x100 {result[0]:.2f} against {result[1]:.2f} on {result[2]} pairs): stage 2 "
                 "may be worse than its input here; compare with the previous stage's maps",
                 CycleConsistencyWarning, stacklevel=3)
-        return result
+        return result, flagged
 
     def _fitted_maps(self, shapes: MatchedShapes, pairs: list,
                      computed: Optional[PairMaps]) -> dict:
@@ -460,18 +511,19 @@ class NCPRefiner(NetworkMatcher):
         return {p: (fresh if p in fresh else computed)[p] for p in pairs}
 
     def _warn_disagreeing(self, shapes: MatchedShapes, pairs: list,
-                          computed: Optional[PairMaps]) -> None:
+                          computed: Optional[PairMaps], falls_back: bool) -> dict:
         """Warn (:class:`MapDisagreementWarning`) about the new shapes on which the fitted
         maps and the input maps disagree far more than on the others. A part swapped the
         same way in every pair of a shape (crossed legs, a pose unlike the training
         shapes') keeps the cycle error low, so the cycle check misses it; the maps move.
         The fitted maps are read raw (a refinement of the input adds about the same to
-        every shape, which only makes the test stricter)."""
+        every shape, which only makes the test stricter). Returns the flagged shapes
+        (:func:`~ncpkit.metrics.disagreeing_shapes`)."""
         given = [(int(s), int(t)) for s, t in pairs if (s, t) in shapes.maps]
         chosen = _pairs_covering(given, _DISAGREEMENT_PAIRS_PER_SHAPE)
         n_read = len({i for p in chosen for i in p})
         if n_read < 3:  # no "typical shape" to compare with
-            return
+            return {}
         plain = list(shapes)
         flagged = disagreeing_shapes(self._fitted_maps(shapes, chosen, computed), shapes.maps,
                                      plain, chosen)
@@ -485,8 +537,13 @@ class NCPRefiner(NetworkMatcher):
                 "x100 between the two maps' images over the shape's pairs; see "
                 "ncpkit.metrics.disagreeing_shapes). One of the two is wrong there, "
                 "often stage 2 on a pose unlike its training shapes' (a part swapped "
-                "consistently, which the cycle error does not see); compare those shapes' "
-                "maps with the previous stage's", MapDisagreementWarning, stacklevel=4)
+                "consistently, which the cycle error does not see); "
+                + ("their pairs get the less distorted of the two maps (fallback="
+                   "'distortion'; None keeps the fitted maps)"
+                   if falls_back else
+                   "compare those shapes' maps with the previous stage's"),
+                MapDisagreementWarning, stacklevel=4)
+        return flagged
 
     def _trusted_vertices(self, shapes: list[Shape], shapes_in: Any, maps: dict,
                           given: Any) -> dict:

@@ -9,16 +9,19 @@ Convention (``DEVELOPERS.md``): ``p2p_st`` has length ``n_s`` with values in ``[
 
 from __future__ import annotations
 
-from typing import Any, Union
+from typing import Any, Optional, Union
 
 import numpy as np
 
+from ..geometry.geodesics import GeodesicCache
 from ..geometry.laplacian import laplacian_and_mass
+from ..geometry.simplify import subsample_shape
 from ..shape import Shape
-from ._common import _check_index_array, _check_map, _check_shape, _distances, _sqrt_area
+from ._common import (_check_index_array, _check_map, _check_shape, _default_cache, _distances,
+                      _sqrt_area)
 
 __all__ = ["map_smoothness", "coverage", "bijectivity", "cycle_distances", "cycle_error",
-           "map_disagreement", "disagreeing_shapes", "embedding_dirichlet",
+           "map_disagreement", "disagreeing_shapes", "geodesic_distortion", "embedding_dirichlet",
            "embedding_min_distance"]
 
 
@@ -241,6 +244,61 @@ def disagreeing_shapes(maps_a: Any, maps_b: Any, shapes: Any, pairs: Any = None,
     typical = float(np.median(list(median.values())))
     out = {i: v for i, v in median.items() if v > factor * typical and v > floor}
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def geodesic_distortion(p2p_st: Any, shape_s: Shape, shape_t: Shape, *, n_samples: int = 50,
+                        cache: Optional[GeodesicCache] = None) -> float:
+    """How far a map is from an isometry: mean change x100 of geodesic distances.
+
+    ``mean_{i<j} |d_s(x_i, x_j) / sqrt(area_s) - d_t(p(x_i), p(x_j)) / sqrt(area_t)| x100``
+    over ``n_samples`` farthest-point samples ``x_i`` of ``shape_s`` (the same samples for
+    every pair of a shape), ``p = p2p_st``: the unit of :func:`mean_geodesic_error`, with
+    no ground truth. Between near-isometric shapes a right map scores low and a map that
+    sends a part to its symmetric twin scores high even when it is consistent over the
+    collection (crossed legs swapped, which neither the cycle error nor the maps'
+    agreement can say is wrong); a noisy map scores in between. Read it to choose
+    between two maps of the same pair (:func:`~ncpkit.consensus.less_distorted`), not as
+    an accuracy: on non-isometric pairs (two animals) part of it is the shapes' own
+    difference.
+
+    Parameters
+    ----------
+    p2p_st : array-like of int, shape (n_s,)
+    shape_s, shape_t : Shape
+    n_samples : int, default=50
+        Sample points (``n_samples`` geodesic solves on each shape; capped at ``n_s``).
+    cache : GeodesicCache, optional
+        Where the distance rows are kept (default: the process-wide heat-method cache,
+        emptied by :func:`ncpkit.clear_caches`); pass one to reuse the source rows over
+        many pairs, or another geodesic method.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ncpkit.datasets import make_creatures
+    >>> from ncpkit.metrics import ground_truth_map
+    >>> s, t = make_creatures(2, 300, random_state=0)
+    >>> right = geodesic_distortion(ground_truth_map(s, t), s, t)
+    >>> shuffled = geodesic_distortion(np.random.default_rng(0).permutation(300), s, t)
+    >>> bool(right < shuffled)
+    True
+    """
+    _check_shape(shape_s, "shape_s")
+    _check_shape(shape_t, "shape_t")
+    p2p = _check_map(p2p_st, shape_s, shape_t)
+    if int(n_samples) < 2:
+        raise ValueError(f"n_samples must be >= 2, got {n_samples}")
+    cache = _default_cache("heat") if cache is None else cache
+    idx = subsample_shape(shape_s, min(int(n_samples), shape_s.n_vertices), random_state=0)
+    image = p2p[idx]
+    d_s = cache.rows(shape_s, idx)[:, idx] / _sqrt_area(shape_s)
+    d_t = cache.rows(shape_t, image)[:, image] / _sqrt_area(shape_t)
+    upper = np.triu_indices(len(idx), 1)
+    return float(100.0 * np.abs(d_s[upper] - d_t[upper]).mean())
 
 
 def _check_embedding(G: Any, n: int, name: str) -> np.ndarray:
