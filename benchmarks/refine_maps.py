@@ -53,6 +53,11 @@ saved feature sets read together (:func:`ncpkit.fmaps.concatenate_features`, wha
 predict), on the pairs of ``--source``; the rows name the source ``ensemble of stage 2 +
 stage 2 repeated (NN)``.
 
+``--fallback-to "stage 1"`` first replaces the source maps on the shapes where they
+disagree with that saved method's maps far more than elsewhere by the less distorted of
+the two (:func:`ncpkit.consensus.fallback_maps`, what ``NCPRefiner(fallback="distortion")``
+does; label-free); the rows name the source ``stage 2 (NN), fallback to stage 1``.
+
 ``--all-pairs`` screens every ordered pair of the group's shapes instead of the saved
 pairs alone (the others read off the saved features, :func:`all_ordered_maps`): on the
 stage-2 training group, a screen of a few hundred pairs of training shapes, most of them
@@ -178,6 +183,25 @@ def test_time_ncp(shapes, maps, n_iter: int, up_axis: str = "y", seed: int = 0,
     return dict(stage2.match(aligned, list(maps)))
 
 
+def fallback_to(maps, names, saved, dataset: str, method: str, shapes) -> dict:
+    """``--fallback-to``: ``maps`` with the less distorted of theirs and the saved maps of
+    ``method`` on the pairs of the shapes where the two disagree far more than elsewhere."""
+    from ncpkit.consensus import fallback_maps
+    from ncpkit.geometry import GeodesicCache
+
+    if (dataset, method) not in saved:
+        raise SystemExit(f"--fallback-to: no saved maps {method!r} for {dataset!r} (saved: "
+                         f"{sorted(m for d, m in saved if d == dataset)})")
+    other_names, other = saved[(dataset, method)]
+    if list(other_names) != list(names):
+        raise SystemExit(f"--fallback-to: {method!r} of {dataset!r} names other shapes")
+    out, flagged = fallback_maps(maps, other, shapes, cache=GeodesicCache(max_bytes=2**30))
+    changed = sum(not np.array_equal(out[p], maps[p]) for p in maps)
+    print(f"  fallback to {method}: flagged {[shapes[i].name for i in flagged]}, "
+          f"{changed} of {len(maps)} maps replaced", flush=True)
+    return out
+
+
 def refine(method: str, shapes, maps, feats, memo: dict | None = None,
            options: dict | None = None):
     """The refined maps of one ``--methods`` entry (``A+B``: ``B`` refines ``A``'s maps;
@@ -274,6 +298,9 @@ def main(argv=None) -> int:
     p.add_argument("--ensemble", default=None,
                    help="comma-separated saved feature sets read together (replaces "
                         "--features; the source maps become their nearest neighbours)")
+    p.add_argument("--fallback-to", default=None,
+                   help="saved method whose maps the source falls back to on the shapes where "
+                        "the two disagree (ncpkit.consensus.fallback_maps)")
     p.add_argument("--all-pairs", action="store_true",
                    help="every ordered pair of the group's shapes, not the saved pairs alone")
     p.add_argument("--max-pairs", type=int, default=None,
@@ -306,6 +333,8 @@ def main(argv=None) -> int:
     by_name: dict = {}
     source = (f"ensemble of {' + '.join(args.ensemble.split(','))} (NN)" if args.ensemble
               else args.source)
+    if args.fallback_to:
+        source += f", fallback to {args.fallback_to}"
     for dataset in groups:
         names, maps = saved[(dataset, args.source)]
         key = dataset_key(dataset)
@@ -318,6 +347,8 @@ def main(argv=None) -> int:
         else:
             feats = {i: f.astype(np.float64) for i, f in
                      features.get((dataset, args.features), (None, {}))[1].items()}
+        if args.fallback_to:
+            maps = fallback_to(maps, names, saved, dataset, args.fallback_to, shapes)
         if args.all_pairs:
             if not feats:
                 raise SystemExit(f"--all-pairs: no saved features {args.features!r} for "

@@ -57,9 +57,9 @@ def main(argv=None) -> int:
     p.add_argument("--name", default="stage2_disagreement")
     args = p.parse_args(argv)
 
-    from ncpkit.consensus import less_distorted
+    from ncpkit.consensus import fallback_maps, less_distorted
     from ncpkit.geometry import GeodesicCache
-    from ncpkit.metrics import disagreeing_shapes, pair_errors
+    from ncpkit.metrics import pair_errors
 
     if not start_run(args):
         return 2
@@ -80,16 +80,17 @@ def main(argv=None) -> int:
         if key not in loaded:
             loaded[key] = load_by_name(args.data, key)
         shapes = [loaded[key][n] for n in names]
-        flagged = disagreeing_shapes(second, first, shapes, factor=args.factor,
-                                     floor=args.floor)
+        # distortion rows of arbitrary image vertices: in memory, not in the disk cache
+        rows_cache = GeodesicCache(max_bytes=2**30)
+        fallen, flagged = fallback_maps(second, first, shapes, factor=args.factor,
+                                        floor=args.floor, n_samples=args.n_samples,
+                                        cache=rows_cache)
         e1 = pair_errors(first, shapes, pairs=list(first), cache=cache)
         e2 = pair_errors(second, shapes, pairs=list(second), cache=cache)
-        # distortion rows of arbitrary image vertices: in memory, not in the disk cache
+        took = {p for p in second if not np.array_equal(fallen[p], second[p])}  # input's kept
+        fallback = np.mean([e1[p] if p in took else e2[p] for p in second])
         _, chosen = less_distorted([second, first], shapes, list(second),
-                                   n_samples=args.n_samples,
-                                   cache=GeodesicCache(max_bytes=2**30))
-        touching = {p for p in second if p[0] in flagged or p[1] in flagged}
-        fallback = np.mean([e1[p] if p in touching and chosen[p] else e2[p] for p in second])
+                                   n_samples=args.n_samples, cache=rows_cache)
         everywhere = np.mean([e1[p] if chosen[p] else e2[p] for p in second])
         oracle = np.mean([min(e1[p], e2[p]) for p in second])
         on1, on2 = mean_by_shape(e1), mean_by_shape(e2)  # ground truth: the diagnosis
@@ -101,7 +102,7 @@ def main(argv=None) -> int:
             "n_pairs": len(second), "stage1_error": round(m1, 3),
             "stage2_error": round(m2, 3), "stage2_worse": bool(m2 >= m1),
             "fallback_error": round(float(fallback), 3),
-            "fallback_pairs": int(sum(bool(chosen[p]) for p in touching)),
+            "fallback_pairs": len(took),
             "choice_everywhere_error": round(float(everywhere), 3),
             "oracle_error": round(float(oracle), 3), "n_samples": args.n_samples,
             "flagged": {names[i]: {"disagreement": round(v, 1),

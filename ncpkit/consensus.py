@@ -26,9 +26,10 @@ with ``w_0 = self_weight`` (the direct map's votes) and ``w_u = 1``; ties go to 
 map. ``n_rounds > 1`` repeats it on the previous round's maps of every ordered pair.
 
 :func:`less_distorted` keeps, pair by pair, whichever of several candidate maps (stage 2's
-and its input's, or several runs') has the lowest :func:`~ncpkit.metrics.geodesic_distortion`:
-the choice ``NCPRefiner(fallback="distortion")`` makes on the shapes where stage 2 and its
-input disagree.
+and its input's, or several runs') has the lowest :func:`~ncpkit.metrics.geodesic_distortion`;
+:func:`fallback_maps` makes that choice only on the pairs of the shapes where two sets of
+maps disagree far more than elsewhere (:func:`~ncpkit.metrics.disagreeing_shapes`), as
+``NCPRefiner(fallback="distortion")`` does with stage 2's maps and its input's.
 
 Conventions (``DEVELOPERS.md``): ``maps[(s, t)]`` is ``p2p_st``, sending each vertex of
 ``s`` to a vertex of ``t``.
@@ -43,11 +44,12 @@ import numpy as np
 
 from .geometry.geodesics import GeodesicCache
 from .maps import evenly_spread
-from .metrics.quality import geodesic_distortion
+from .metrics.quality import disagreeing_shapes, geodesic_distortion
 from .shape import Shape
 from .validation import check_pairs
 
-__all__ = ["consensus_map", "consensus_maps", "intermediates", "less_distorted"]
+__all__ = ["consensus_map", "consensus_maps", "fallback_maps", "intermediates",
+           "less_distorted"]
 
 _BLOCK = 4096  # vertices per block of the (block, U, U) distance tensor
 
@@ -225,3 +227,58 @@ def less_distorted(candidates: Sequence[Mapping], shapes: Sequence[Shape], pairs
         best = int(np.argmin(scores))  # first of equal scores
         out[(s, t)], chosen[(s, t)] = candidates[best][(s, t)], best
     return out, chosen
+
+
+def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
+                  pairs: Any = None, *, factor: float = 3.0, floor: float = 2.0,
+                  n_samples: int = 50, cache: Optional[GeodesicCache] = None
+                  ) -> tuple[dict[tuple[int, int], np.ndarray], dict[int, float]]:
+    """``maps``, with the less distorted of the two maps on the pairs of the shapes where
+    they disagree with ``input_maps`` far more than elsewhere (no labels).
+
+    What ``NCPRefiner(fallback="distortion").match`` does on new shapes, here on maps
+    already computed (saved runs, any two stages): the shapes
+    :func:`~ncpkit.metrics.disagreeing_shapes` flags over ``pairs`` (every pair, where the
+    estimator reads about four per shape), then :func:`less_distorted` on each pair that
+    touches one of them; every other pair keeps its map of ``maps``.
+
+    Parameters
+    ----------
+    maps, input_maps : Mapping {(s, t): p2p_st}
+        Stage 2's maps and those of its input (or any two sets of maps of ``shapes``).
+    shapes : sequence of Shape
+    pairs : iterable of (s, t), optional
+        Default: the pairs of ``maps``; both sets must hold them.
+    factor, floor
+        See :func:`~ncpkit.metrics.disagreeing_shapes`.
+    n_samples, cache
+        See :func:`~ncpkit.metrics.geodesic_distortion`.
+
+    Returns
+    -------
+    maps : dict {(s, t): p2p_st}
+    flagged : dict {shape index: median disagreement}
+        The shapes whose pairs were chosen on (empty: ``maps`` unchanged).
+
+    Examples
+    --------
+    >>> from ncpkit.datasets import make_creatures
+    >>> from ncpkit.metrics import ground_truth_map
+    >>> shapes = make_creatures(4, 300, random_state=0)
+    >>> true = {(s, t): ground_truth_map(shapes[s], shapes[t])
+    ...         for s in range(4) for t in range(4) if s != t}
+    >>> rng = np.random.default_rng(0)
+    >>> wrong = {p: rng.permutation(300) if 2 in p else m for p, m in true.items()}
+    >>> out, flagged = fallback_maps(wrong, true, shapes)
+    >>> list(flagged), bool((out[(2, 0)] == true[(2, 0)]).all())
+    ([2], True)
+    """
+    wanted = list(maps) if pairs is None else check_pairs(pairs, len(shapes))
+    flagged = disagreeing_shapes(maps, input_maps, shapes, wanted, factor=factor, floor=floor)
+    touching = [p for p in wanted if p[0] in flagged or p[1] in flagged]
+    out = {p: maps[p] for p in wanted}
+    if touching:
+        cache = GeodesicCache() if cache is None else cache
+        out.update(less_distorted([maps, input_maps], shapes, touching, n_samples=n_samples,
+                                  cache=cache)[0])
+    return out, flagged
