@@ -377,8 +377,9 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
         if a.save_maps:
             run.features[(name, "stage 2")] = ([sh.name for sh in shapes],
                                                _features_of(stage2, shapes, range(len(shapes))))
-        check_input(run, name, _supervision(a, stage1, shapes), stage2,
-                    given_by=supervised_by)
+        given = _supervision(a, stage1, shapes)
+        check_input(run, name, given, stage2, given_by=supervised_by)
+        evaluate_as_pipeline(run, name, "stage 2", stage2, given, t_stage2, ref)
         stage2.set_params(map_method="fmap")
         run.evaluate(name, "stage 2 + fmap", stage2, shapes, t_stage2, **ref)
         stage2.set_params(map_method="nn")
@@ -414,9 +415,10 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
             if a.save_maps:  # refine_maps.py --features "stage 2 repeated" ...
                 run.features[(name, label)] = ([sh.name for sh in shapes],
                                                _features_of(again, shapes, range(len(shapes))))
-            check_input(run, name, _supervision(a, previous, shapes), again,
-                        given_by=_refined(previous_name, a), fitted=label,
-                        versus=previous_name)
+            given = _supervision(a, previous, shapes)
+            check_input(run, name, given, again, given_by=_refined(previous_name, a),
+                        fitted=label, versus=previous_name)
+            evaluate_as_pipeline(run, name, label, again, given, t_again, ref)
         previous, previous_name = again, label
     if a.projections:  # the last round's maps, refined by iterated projections
         from ncpkit.estimators import projection_params
@@ -447,6 +449,22 @@ def ncp_un(run: Runner, train, tests: dict, extra_rows: bool) -> None:
                 refined = make_pipeline(ensemble, iterated_projections(k, n, bijective=both))
                 run.evaluate(name, _projected(label, a.projections), refined.fit(shapes),
                              shapes, 0.0, **ref)
+
+
+def evaluate_as_pipeline(run: Runner, dataset: str, label: str, stage2, given,
+                         seconds: float, ref: dict) -> None:
+    """The row ``<label> (NN, fallback)``: the maps ``stage2.match`` gives on the previous
+    stage's ``MatchedShapes`` of the new shapes (``given``), as in a Pipeline: with the
+    default ``fallback="distortion"``, the pairs of the shapes where they disagree far
+    more than elsewhere keep the less distorted of the two maps (the same as the NN row
+    when no shape is flagged). Its warnings are the check rows' (``check_input``)."""
+    from ncpkit.estimators import CycleConsistencyWarning, MapDisagreementWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MapDisagreementWarning)
+        warnings.simplefilter("ignore", CycleConsistencyWarning)
+        run.evaluate(dataset, f"{label} (NN, fallback)", stage2, given, seconds, **ref,
+                     fallback=stage2.fallback)
 
 
 def check_input(run: Runner, dataset: str, given, stage2, *, given_by: str,

@@ -79,6 +79,8 @@ _XYZ_WKS = ("; **both networks read the positions and 16 WKS energies side by si
             "(`input_features=\"xyz+wks\"`; an option, not the paper's xyz input)")
 #: F on SCAPE_a with both networks reading positions and WKS (one round, raw supervision)
 _SCAPE_A_XYZ_WKS = "ncp_faust_scape_a_joint_fitted_xyz_wks"
+#: its stage 2 with the label-free fallback to stage 1, then refined (``refine_maps.py``)
+_SCAPE_A_FALLBACK = "refine_scape_a_xyz_wks_fallback_test"
 _SCAPE_A_XYZ_WKS_CONFIG = (_BEST + _JOINT + "; `heading_check=\"fitted\"`; all 190 pairs"
                            + _XYZ_WKS)
 #: refinements chosen on FAUST_r, applied to SCAPE_r as they are
@@ -146,16 +148,25 @@ _TEST_TIME = ("; then **test-time NCP, transductive**: a fresh stage 2 (the reci
               "themselves (no labels; `refine_maps.py ncp:2500`), its NN maps through the "
               "schedule again")
 _TEST_TIME_METHOD = (_ENSEMBLE_METHOD + " + " + _CHAIN_METHOD + "+ncp:2500+" + _CHAIN_METHOD)
+#: the label-free fallback on stage 2's maps (``refine_maps.py --fallback-to "stage 1"``)
+_FALLBACK = ("; then **the label-free fallback** (`NCPRefiner(fallback=\"distortion\")`, "
+             "the default: on the shapes where stage 2's and stage 1's maps disagree far more "
+             "than elsewhere, each pair keeps the less distorted of the two maps, "
+             "`ncpkit.consensus.fallback_maps`; here on the saved maps, the check over every "
+             "pair, `refine_maps.py --fallback-to \"stage 1\"`)")
+_FALLBACK_METHOD = "stage 2 (NN), fallback to stage 1 + "
 
 
 def _projected_headline(name: str, paper: str, dataset: str, runs: list, schedule: tuple,
-                        config: str, test_time: "tuple | None" = None) -> dict:
+                        config: str, test_time: "tuple | None" = None,
+                        extra: tuple = ()) -> dict:
     """A SCAPE_r "+ a label-free refinement" headline: each of ``runs`` (``(stem, config)``)
     with its stage 2 through 8 bijective projections at 128, and FAUST_r's 128/256
     schedule of the maps of ``schedule`` (``(refinement stem, maps stem)``), ``config``
     the configuration of those maps; ``test_time``: ``(refinement stem, maps stem,
     config)`` of a test-time NCP run (``refine_maps.py`` schedule + ``ncp:2500`` +
-    schedule, the shapes turned into one frame in 3-D first)."""
+    schedule, the shapes turned into one frame in 3-D first); ``extra``: more refinements of
+    saved maps, ``(refinement stem, maps stem, config, method)``."""
     refined, maps = schedule
     best = ([(stem, dataset, cfg + _PROJECTED_128) for stem, cfg in runs]
             + [(refined, dataset, config + "; then" + _CHAIN + _NOT_SCREENED,
@@ -167,6 +178,9 @@ def _projected_headline(name: str, paper: str, dataset: str, runs: list, schedul
                      + _TEST_TIME.format(20) + " (the shapes first turned into one frame in "
                      "3-D, `--ncp-rotation-align`)",
                      "stage 2 (NN) + " + _CHAIN_METHOD + "+ncp:2500+" + _CHAIN_METHOD))
+        maps_from[stem] = of
+    for stem, of, cfg, method in extra:
+        best.append((stem, dataset, cfg, method))
         maps_from[stem] = of
     return {"benchmark": f"{name} + a label-free refinement of stage 2 (iterated projections, "
                          "FAUST_r's choice)",
@@ -442,11 +456,17 @@ HEADLINES: list[dict] = [
               ("ncp_faust_scape_a_joint_limit", "SCAPE_a (trained on FAUST_r)",
                _BEST + _HEADING + _JOINT + "; all 190 pairs; new shapes turned only into a "
                "reading as consistent as the training shapes' (`heading_limit_`)"),
-              (_SCAPE_A_XYZ_WKS, "SCAPE_a (trained on FAUST_r)", _SCAPE_A_XYZ_WKS_CONFIG)],
+              (_SCAPE_A_XYZ_WKS, "SCAPE_a (trained on FAUST_r)", _SCAPE_A_XYZ_WKS_CONFIG),
+              (_SCAPE_A_FALLBACK, "SCAPE_a (trained on FAUST_r)",
+               _SCAPE_A_XYZ_WKS_CONFIG + _FALLBACK, _FALLBACK_METHOD + "none")],
+     "maps_from": {_SCAPE_A_FALLBACK: _SCAPE_A_XYZ_WKS},
      "note": "with `xyz+wks` input stage 2 ends worse than its input (stage 1 4.47, median "
              "3.81; stage 2's median 3.34 is better, but `mesh059`'s legs swap: 21.1 on its "
              "pairs after 4.9 or less in stage 1, `mesh055` 9.7 -> 18.6) and its label-free "
-             "check does not see it (cycle error 3.15 against 3.48); seed 1's stage 1 "
+             "cycle check does not see it (cycle error 3.15 against 3.48); the "
+             "shape-by-shape check flags both shapes and the label-free fallback takes the "
+             "less distorted map on 34 of their pairs: 4.40, below both stages; seed 1's "
+             "stage 1 "
              "with `xyz+wks` gives 8.60 (`mesh059` swapped again, "
              "`ncp_faust_scape_a_joint_fitted_xyz_wks_seed1_stage1`). With xyz alone "
              "the limit alone seed 1 gave 12.17 / 23.03 "
@@ -490,8 +510,15 @@ HEADLINES: list[dict] = [
                "from the second's saved maps, `refine_maps.py --save-maps`: the refinement minutes "
                "beside the figure are the third round's, on top of the second's 47)",
                _TEST_TIME_METHOD + "+ncp:2500+" + _CHAIN_METHOD + " + ncp:2500+"
-               + _CHAIN_METHOD)],
-     "maps_from": {"refine_scape_a_supzp_schedule_test": _SUPZP,
+               + _CHAIN_METHOD),
+              (_SCAPE_A_FALLBACK, "SCAPE_a (trained on FAUST_r)", _SCAPE_A_XYZ_WKS_CONFIG
+               + _FALLBACK + "; then 8 bijective projections at 128 (dense; FAUST_r's choice, "
+               "not screened on SCAPE_a)", _FALLBACK_METHOD + "bzoomout:128x8@dense"),
+              (_SCAPE_A_FALLBACK, "SCAPE_a (trained on FAUST_r)", _SCAPE_A_XYZ_WKS_CONFIG
+               + _FALLBACK + "; then the schedule" + _TEST_TIME.format(20),
+               _FALLBACK_METHOD + _CHAIN_METHOD + "+ncp:2500+" + _CHAIN_METHOD)],
+     "maps_from": {_SCAPE_A_FALLBACK: _SCAPE_A_XYZ_WKS,
+                   "refine_scape_a_supzp_schedule_test": _SUPZP,
                    "refine_scape_a_supzp_rounds_ensemble_test": _SUPZP,
                    "refine_scape_a_supzp_test_time_ncp_test": _SUPZP,
                    "refine_scape_a_supzp_test_time_ncp2_test": _SUPZP,
@@ -539,9 +566,14 @@ HEADLINES: list[dict] = [
                "FAUST_r (trained on SCAPE_r)",
                _REFINED_BEST + _JOINT + _ROTATION.format(_SCAPE_FIT) + "; stage 2 trained "
                "on stage 1's maps refined by 8 bijective projections at 128 (label-free, not "
-               "the paper's protocol; on SCAPE_r itself 5.97 against 5.82 raw)")],
+               "the paper's protocol; on SCAPE_r itself 5.97 against 5.82 raw)"),
+              ("refine_s_on_f_xyz_wks_fallback_test", "FAUST_r (trained on SCAPE_r)",
+               _S_ON_S_ROTATED + _XYZ_WKS + _FALLBACK, _FALLBACK_METHOD + "none")],
+     "maps_from": {"refine_s_on_f_xyz_wks_fallback_test": "ncp_scape_steps_rotation_xyz_wks"},
      "note": "with `xyz+wks` input stage 2 ends worse than its input (5.64 against 5.27) and "
-             "its label-free check does not see it (cycle error 2.33 against 3.38 on 10 pairs): "
+             "its cycle check does not see it (cycle error 2.33 against 3.38 on 10 pairs); "
+             "the shape-by-shape check does (`tr_reg_088`, `tr_reg_098`), and the fallback "
+             "takes the less distorted map on 19 of their pairs: 5.05, below both stages: "
              "stage 1 gains most from the descriptor (8.57 with xyz alone: `tr_reg_088` goes "
              "from 28.5 to 5.3 on its pairs), the 8 projections at 128 then give 4.90; "
              + _SCAPE_NOTE},
@@ -550,7 +582,11 @@ HEADLINES: list[dict] = [
                          ("ncp_scape_steps_rotation_xyz_wks", _S_ON_S_ROTATED + _XYZ_WKS)],
                         _SCAPE_R_SCHEDULE, _S_ON_S_ROTATED,
                         ("refine_scape_r_xyz_wks_test_time_ncp_test",
-                         "ncp_scape_steps_rotation_xyz_wks", _S_ON_S_ROTATED + _XYZ_WKS)),
+                         "ncp_scape_steps_rotation_xyz_wks", _S_ON_S_ROTATED + _XYZ_WKS),
+                        extra=[("refine_s_on_f_xyz_wks_fallback_test",
+                                "ncp_scape_steps_rotation_xyz_wks",
+                                _S_ON_S_ROTATED + _XYZ_WKS + _FALLBACK + _PROJECTED_128,
+                                _FALLBACK_METHOD + "bzoomout:128x8@dense")]),
 ]
 
 

@@ -97,3 +97,19 @@ def test_less_distorted_chooses_pair_by_pair(noisy):
         less_distorted([maps], shapes)
     with pytest.raises(KeyError, match=r"candidates\[1\]"):
         less_distorted([maps, {(0, 1): truth[(0, 1)]}], shapes, [(1, 0)])
+
+
+def test_fallback_maps_chooses_only_on_the_flagged_shape(noisy):
+    from ncpkit.consensus import fallback_maps
+
+    shapes, truth, maps = noisy
+    # stage 2 "right" except on shape 3's pairs, where it is noise far beyond the input's
+    rng = np.random.default_rng(1)
+    second = {p: rng.permutation(shapes[p[1]].n_vertices)[:shapes[p[0]].n_vertices]
+              if 3 in p else truth[p] for p in truth}
+    out, flagged = fallback_maps(second, maps, shapes)
+    assert list(flagged) == [3]
+    for p in truth:
+        assert np.array_equal(out[p], maps[p] if 3 in p else truth[p]), p
+    same, none = fallback_maps(truth, truth, shapes)
+    assert none == {} and all(same[p] is truth[p] for p in truth)
