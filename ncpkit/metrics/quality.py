@@ -253,10 +253,11 @@ def geodesic_distortion(p2p_st: Any, shape_s: Shape, shape_t: Shape, *, n_sample
     ``mean_{i<j} |d_s(x_i, x_j) / sqrt(area_s) - d_t(p(x_i), p(x_j)) / sqrt(area_t)| x100``
     over ``n_samples`` farthest-point samples ``x_i`` of ``shape_s`` (the same samples for
     every pair of a shape), ``p = p2p_st``: the unit of :func:`mean_geodesic_error`, with
-    no ground truth. Between near-isometric shapes a right map scores low and a map that
-    sends a part to its symmetric twin scores high even when it is consistent over the
-    collection (crossed legs swapped, which neither the cycle error nor the maps'
-    agreement can say is wrong); a noisy map scores in between. Read it to choose
+    no ground truth. Between near-isometric shapes a right map scores low, and a map that
+    sends a part to its twin (crossed legs swapped) scores higher, since the distances
+    tear where the part joins the rest, even when the swap is consistent over the
+    collection (the cycle error cannot see it, and the maps' disagreement cannot say
+    which of two maps is wrong); a noisy map scores higher too. Read it to choose
     between two maps of the same pair (:func:`~ncpkit.consensus.less_distorted`), not as
     an accuracy: on non-isometric pairs (two animals) part of it is the shapes' own
     difference.
