@@ -2,10 +2,11 @@
 
 For saved runs of ``ncp_meshes.py --save-maps`` (stage 1 and stage 2 maps of every test
 pair), the label-free :func:`ncpkit.metrics.disagreeing_shapes` (stage 2 against stage 1,
-the defaults ``NCPRefiner``'s :class:`~ncpkit.estimators.MapDisagreementWarning` uses) is
-set beside what the ground truth says: the mean error of both stages and, for each flagged
-shape, its mean error over its pairs in both stages (a diagnosis: the check itself reads no
-labels). One row per run and test set.
+the defaults ``NCPRefiner``'s :class:`~ncpkit.estimators.MapDisagreementWarning` uses, on
+the pairs that put each shape in about eight of them, ``--per-shape``) is set beside what
+the ground truth says: the mean error of both stages and, for each flagged shape, its
+mean error over its pairs in both stages (a diagnosis: the check itself reads no labels).
+One row per run and test set.
 
 Usage::
 
@@ -40,6 +41,8 @@ RUNS = [
     ("ncp_scape_steps_rotation_maps", "SCAPE_r"),
     ("ncp_faust_scape_r_rotation_maps", "SCAPE_r (trained on FAUST_r)"),
     ("ncp_faust_rounds_seed1_maps", "FAUST_r"),
+    ("ncp_faust_scape_a_joint_fitted_xyzwks_seed1", "SCAPE_a (trained on FAUST_r)"),
+    ("ncp_faust_scape_a_joint_fitted_xyzwks_seed1", "FAUST_r"),
 ]
 
 
@@ -51,18 +54,23 @@ def main(argv=None) -> int:
                    help="FILE.npz:TEST SET entries (default: the runs of RUNS)")
     p.add_argument("--factor", type=float, default=3.0)
     p.add_argument("--floor", type=float, default=2.0)
+    p.add_argument("--per-shape", type=int, default=None,
+                   help="pairs per shape the check reads (default: NCPRefiner's, "
+                        "ncpkit.consensus.DISAGREEMENT_PAIRS_PER_SHAPE; 0: every pair)")
     p.add_argument("--n-samples", type=int, default=50,
                    help="sample points of the geodesic distortion (default 50)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--name", default="stage2_disagreement")
     args = p.parse_args(argv)
 
-    from ncpkit.consensus import fallback_maps, less_distorted
+    from ncpkit.consensus import DISAGREEMENT_PAIRS_PER_SHAPE, fallback_maps, less_distorted
     from ncpkit.geometry import GeodesicCache
     from ncpkit.metrics import pair_errors
 
     if not start_run(args):
         return 2
+    per_shape = (DISAGREEMENT_PAIRS_PER_SHAPE if args.per_shape is None
+                 else args.per_shape or None)
     runs = ([tuple(r.rsplit(":", 1)) for r in args.runs] if args.runs else
             [(str(args.maps_dir / f"{stem}.npz"), group) for stem, group in RUNS])
     cache = GeodesicCache(max_bytes=2 * 2**30, disk=True)
@@ -82,9 +90,9 @@ def main(argv=None) -> int:
         shapes = [loaded[key][n] for n in names]
         # distortion rows of arbitrary image vertices: in memory, not in the disk cache
         rows_cache = GeodesicCache(max_bytes=2**30)
-        fallen, flagged = fallback_maps(second, first, shapes, factor=args.factor,
-                                        floor=args.floor, n_samples=args.n_samples,
-                                        cache=rows_cache)
+        fallen, flagged = fallback_maps(second, first, shapes, per_shape=per_shape,
+                                        factor=args.factor, floor=args.floor,
+                                        n_samples=args.n_samples, cache=rows_cache)
         e1 = pair_errors(first, shapes, pairs=list(first), cache=cache)
         e2 = pair_errors(second, shapes, pairs=list(second), cache=cache)
         took = {p for p in second if not np.array_equal(fallen[p], second[p])}  # input's kept
@@ -109,7 +117,8 @@ def main(argv=None) -> int:
                                    "stage1_error": round(on1[i], 2),
                                    "stage2_error": round(on2[i], 2)}
                         for i, v in flagged.items()},
-            "factor": args.factor, "floor": args.floor, "geodesics": "heat"})
+            "factor": args.factor, "floor": args.floor, "per_shape": per_shape or "all",
+            "geodesics": "heat"})
         print(f"{group:<30} {Path(path).stem:<42} stage 1 {m1:6.2f} stage 2 {m2:6.2f} "
               f"fallback {fallback:6.2f} (everywhere {everywhere:6.2f}, oracle {oracle:6.2f}) "
               f"flagged {rows[-1]['flagged']}", flush=True)

@@ -43,15 +43,21 @@ from typing import Any, Optional
 import numpy as np
 
 from .geometry.geodesics import GeodesicCache
-from .maps import evenly_spread
+from .maps import covering_pairs, evenly_spread
 from .metrics.quality import disagreeing_shapes, geodesic_distortion
 from .shape import Shape
 from .validation import check_pairs
 
-__all__ = ["consensus_map", "consensus_maps", "fallback_maps", "intermediates",
-           "less_distorted"]
+__all__ = ["DISAGREEMENT_PAIRS_PER_SHAPE", "consensus_map", "consensus_maps", "fallback_maps",
+           "intermediates", "less_distorted"]
 
 _BLOCK = 4096  # vertices per block of the (block, U, U) distance tensor
+
+#: pairs per shape the shape-by-shape disagreement check reads (as source or target):
+#: ``NCPRefiner.match``'s check and :func:`fallback_maps`' default. A median over 4 pairs
+#: moved with the pairs read (SCAPE_a, seed 0: ``mesh059`` flagged over 8, 12 or all of its
+#: pairs, not over 4); 8, 12 and all pairs flag the same shapes on 12 of 13 saved runs.
+DISAGREEMENT_PAIRS_PER_SHAPE = 8
 
 
 def intermediates(maps: Mapping, n_shapes: int, s: int, t: int,
@@ -230,17 +236,19 @@ def less_distorted(candidates: Sequence[Mapping], shapes: Sequence[Shape], pairs
 
 
 def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
-                  pairs: Any = None, *, factor: float = 3.0, floor: float = 2.0,
-                  n_samples: int = 50, cache: Optional[GeodesicCache] = None
+                  pairs: Any = None, *, per_shape: Optional[int] = DISAGREEMENT_PAIRS_PER_SHAPE,
+                  factor: float = 3.0, floor: float = 2.0, n_samples: int = 50,
+                  cache: Optional[GeodesicCache] = None
                   ) -> tuple[dict[tuple[int, int], np.ndarray], dict[int, float]]:
     """``maps``, with the less distorted of the two maps on the pairs of the shapes where
     they disagree with ``input_maps`` far more than elsewhere (no labels).
 
     What ``NCPRefiner(fallback="distortion").match`` does on new shapes, here on maps
     already computed (saved runs, any two stages): the shapes
-    :func:`~ncpkit.metrics.disagreeing_shapes` flags over ``pairs`` (every pair, where the
-    estimator reads about four per shape), then :func:`less_distorted` on each pair that
-    touches one of them; every other pair keeps its map of ``maps``.
+    :func:`~ncpkit.metrics.disagreeing_shapes` flags over the pairs that put every shape
+    in about ``per_shape`` of them (:func:`~ncpkit.maps.covering_pairs`, as the estimator
+    reads them), then :func:`less_distorted` on each of ``pairs`` that touches one of
+    them; every other pair keeps its map of ``maps``.
 
     Parameters
     ----------
@@ -249,6 +257,9 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
     shapes : sequence of Shape
     pairs : iterable of (s, t), optional
         Default: the pairs of ``maps``; both sets must hold them.
+    per_shape : int or None, default=8
+        Pairs per shape the check reads (``None``: every pair, steadier medians at the
+        cost of comparing every map).
     factor, floor
         See :func:`~ncpkit.metrics.disagreeing_shapes`.
     n_samples, cache
@@ -274,7 +285,8 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
     ([2], True)
     """
     wanted = list(maps) if pairs is None else check_pairs(pairs, len(shapes))
-    flagged = disagreeing_shapes(maps, input_maps, shapes, wanted, factor=factor, floor=floor)
+    read = wanted if per_shape is None else covering_pairs(wanted, per_shape)
+    flagged = disagreeing_shapes(maps, input_maps, shapes, read, factor=factor, floor=floor)
     touching = [p for p in wanted if p[0] in flagged or p[1] in flagged]
     out = {p: maps[p] for p in wanted}
     if touching:

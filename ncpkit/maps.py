@@ -23,7 +23,8 @@ from ._lru import LRUCache
 from .shape import Shape
 from .validation import check_maps, check_p2p, check_pairs
 
-__all__ = ["PairMaps", "MatchedShapes", "PairwiseCompute", "RefineCompute", "evenly_spread"]
+__all__ = ["PairMaps", "MatchedShapes", "PairwiseCompute", "RefineCompute", "covering_pairs",
+           "evenly_spread"]
 
 Pair = tuple[int, int]
 
@@ -42,6 +43,25 @@ def evenly_spread(items: Sequence, k: int) -> list:
         return []
     picks = np.unique(np.linspace(0, len(items) - 1, int(k)).round().astype(int))
     return [items[i] for i in picks]
+
+
+def covering_pairs(pairs: Sequence[Pair], per_shape: int) -> list[Pair]:
+    """The pairs of ``pairs``, in order, taken while one of their two shapes is in fewer
+    than ``per_shape`` of those taken: every shape in a few pairs, far fewer pairs than
+    all (what a shape-by-shape check reads, :func:`ncpkit.metrics.disagreeing_shapes`).
+
+    >>> covering_pairs([(0, 1), (0, 2), (1, 2), (0, 3), (1, 3), (2, 3)], 1)
+    [(0, 1), (0, 2), (0, 3)]
+    """
+    if int(per_shape) < 1:
+        raise ValueError(f"per_shape must be >= 1, got {per_shape}")
+    count: dict = {}
+    out = []
+    for s, t in pairs:
+        if count.get(s, 0) < per_shape or count.get(t, 0) < per_shape:
+            out.append((s, t))
+            count[s], count[t] = count.get(s, 0) + 1, count.get(t, 0) + 1
+    return out
 
 
 # ---------------------------------------------------------------------- compute callables

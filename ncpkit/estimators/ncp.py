@@ -22,10 +22,10 @@ from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
-from ..consensus import less_distorted
+from ..consensus import DISAGREEMENT_PAIRS_PER_SHAPE, less_distorted
 from ..fmaps import features_to_p2p, p2p_to_fmap
 from ..geometry.geodesics import GeodesicCache
-from ..maps import MatchedShapes, PairMaps, evenly_spread
+from ..maps import MatchedShapes, PairMaps, covering_pairs, evenly_spread
 from ..metrics import cycle_distances, cycle_error, disagreeing_shapes
 from ..shape import Shape
 from ..validation import check_maps, check_pairs, check_shapes
@@ -44,22 +44,6 @@ class CycleConsistencyWarning(UserWarning):
 class MapDisagreementWarning(UserWarning):
     """On a few new shapes a fitted NCPRefiner's maps and the input maps disagree far more
     than on the others (:func:`ncpkit.metrics.disagreeing_shapes`)."""
-
-
-#: pairs per shape that the disagreement check reads (as source or target)
-_DISAGREEMENT_PAIRS_PER_SHAPE = 4
-
-
-def _pairs_covering(pairs: list, per_shape: int) -> list:
-    """Pairs of ``pairs`` (evenly spread first) taken while one of their shapes is in fewer
-    than ``per_shape`` of those taken: every shape in a few pairs, few pairs in all."""
-    count: dict = {}
-    out = []
-    for s, t in evenly_spread(pairs, len(pairs)):
-        if count.get(s, 0) < per_shape or count.get(t, 0) < per_shape:
-            out.append((s, t))
-            count[s], count[t] = count.get(s, 0) + 1, count.get(t, 0) + 1
-    return out
 
 
 class _FallbackCompute:
@@ -156,7 +140,7 @@ class NCPRefiner(NetworkMatcher):
         checks first refine the fitted maps of those pairs by the same refiners (their
         cost for ``2 * check_pairs`` maps), unless ``zoomout`` refines them already.
         On new shapes a second check compares the two sets of maps shape by shape, on
-        asked pairs that put every shape in about four of them, and names the shapes
+        asked pairs that put every shape in about eight of them, and names the shapes
         where they disagree far more than on the others (:class:`MapDisagreementWarning`:
         a part swapped in every pair of a shape, which the cycle error does not see).
         ``0`` skips every check (and ``fallback``).
@@ -419,7 +403,7 @@ class NCPRefiner(NetworkMatcher):
         Given the :class:`~ncpkit.maps.MatchedShapes` of the previous stage (a
         ``Pipeline``'s stage 1), the maps are also checked against the input maps on up to
         ``check_pairs`` of the asked pairs (label-free, see ``check_pairs``), and shape by
-        shape on pairs that put every shape in about four of them (a
+        shape on pairs that put every shape in about eight of them (a
         :class:`MapDisagreementWarning` names the shapes where the two disagree far more
         than elsewhere: :meth:`compare_with_input`); with ``fallback="distortion"`` the
         pairs of those shapes get the less distorted of the two maps.
@@ -452,7 +436,7 @@ class NCPRefiner(NetworkMatcher):
             cycle-consistent than the input's, and (:class:`MapDisagreementWarning`)
             when on a few shapes they disagree with the input maps far more than on the
             others (:func:`~ncpkit.metrics.disagreeing_shapes` over pairs that put every
-            shape in about four of them, both sets read raw): the check that sees a part
+            shape in about eight of them, both sets read raw): the check that sees a part
             swapped the same way in every pair of a shape, which the cycle error does not.
 
         When the input maps were refined (``shapes.refiners``: a map refiner between the
@@ -520,7 +504,7 @@ class NCPRefiner(NetworkMatcher):
         every shape, which only makes the test stricter). Returns the flagged shapes
         (:func:`~ncpkit.metrics.disagreeing_shapes`)."""
         given = [(int(s), int(t)) for s, t in pairs if (s, t) in shapes.maps]
-        chosen = _pairs_covering(given, _DISAGREEMENT_PAIRS_PER_SHAPE)
+        chosen = covering_pairs(given, DISAGREEMENT_PAIRS_PER_SHAPE)
         n_read = len({i for p in chosen for i in p})
         if n_read < 3:  # no "typical shape" to compare with
             return {}
