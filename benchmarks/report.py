@@ -428,14 +428,27 @@ HEADLINES: list[dict] = [
               ("ncp_faust_scape_r_rotation", "SCAPE_r (trained on FAUST_r)",
                _F_ON_S_ROTATED),
               ("ncp_faust_scape_r_rotation_xyz_wks", "SCAPE_r (trained on FAUST_r)",
-               _F_ON_S_ROTATED + _XYZ_WKS)],
+               _F_ON_S_ROTATED + _XYZ_WKS),
+              ("refine_f_on_s_fallback_test", "SCAPE_r (trained on FAUST_r)",
+               _F_ON_S_ROTATED + _FALLBACK, _FALLBACK_METHOD + "none"),
+              ("refine_f_on_s_xyz_wks_fallback_test", "SCAPE_r (trained on FAUST_r)",
+               _F_ON_S_ROTATED + _XYZ_WKS + _FALLBACK, _FALLBACK_METHOD + "none")],
+     "maps_from": {"refine_f_on_s_fallback_test": "ncp_faust_scape_r_rotation",
+                   "refine_f_on_s_xyz_wks_fallback_test": "ncp_faust_scape_r_rotation_xyz_wks"},
      "note": "with `xyz+wks` input stage 2's label-free check warns (cycle error 4.71 "
              "against 2.87) and the projections at 128 give 12.67 (12.42 with xyz alone); "
              + _F_ON_S_NOTE},
     _projected_headline("F on S", "2.7 / 2.6 (ZoomOut)", "SCAPE_r (trained on FAUST_r)",
                         [("ncp_faust_scape_r_rotation", _F_ON_S_ROTATED)],
                         ("refine_faust_scape_r_rotation_schedule_test",
-                         "ncp_faust_scape_r_rotation"), _F_ON_S_ROTATED),
+                         "ncp_faust_scape_r_rotation"), _F_ON_S_ROTATED,
+                        extra=[("refine_f_on_s_fallback_test", "ncp_faust_scape_r_rotation",
+                                _F_ON_S_ROTATED + _FALLBACK + _PROJECTED_128,
+                                _FALLBACK_METHOD + "bzoomout:128x8@dense"),
+                               ("refine_f_on_s_xyz_wks_fallback_test",
+                                "ncp_faust_scape_r_rotation_xyz_wks",
+                                _F_ON_S_ROTATED + _XYZ_WKS + _FALLBACK + _PROJECTED_128,
+                                _FALLBACK_METHOD + "bzoomout:128x8@dense")]),
     {"benchmark": "F on SCAPE_a (anisotropic remeshing, shapes facing different ways)",
      "paper": "none (4.8 / 4.2 on SCAPE_r)", "faithful": [],
      "best": [("ncp_faust_scape_a_joint", "SCAPE_a (trained on FAUST_r)",
@@ -528,7 +541,10 @@ HEADLINES: list[dict] = [
              "`xyz+wks` input, stage 2 with the label-free fallback (4.40: `mesh059` and "
              "`mesh055` flagged, 34 of their pairs keep stage 1's map), then 8 bijective "
              "projections at 128 (`refine_scape_a_xyz_wks_fallback_test`); without the "
-             "fallback the same projections give 5.555 (`mesh059` 23.5 on its pairs). That "
+             "fallback the same projections give 5.555 (`mesh059` 23.5 on its pairs); seed 1 "
+             "6.30 / 7.72, with the fallback 6.90, projected **5.396** (median 2.73; "
+             "`refine_scape_a_xyz_wks_fallback_seed1_test`): both stages swap `mesh059`'s "
+             "legs there (24.2 on its 19 pairs), the other 171 pairs average 3.30. That "
              "run's *stage-1* maps refined with test-time NCP gave 2.57 "
              "(`refine_scape_a_xyz_wks_stage1_test`, stage 2 left out knowing the ground "
              "truth, a diagnosis: the fallback now makes that choice without labels, 2.556); "

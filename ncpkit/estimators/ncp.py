@@ -149,12 +149,13 @@ class NCPRefiner(NetworkMatcher):
         ``"distortion"``, each asked pair that touches one of them gets the less distorted
         of the fitted map and the input map (:func:`~ncpkit.consensus.less_distorted`:
         the change of geodesic distances between 50 sample points, label-free), every
-        other pair the fitted map. On 11 saved runs (every test pair; ``python
-        benchmarks/stage2_disagreement.py``) it changes nothing on the 7 where stage 2 is
-        better than its input and lowers the 4 where it is not, below both stages on 3
+        other pair the fitted map. On 13 saved runs (every test pair; ``python
+        benchmarks/stage2_disagreement.py``) it changes nothing on the 8 where stage 2 is
+        better than its input and lowers the 5 where it is not, below both stages on 3
         (stage 1 / stage 2 / with it: SCAPE_a trained on FAUST_r 4.47 / 7.02 / 4.40,
         FAUST_r trained on SCAPE_r 5.27 / 5.64 / 5.05, SCAPE_r trained on FAUST_r 13.93 /
-        13.95 / 13.49 and 12.63 / 13.70 / 13.47).
+        13.95 / 13.49; then 12.63 / 13.70 / 13.47, and SCAPE_a with another seed 6.30 /
+        7.72 / 6.90, where both stages swap ``mesh059``'s legs).
         ``None``: the fitted maps everywhere (the paper's stage 2).
     select_every : int, optional
         Label-free checkpoint selection: every this many steps, the cycle error of the
