@@ -28,8 +28,9 @@ map. ``n_rounds > 1`` repeats it on the previous round's maps of every ordered p
 :func:`less_distorted` keeps, pair by pair, whichever of several candidate maps (stage 2's
 and its input's, or several runs') has the lowest :func:`~ncpkit.metrics.geodesic_distortion`;
 :func:`fallback_maps` makes that choice only on the pairs of the shapes where two sets of
-maps disagree far more than elsewhere (:func:`~ncpkit.metrics.disagreeing_shapes`), as
-``NCPRefiner(fallback="distortion")`` does with stage 2's maps and its input's.
+maps disagree far more than elsewhere (:func:`~ncpkit.metrics.disagreeing_shapes`), or where
+the first set tears the surface far more than elsewhere (:func:`~ncpkit.metrics.torn_shapes`),
+as ``NCPRefiner(fallback="distortion")`` does with stage 2's maps and its input's.
 
 Conventions (``DEVELOPERS.md``): ``maps[(s, t)]`` is ``p2p_st``, sending each vertex of
 ``s`` to a vertex of ``t``.
@@ -44,7 +45,7 @@ import numpy as np
 
 from .geometry.geodesics import GeodesicCache
 from .maps import covering_pairs, evenly_spread
-from .metrics.quality import disagreeing_shapes, geodesic_distortion
+from .metrics.quality import disagreeing_shapes, geodesic_distortion, torn_shapes
 from .shape import Shape
 from .validation import check_pairs
 
@@ -237,8 +238,8 @@ def less_distorted(candidates: Sequence[Mapping], shapes: Sequence[Shape], pairs
 
 def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
                   pairs: Any = None, *, per_shape: Optional[int] = DISAGREEMENT_PAIRS_PER_SHAPE,
-                  factor: float = 3.0, floor: float = 2.0, n_samples: int = 50,
-                  cache: Optional[GeodesicCache] = None
+                  factor: float = 3.0, floor: float = 2.0, tears: bool = True,
+                  n_samples: int = 50, cache: Optional[GeodesicCache] = None
                   ) -> tuple[dict[tuple[int, int], np.ndarray], dict[int, float]]:
     """``maps``, with the less distorted of the two maps on the pairs of the shapes where
     they disagree with ``input_maps`` far more than elsewhere (no labels).
@@ -262,13 +263,17 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
         cost of comparing every map).
     factor, floor
         See :func:`~ncpkit.metrics.disagreeing_shapes`.
+    tears : bool, default=True
+        Also choose on the shapes where ``maps`` tear the surface far more than elsewhere
+        (:func:`~ncpkit.metrics.torn_shapes` over the same pairs, its defaults), as
+        ``NCPRefiner.match`` does: a part swapped by both sets of maps leaves them agreeing.
     n_samples, cache
         See :func:`~ncpkit.metrics.geodesic_distortion`.
 
     Returns
     -------
     maps : dict {(s, t): p2p_st}
-    flagged : dict {shape index: median disagreement}
+    flagged : dict {shape index: median disagreement, or median tears (percent)}
         The shapes whose pairs were chosen on (empty: ``maps`` unchanged).
 
     Examples
@@ -287,6 +292,8 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
     wanted = list(maps) if pairs is None else check_pairs(pairs, len(shapes))
     read = wanted if per_shape is None else covering_pairs(wanted, per_shape)
     flagged = disagreeing_shapes(maps, input_maps, shapes, read, factor=factor, floor=floor)
+    if tears:
+        flagged = {**torn_shapes(maps, shapes, read), **flagged}
     touching = [p for p in wanted if p[0] in flagged or p[1] in flagged]
     out = {p: maps[p] for p in wanted}
     if touching:

@@ -113,3 +113,46 @@ def test_fallback_maps_chooses_only_on_the_flagged_shape(noisy):
         assert np.array_equal(out[p], maps[p] if 3 in p else truth[p]), p
     same, none = fallback_maps(truth, truth, shapes)
     assert none == {} and all(same[p] is truth[p] for p in truth)
+
+
+def test_map_tears_sees_neighbours_sent_far_apart():
+    from ncpkit.metrics import map_tears
+    from ncpkit.shape import Shape
+
+    s, t = make_creatures(2, 1000, random_state=0)
+    true = ground_truth_map(s, t)
+    # the far end of s (a fifth of it) collapsed onto t's other far end: a seam tears
+    far = s.vertices[:, 0] > np.quantile(s.vertices[:, 0], 0.8)
+    torn = np.where(far, np.argmin(t.vertices[:, 0]), true)
+    assert map_tears(np.arange(s.n_vertices), s, s) == 0.0
+    assert map_tears(true, s, t) < map_tears(torn, s, t)
+    # unit-area units: scaling the target changes nothing
+    big = t.with_vertices(3.0 * t.vertices, name="big")
+    assert map_tears(torn, s, big) == pytest.approx(map_tears(torn, s, t))
+    # a point cloud reads its nearest neighbours
+    cloud = Shape(s.vertices, None, name="cloud")
+    assert map_tears(np.arange(s.n_vertices), cloud, s) == 0.0
+    assert map_tears(torn, cloud, t) > map_tears(true, cloud, t)
+    with pytest.raises(ValueError, match="threshold"):
+        map_tears(true, s, t, threshold=0)
+    with pytest.raises(ValueError, match=s.name):
+        map_tears(true[:-1], s, t)
+
+
+def test_torn_shapes_and_the_fallback_see_a_swap_both_sets_make():
+    from ncpkit.consensus import fallback_maps
+    from ncpkit.metrics import disagreeing_shapes, torn_shapes
+
+    shapes = make_creatures(5, 300, random_state=1)
+    pairs = [(s, t) for s in range(5) for t in range(5) if s != t]
+    true = {p: ground_truth_map(shapes[p[0]], shapes[p[1]]) for p in pairs}
+    rng = np.random.default_rng(0)
+    wrong = {p: rng.permutation(m) if p[0] == 3 else m for p, m in true.items()}
+    assert torn_shapes(true, shapes) == {}
+    assert list(torn_shapes(wrong, shapes)) == [3]
+    # both sets of maps make the same mistake: they agree, the tears still see it
+    assert disagreeing_shapes(wrong, dict(wrong), shapes) == {}
+    assert list(fallback_maps(wrong, dict(wrong), shapes)[1]) == [3]
+    assert fallback_maps(wrong, dict(wrong), shapes, tears=False)[1] == {}
+    with pytest.raises(ValueError, match="factor"):
+        torn_shapes(true, shapes, factor=0)

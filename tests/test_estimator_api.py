@@ -314,6 +314,34 @@ def test_shapes_where_stage2_and_its_input_disagree_warn(small):
         fitted.set_params(check_pairs=0).match(given, pairs)
 
 
+def test_shapes_whose_fitted_maps_tear_warn_though_the_input_agrees(monkeypatch):
+    # the fitted maps of new[1]'s pairs scatter its vertices (as a part sent to its twin
+    # tears along the seam) and the input maps are the same: no disagreement, tears
+    from ncpkit.estimators import MapDisagreementWarning, TornMapWarning
+    from ncpkit.maps import MatchedShapes, PairMaps
+    from ncpkit.metrics import ground_truth_map
+
+    fitted, new, own, pairs = _tiny_stage2_and_four_new_shapes()
+    rng = np.random.default_rng(0)
+    maps = {p: ground_truth_map(new[p[0]], new[p[1]]) for p in pairs}
+    maps = {p: rng.permutation(m) if p[0] == 1 else m for p, m in maps.items()}
+    monkeypatch.setattr(fitted, "_fitted_maps", lambda shapes, chosen, computed: {
+        p: maps[p] for p in chosen})
+    given = MatchedShapes(new, own.features, PairMaps.from_dict(new, maps), source="same")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fitted.match(given, pairs)
+    kinds = [w.category for w in caught if issubclass(w.category, MapDisagreementWarning)]
+    assert kinds == [TornMapWarning]
+    assert f"'{new[1].name}'" in str(next(w.message for w in caught
+                                          if w.category is TornMapWarning))
+    monkeypatch.undo()  # the real fitted maps, the true input maps: nothing to say
+    true = MatchedShapes(new, own.features, PairMaps.from_dict(new, own.maps), source="own")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MapDisagreementWarning)
+        fitted.match(true, pairs)
+
+
 def test_fallback_keeps_the_less_distorted_map_on_flagged_shapes():
     # the input holds other maps (the true ones) of new[1]'s pairs: the check flags new[1],
     # and each of its pairs gets whichever of the two maps is less distorted, the other

@@ -30,14 +30,14 @@ from .clusterwise import ClusterwiseMatcher
 from .denoise import PairDenoiser
 from .ensemble import FeatureEnsemble, rounds_ensemble
 from .ncp import (CycleConsistencyWarning, MapDisagreementWarning, NCPRefiner,
-                  make_ncp_pipeline)
+                  TornMapWarning, make_ncp_pipeline)
 from .refine import ZoomOutRefiner, iterated_projections, projection_params
 from .rotation_align import RotationAligner
 from .stage1 import UnsupervisedFMapMatcher
 from .transfer import FewShotKeypointDetector, LabelTransfer, default_transfer_matcher
 
 __all__ = ["AxisAligner", "BaseMapRefiner", "BaseMatcher", "ClusterwiseMatcher",
-           "CycleConsistencyWarning", "MapDisagreementWarning",
+           "CycleConsistencyWarning", "MapDisagreementWarning", "TornMapWarning",
            "DescriptorMatcher", "FeatureEnsemble", "FewShotKeypointDetector", "LabelTransfer",
            "NCPRefiner",
            "NetworkMatcher", "PairDenoiser", "RotationAligner", "UnsupervisedFMapMatcher",

@@ -26,7 +26,7 @@ from ..consensus import DISAGREEMENT_PAIRS_PER_SHAPE, less_distorted
 from ..fmaps import features_to_p2p, p2p_to_fmap
 from ..geometry.geodesics import GeodesicCache
 from ..maps import MatchedShapes, PairMaps, covering_pairs, evenly_spread
-from ..metrics import cycle_distances, cycle_error, disagreeing_shapes
+from ..metrics import cycle_distances, cycle_error, disagreeing_shapes, torn_shapes
 from ..shape import Shape
 from ..validation import check_maps, check_pairs, check_shapes
 from ._base import MAX_CACHED_MAPS, BaseMapRefiner, unit_area
@@ -44,6 +44,13 @@ class CycleConsistencyWarning(UserWarning):
 class MapDisagreementWarning(UserWarning):
     """On a few new shapes a fitted NCPRefiner's maps and the input maps disagree far more
     than on the others (:func:`ncpkit.metrics.disagreeing_shapes`)."""
+
+
+class TornMapWarning(MapDisagreementWarning):
+    """On a few new shapes a fitted NCPRefiner's maps tear the surface far more than on the
+    others (:func:`ncpkit.metrics.torn_shapes`: a part sent to its twin), whatever the
+    input maps say. A subclass of :class:`MapDisagreementWarning`: one filter silences
+    both."""
 
 
 class _FallbackCompute:
@@ -142,10 +149,14 @@ class NCPRefiner(NetworkMatcher):
         On new shapes a second check compares the two sets of maps shape by shape, on
         asked pairs that put every shape in about eight of them, and names the shapes
         where they disagree far more than on the others (:class:`MapDisagreementWarning`:
-        a part swapped in every pair of a shape, which the cycle error does not see).
-        ``0`` skips every check (and ``fallback``).
+        a part swapped in every pair of a shape, which the cycle error does not see), and
+        the shapes where the fitted maps tear the surface far more than on the others
+        (:class:`TornMapWarning`, :func:`~ncpkit.metrics.torn_shapes`: neighbours sent
+        far apart, the seam of a swapped part, seen even where the input maps make the
+        same swap). ``0`` skips every check (and ``fallback``).
     fallback : {"distortion"} or None, default="distortion"
-        What :meth:`match` does on the shapes the shape-by-shape check flags: with
+        What :meth:`match` does on the shapes the shape-by-shape checks flag (either
+        check): with
         ``"distortion"``, each asked pair that touches one of them gets the less distorted
         of the fitted map and the input map (:func:`~ncpkit.consensus.less_distorted`:
         the change of geodesic distances between 50 sample points, label-free), every
@@ -497,24 +508,31 @@ class NCPRefiner(NetworkMatcher):
 
     def _warn_disagreeing(self, shapes: MatchedShapes, pairs: list,
                           computed: Optional[PairMaps], falls_back: bool) -> dict:
-        """Warn (:class:`MapDisagreementWarning`) about the new shapes on which the fitted
-        maps and the input maps disagree far more than on the others. A part swapped the
-        same way in every pair of a shape (crossed legs, a pose unlike the training
-        shapes') keeps the cycle error low, so the cycle check misses it; the maps move.
-        The fitted maps are read raw (a refinement of the input adds about the same to
-        every shape, which only makes the test stricter). Returns the flagged shapes
-        (:func:`~ncpkit.metrics.disagreeing_shapes`)."""
+        """Warn about the new shapes whose fitted maps are suspect, on the asked pairs that
+        put every shape in about eight of them: where the fitted maps and the input maps
+        disagree far more than on the other shapes (:class:`MapDisagreementWarning`), and
+        where the fitted maps tear the surface far more (:class:`TornMapWarning`). A part
+        swapped the same way in every pair of a shape (crossed legs, a pose unlike the
+        training shapes') keeps the cycle error low, so the cycle check misses it; the maps
+        move, or, where the input maps swap it too, tear along its seam. The fitted maps
+        are read raw (a refinement of the input adds about the same to every shape, which
+        only makes the test stricter). Returns the flagged shapes of both checks
+        (:func:`~ncpkit.metrics.disagreeing_shapes`, :func:`~ncpkit.metrics.torn_shapes`)."""
         given = [(int(s), int(t)) for s, t in pairs if (s, t) in shapes.maps]
         chosen = covering_pairs(given, DISAGREEMENT_PAIRS_PER_SHAPE)
         n_read = len({i for p in chosen for i in p})
         if n_read < 3:  # no "typical shape" to compare with
             return {}
         plain = list(shapes)
-        flagged = disagreeing_shapes(self._fitted_maps(shapes, chosen, computed), shapes.maps,
-                                     plain, chosen)
+        fitted = self._fitted_maps(shapes, chosen, computed)
+        flagged = disagreeing_shapes(fitted, shapes.maps, plain, chosen)
+        torn = torn_shapes(fitted, plain, chosen)
+        source = shapes.source or "the previous stage"
+        then = ("their pairs get the less distorted of the two maps (fallback="
+                "'distortion'; None keeps the fitted maps)" if falls_back else
+                "compare those shapes' maps with the previous stage's")
         if flagged:
             named = ", ".join(f"{plain[i].name!r} ({v:.1f})" for i, v in flagged.items())
-            source = shapes.source or "the previous stage"
             warnings.warn(
                 f"NCPRefiner: on {len(flagged)} of {n_read} "
                 f"shapes the maps disagree with the input maps ({source}) far more than on "
@@ -522,13 +540,18 @@ class NCPRefiner(NetworkMatcher):
                 "x100 between the two maps' images over the shape's pairs; see "
                 "ncpkit.metrics.disagreeing_shapes). One of the two is wrong there, "
                 "often stage 2 on a pose unlike its training shapes' (a part swapped "
-                "consistently, which the cycle error does not see); "
-                + ("their pairs get the less distorted of the two maps (fallback="
-                   "'distortion'; None keeps the fitted maps)"
-                   if falls_back else
-                   "compare those shapes' maps with the previous stage's"),
+                "consistently, which the cycle error does not see); " + then,
                 MapDisagreementWarning, stacklevel=4)
-        return flagged
+        if torn:
+            named = ", ".join(f"{plain[i].name!r} ({v:.2f} %)" for i, v in torn.items())
+            warnings.warn(
+                f"NCPRefiner: on {len(torn)} of {n_read} shapes the maps tear the surface "
+                f"far more than on the others: {named} (median share of neighbouring "
+                "vertices sent far apart over the shape's pairs; see "
+                "ncpkit.metrics.torn_shapes): a part sent to its twin there, perhaps by "
+                f"the input maps ({source}) too; " + then,
+                TornMapWarning, stacklevel=4)
+        return {**torn, **flagged}
 
     def _trusted_vertices(self, shapes: list[Shape], shapes_in: Any, maps: dict,
                           given: Any) -> dict:

@@ -21,7 +21,8 @@ from .keypoints import (KEYPOINT_IOU_THRESHOLDS, keypoint_id_matches, keypoint_i
                         keypoint_iou_curve, keypoint_transfer_errors)
 from .quality import (bijectivity, coverage, cycle_distances, cycle_error,
                       disagreeing_shapes, embedding_dirichlet, embedding_min_distance,
-                      geodesic_distortion, map_disagreement, map_smoothness)
+                      geodesic_distortion, map_disagreement, map_smoothness,
+                      map_tears, torn_shapes)
 from .scorers import cycle_consistency_scorer, geodesic_error_scorer, match_maps
 
 from . import errors, keypoints, quality, scorers

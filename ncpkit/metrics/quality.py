@@ -13,6 +13,8 @@ from typing import Any, Optional, Union
 
 import numpy as np
 
+from scipy.spatial import cKDTree
+
 from ..geometry.geodesics import GeodesicCache
 from ..geometry.laplacian import laplacian_and_mass
 from ..geometry.simplify import subsample_shape
@@ -21,7 +23,8 @@ from ._common import (_check_index_array, _check_map, _check_shape, _default_cac
                       _sqrt_area)
 
 __all__ = ["map_smoothness", "coverage", "bijectivity", "cycle_distances", "cycle_error",
-           "map_disagreement", "disagreeing_shapes", "geodesic_distortion", "embedding_dirichlet",
+           "map_disagreement", "disagreeing_shapes", "geodesic_distortion", "map_tears",
+           "torn_shapes", "embedding_dirichlet",
            "embedding_min_distance"]
 
 
@@ -300,6 +303,134 @@ def geodesic_distortion(p2p_st: Any, shape_s: Shape, shape_t: Shape, *, n_sample
     d_t = cache.rows(shape_t, image)[:, image] / _sqrt_area(shape_t)
     upper = np.triu_indices(len(idx), 1)
     return float(100.0 * np.abs(d_s[upper] - d_t[upper]).mean())
+
+
+#: neighbours per point of the graph :func:`map_tears` reads on a point cloud
+_CLOUD_NEIGHBOURS = 6
+
+
+def _neighbour_pairs(shape: Shape) -> np.ndarray:
+    """The pairs of neighbouring vertices: a mesh's edges, a cloud's k-nearest-neighbour
+    pairs (``_CLOUD_NEIGHBOURS`` per point)."""
+    if shape.is_mesh:
+        return shape.edges
+    k = min(_CLOUD_NEIGHBOURS, shape.n_vertices - 1)
+    _, idx = cKDTree(shape.vertices).query(shape.vertices, k=k + 1)
+    return np.column_stack([np.repeat(np.arange(shape.n_vertices), k), idx[:, 1:].ravel()])
+
+
+def map_tears(p2p_st: Any, shape_s: Shape, shape_t: Shape, *, threshold: float = 0.1
+              ) -> float:
+    """Where a map tears the surface: the percentage of neighbouring vertices of
+    ``shape_s`` whose images on ``shape_t`` are more than ``threshold`` farther apart than
+    they are (no labels).
+
+    A right map of two near-isometric shapes is continuous: neighbours land near each
+    other, and a noisy map only scatters them a little. A part sent to its twin (crossed
+    legs swapped) rips the surface along the seam where the part joins the rest, however
+    consistently the swap is made over the collection, and even where it leaves the
+    geodesic distances almost unchanged (:func:`geodesic_distortion` is blind to a leg
+    swap in a symmetric stance). Neighbours are a mesh's edges or a point cloud's
+    6 nearest neighbours; distances are Euclidean, each shape at unit area, so the
+    identity map tears nothing however coarse the mesh (two touching parts are close in
+    space, so a tear between them is missed, never invented).
+
+    Parameters
+    ----------
+    p2p_st : array-like of int, shape (n_s,)
+    shape_s, shape_t : Shape
+    threshold : float, default=0.1
+        How much longer than their edge (unit-area units: a tenth of the side of a unit
+        square) two neighbours' images must be apart to count as a tear: several edges
+        on 5000-vertex humans (an edge is about 0.02 there). Non-isometric pairs stretch
+        some edges that much everywhere, which :func:`torn_shapes` (relative) allows for.
+
+    Returns
+    -------
+    float
+        Percent of the neighbouring pairs, in ``[0, 100]``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ncpkit.datasets import make_creatures
+    >>> from ncpkit.metrics import ground_truth_map
+    >>> s, t = make_creatures(2, 300, random_state=0)
+    >>> right = map_tears(ground_truth_map(s, t), s, t)
+    >>> shuffled = map_tears(np.random.default_rng(0).permutation(300), s, t)
+    >>> bool(right < 10 < 50 < shuffled)
+    True
+    """
+    _check_shape(shape_s, "shape_s")
+    _check_shape(shape_t, "shape_t")
+    p2p = _check_map(p2p_st, shape_s, shape_t)
+    if not threshold > 0:
+        raise ValueError(f"threshold must be > 0, got {threshold}")
+    nb = _neighbour_pairs(shape_s)
+    if not len(nb):
+        return 0.0
+    v = shape_t.vertices
+    image = np.linalg.norm(v[p2p[nb[:, 0]]] - v[p2p[nb[:, 1]]], axis=1) / _sqrt_area(shape_t)
+    edge = np.linalg.norm(shape_s.vertices[nb[:, 0]] - shape_s.vertices[nb[:, 1]], axis=1)
+    return float(100.0 * np.mean(image - edge / _sqrt_area(shape_s) > threshold))
+
+
+def torn_shapes(maps: Any, shapes: Any, pairs: Any = None, *, factor: float = 3.0,
+                floor: float = 0.5, threshold: float = 0.1) -> dict:
+    """The shapes whose maps tear the surface far more than the other shapes' do.
+
+    Each shape's tears are the median of :func:`map_tears` over the pairs it is in (as
+    source or as target); a shape is returned when that exceeds ``factor`` times the
+    median shape's and ``floor``: the outlier rule of :func:`disagreeing_shapes`, on one
+    set of maps. It sees a part swapped the same way in every pair of a shape even where
+    two stages agree on the swap (so :func:`disagreeing_shapes` cannot see it) and the
+    distances hardly change (so :func:`geodesic_distortion` cannot either).
+
+    Parameters
+    ----------
+    maps : mapping (s, t) -> p2p_st
+    shapes : sequence of Shape
+    pairs : iterable of (s, t), optional
+        The pairs to read; default every pair of ``maps``.
+    factor : float, default=3.0
+    floor : float, default=0.5
+        Percent of torn neighbours a shape must also pass, so that maps that hardly tear
+        anywhere flag nothing.
+    threshold : float, default=0.1
+        See :func:`map_tears`.
+
+    Returns
+    -------
+    dict
+        ``{shape index: its median tears (percent)}``, largest first; empty when none.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ncpkit.datasets import make_creatures
+    >>> from ncpkit.metrics import ground_truth_map
+    >>> shapes = make_creatures(4, 300, random_state=0)
+    >>> maps = {(s, t): ground_truth_map(shapes[s], shapes[t])
+    ...         for s in range(4) for t in range(4) if s != t}
+    >>> rng = np.random.default_rng(0)
+    >>> maps = {(s, t): m if s != 1 else rng.permutation(m) for (s, t), m in maps.items()}
+    >>> list(torn_shapes(maps, shapes, [(1, 0), (1, 2), (1, 3), (0, 2), (2, 3), (3, 0)]))
+    [1]
+    """
+    if factor <= 0 or floor < 0:
+        raise ValueError(f"factor must be > 0 and floor >= 0, got {factor} and {floor}")
+    pairs = list(maps) if pairs is None else [tuple(int(i) for i in p) for p in pairs]
+    per: dict = {}
+    for s, t in pairs:
+        v = map_tears(maps[(s, t)], shapes[s], shapes[t], threshold=threshold)
+        per.setdefault(s, []).append(v)
+        per.setdefault(t, []).append(v)
+    if not per:
+        return {}
+    median = {i: float(np.median(v)) for i, v in per.items()}
+    typical = float(np.median(list(median.values())))
+    out = {i: v for i, v in median.items() if v > factor * typical and v > floor}
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
 def _check_embedding(G: Any, n: int, name: str) -> np.ndarray:
