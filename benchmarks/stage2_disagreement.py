@@ -8,7 +8,8 @@ the ground truth says: the mean error of both stages and, for each flagged shape
 mean error over its pairs in both stages (a diagnosis: the check itself reads no labels).
 The shapes where stage 2's maps tear the surface far more than elsewhere
 (:func:`ncpkit.metrics.torn_shapes`, the estimator's second check) are flagged too;
-``fallback_error_without_tears`` is the fallback on the disagreement alone (the rule before the tears were read).
+``fallback_error_without_tears`` is the fallback on the disagreement alone (the rule
+before the tears were read).
 One row per run and test set.
 
 Usage::
@@ -137,7 +138,8 @@ def main(argv=None) -> int:
             "factor": args.factor, "floor": args.floor, "per_shape": per_shape or "all",
             "geodesics": "heat"})
         print(f"{group:<30} {Path(path).stem:<42} stage 1 {m1:6.2f} stage 2 {m2:6.2f} "
-              f"fallback {fallback:6.2f} (without tears {without_tears:6.2f}, everywhere {everywhere:6.2f}, oracle {oracle:6.2f}) "
+              f"fallback {fallback:6.2f} (without tears {without_tears:6.2f}, "
+              f"everywhere {everywhere:6.2f}, oracle {oracle:6.2f}) "
               f"flagged {rows[-1]['flagged']}", flush=True)
     print_table([{k: r[k] for k in ("dataset", "run", "stage1_error", "stage2_error",
                                     "value", "fallback_error", "fallback_error_without_tears",

@@ -166,7 +166,10 @@ class NCPRefiner(NetworkMatcher):
         (stage 1 / stage 2 / with it: SCAPE_a trained on FAUST_r 4.47 / 7.02 / 4.40,
         FAUST_r trained on SCAPE_r 5.27 / 5.64 / 5.05, SCAPE_r trained on FAUST_r 13.93 /
         13.95 / 13.49; then 12.63 / 13.70 / 13.47, and SCAPE_a with another seed 6.30 /
-        7.72 / 6.90, where both stages swap ``mesh059``'s legs).
+        7.72 / 6.90, where both stages swap ``mesh059``'s legs). The shapes whose fitted
+        maps tear (:class:`TornMapWarning`) joined later: on a rerun of that seed (7.70 /
+        7.66) the fallback gives 7.59 on the disagreement alone and 7.23 with the tears,
+        and changes nothing on its FAUST_r test set (``doc/estimators.md``).
         ``None``: the fitted maps everywhere (the paper's stage 2).
     select_every : int, optional
         Label-free checkpoint selection: every this many steps, the cycle error of the

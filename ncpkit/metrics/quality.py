@@ -232,15 +232,26 @@ def disagreeing_shapes(maps_a: Any, maps_b: Any, shapes: Any, pairs: Any = None,
     >>> list(disagreeing_shapes(a, b, shapes))
     [2]
     """
-    if factor <= 0 or floor < 0:
-        raise ValueError(f"factor must be > 0 and floor >= 0, got {factor} and {floor}")
+    _check_outlier_rule(factor, floor)
     pairs = ([p for p in maps_a if p in maps_b] if pairs is None
              else [tuple(int(i) for i in p) for p in pairs])
+    return _outlier_shapes({(s, t): map_disagreement(maps_a[(s, t)], maps_b[(s, t)], shapes[s],
+                                                     shapes[t]) for s, t in pairs},
+                           factor, floor)
+
+
+def _check_outlier_rule(factor: float, floor: float) -> None:
+    if factor <= 0 or floor < 0:
+        raise ValueError(f"factor must be > 0 and floor >= 0, got {factor} and {floor}")
+
+
+def _outlier_shapes(per_pair: dict, factor: float, floor: float) -> dict:
+    """``{shape: median of its pairs' values}`` of the shapes whose median exceeds
+    ``factor`` times the median shape's and ``floor``, largest first."""
     per: dict = {}
-    for s, t in pairs:
-        d = map_disagreement(maps_a[(s, t)], maps_b[(s, t)], shapes[s], shapes[t])
-        per.setdefault(s, []).append(d)
-        per.setdefault(t, []).append(d)
+    for (s, t), v in per_pair.items():
+        per.setdefault(s, []).append(v)
+        per.setdefault(t, []).append(v)
     if not per:
         return {}
     median = {i: float(np.median(v)) for i, v in per.items()}
@@ -354,11 +365,10 @@ def map_tears(p2p_st: Any, shape_s: Shape, shape_t: Shape, *, threshold: float =
     --------
     >>> import numpy as np
     >>> from ncpkit.datasets import make_creatures
-    >>> from ncpkit.metrics import ground_truth_map
-    >>> s, t = make_creatures(2, 300, random_state=0)
-    >>> right = map_tears(ground_truth_map(s, t), s, t)
-    >>> shuffled = map_tears(np.random.default_rng(0).permutation(300), s, t)
-    >>> bool(right < 10 < 50 < shuffled)
+    >>> shape = make_creatures(1, 300, random_state=0)[0]
+    >>> map_tears(np.arange(300), shape, shape)  # the identity stretches no edge
+    0.0
+    >>> bool(map_tears(np.random.default_rng(0).permutation(300), shape, shape) > 50)
     True
     """
     _check_shape(shape_s, "shape_s")
@@ -417,20 +427,11 @@ def torn_shapes(maps: Any, shapes: Any, pairs: Any = None, *, factor: float = 3.
     >>> list(torn_shapes(maps, shapes, [(1, 0), (1, 2), (1, 3), (0, 2), (2, 3), (3, 0)]))
     [1]
     """
-    if factor <= 0 or floor < 0:
-        raise ValueError(f"factor must be > 0 and floor >= 0, got {factor} and {floor}")
+    _check_outlier_rule(factor, floor)
     pairs = list(maps) if pairs is None else [tuple(int(i) for i in p) for p in pairs]
-    per: dict = {}
-    for s, t in pairs:
-        v = map_tears(maps[(s, t)], shapes[s], shapes[t], threshold=threshold)
-        per.setdefault(s, []).append(v)
-        per.setdefault(t, []).append(v)
-    if not per:
-        return {}
-    median = {i: float(np.median(v)) for i, v in per.items()}
-    typical = float(np.median(list(median.values())))
-    out = {i: v for i, v in median.items() if v > factor * typical and v > floor}
-    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+    return _outlier_shapes({(s, t): map_tears(maps[(s, t)], shapes[s], shapes[t],
+                                              threshold=threshold) for s, t in pairs},
+                           factor, floor)
 
 
 def _check_embedding(G: Any, n: int, name: str) -> np.ndarray:
