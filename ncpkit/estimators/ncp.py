@@ -155,8 +155,7 @@ class NCPRefiner(NetworkMatcher):
         far apart, the seam of a swapped part, seen even where the input maps make the
         same swap). ``0`` skips every check (and ``fallback``).
     fallback : {"distortion"} or None, default="distortion"
-        What :meth:`match` does on the shapes the shape-by-shape checks flag (either
-        check): with
+        What :meth:`match` does on the shapes either shape-by-shape check flags: with
         ``"distortion"``, each asked pair that touches one of them gets the less distorted
         of the fitted map and the input map (:func:`~ncpkit.consensus.less_distorted`:
         the change of geodesic distances between 50 sample points, label-free), every
@@ -452,7 +451,10 @@ class NCPRefiner(NetworkMatcher):
             when on a few shapes they disagree with the input maps far more than on the
             others (:func:`~ncpkit.metrics.disagreeing_shapes` over pairs that put every
             shape in about eight of them, both sets read raw): the check that sees a part
-            swapped the same way in every pair of a shape, which the cycle error does not.
+            swapped the same way in every pair of a shape, which the cycle error does not;
+            and (:class:`TornMapWarning`) where the fitted maps tear far more than
+            elsewhere (:func:`~ncpkit.metrics.torn_shapes`), which sees the swap even
+            when the input maps make it too.
 
         When the input maps were refined (``shapes.refiners``: a map refiner between the
         stages, as ``make_ncp_pipeline(supervision_refiner=...)`` puts it), the fitted maps
