@@ -344,7 +344,9 @@ def map_tears(p2p_st: Any, shape_s: Shape, shape_t: Shape, *, threshold: float =
     swap in a symmetric stance). Neighbours are a mesh's edges or a point cloud's
     6 nearest neighbours; distances are Euclidean, each shape at unit area, so the
     identity map tears nothing however coarse the mesh (two touching parts are close in
-    space, so a tear between them is missed, never invented).
+    space, so a tear between them is missed, never invented on a mesh; on a cloud the
+    nearest neighbours of a hand resting on a hip include hip points, which count as torn
+    wherever the target's pose parts them).
 
     Parameters
     ----------
