@@ -183,9 +183,11 @@ def test_time_ncp(shapes, maps, n_iter: int, up_axis: str = "y", seed: int = 0,
     return dict(stage2.match(aligned, list(maps)))
 
 
-def fallback_to(maps, names, saved, dataset: str, method: str, shapes) -> dict:
+def fallback_to(maps, names, saved, dataset: str, method: str, shapes,
+                tears: bool = False) -> dict:
     """``--fallback-to``: ``maps`` with the less distorted of theirs and the saved maps of
-    ``method`` on the pairs of the shapes where the two disagree far more than elsewhere."""
+    ``method`` on the pairs of the shapes where the two disagree far more than elsewhere
+    (and, with ``tears`` (``--fallback-tears``), where ``maps`` tear far more)."""
     from ncpkit.consensus import fallback_maps
     from ncpkit.geometry import GeodesicCache
 
@@ -195,7 +197,8 @@ def fallback_to(maps, names, saved, dataset: str, method: str, shapes) -> dict:
     other_names, other = saved[(dataset, method)]
     if list(other_names) != list(names):
         raise SystemExit(f"--fallback-to: {method!r} of {dataset!r} names other shapes")
-    out, flagged = fallback_maps(maps, other, shapes, cache=GeodesicCache(max_bytes=2**30))
+    out, flagged = fallback_maps(maps, other, shapes, tears=tears,
+                                 cache=GeodesicCache(max_bytes=2**30))
     changed = sum(not np.array_equal(out[p], maps[p]) for p in maps)
     print(f"  fallback to {method}: flagged {[shapes[i].name for i in flagged]}, "
           f"{changed} of {len(maps)} maps replaced", flush=True)
@@ -301,6 +304,9 @@ def main(argv=None) -> int:
     p.add_argument("--fallback-to", default=None,
                    help="saved method whose maps the source falls back to on the shapes where "
                         "the two disagree (ncpkit.consensus.fallback_maps)")
+    p.add_argument("--fallback-tears", action="store_true",
+                   help="--fallback-to also on the shapes where the source maps tear far "
+                        "more than elsewhere (fallback_maps(tears=True))")
     p.add_argument("--all-pairs", action="store_true",
                    help="every ordered pair of the group's shapes, not the saved pairs alone")
     p.add_argument("--max-pairs", type=int, default=None,
@@ -348,7 +354,8 @@ def main(argv=None) -> int:
             feats = {i: f.astype(np.float64) for i, f in
                      features.get((dataset, args.features), (None, {}))[1].items()}
         if args.fallback_to:
-            maps = fallback_to(maps, names, saved, dataset, args.fallback_to, shapes)
+            maps = fallback_to(maps, names, saved, dataset, args.fallback_to, shapes,
+                               tears=args.fallback_tears)
         if args.all_pairs:
             if not feats:
                 raise SystemExit(f"--all-pairs: no saved features {args.features!r} for "

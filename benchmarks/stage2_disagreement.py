@@ -7,9 +7,9 @@ the pairs that put each shape in about eight of them, ``--per-shape``) is set be
 the ground truth says: the mean error of both stages and, for each flagged shape, its
 mean error over its pairs in both stages (a diagnosis: the check itself reads no labels).
 The shapes where stage 2's maps tear the surface far more than elsewhere
-(:func:`ncpkit.metrics.torn_shapes`, the estimator's second check) are flagged too;
-``fallback_error_without_tears`` is the fallback on the disagreement alone (the rule
-before the tears were read).
+(:func:`ncpkit.metrics.torn_shapes`, what ``TornMapWarning`` names) are listed in
+``torn``; ``fallback_error_with_tears`` is the fallback on those shapes too
+(``fallback_maps(tears=True)``), ``fallback_error`` the estimator's rule.
 One row per run and test set.
 
 Usage::
@@ -99,7 +99,7 @@ def main(argv=None) -> int:
                                         factor=args.factor, floor=args.floor, tears=tears,
                                         n_samples=args.n_samples, cache=rows_cache)
                    for tears in (True, False)}
-        fallen, flagged = runs_of[True]
+        fallen, flagged = runs_of[False]  # NCPRefiner's rule
         read = covering_pairs(list(second), per_shape) if per_shape else list(second)
         torn = torn_shapes(second, shapes, read)
         e1 = pair_errors(first, shapes, pairs=list(first), cache=cache)
@@ -110,8 +110,8 @@ def main(argv=None) -> int:
 
         took = kept_input(fallen)
         fallback = np.mean([e1[p] if p in took else e2[p] for p in second])
-        untorn = kept_input(runs_of[False][0])
-        without_tears = np.mean([e1[p] if p in untorn else e2[p] for p in second])
+        torn_too = kept_input(runs_of[True][0])
+        with_tears = np.mean([e1[p] if p in torn_too else e2[p] for p in second])
         _, chosen = less_distorted([second, first], shapes, list(second),
                                    n_samples=args.n_samples, cache=rows_cache)
         everywhere = np.mean([e1[p] if chosen[p] else e2[p] for p in second])
@@ -126,23 +126,24 @@ def main(argv=None) -> int:
             "stage2_error": round(m2, 3), "stage2_worse": bool(m2 >= m1),
             "fallback_error": round(float(fallback), 3),
             "fallback_pairs": len(took),
-            "fallback_error_without_tears": round(float(without_tears), 3),
+            "fallback_error_with_tears": round(float(with_tears), 3),
+            "torn": {names[i]: {"tears_percent": round(v, 3),
+                                "stage1_error": round(on1[i], 2),
+                                "stage2_error": round(on2[i], 2)} for i, v in torn.items()},
             "choice_everywhere_error": round(float(everywhere), 3),
             "oracle_error": round(float(oracle), 3), "n_samples": args.n_samples,
-            "flagged": {names[i]: {"disagreement": (round(runs_of[False][1][i], 1)
-                                                    if i in runs_of[False][1] else None),
-                                   "tears_percent": round(torn[i], 3) if i in torn else None,
+            "flagged": {names[i]: {"disagreement": round(v, 1),
                                    "stage1_error": round(on1[i], 2),
                                    "stage2_error": round(on2[i], 2)}
-                        for i in flagged},
+                        for i, v in flagged.items()},
             "factor": args.factor, "floor": args.floor, "per_shape": per_shape or "all",
             "geodesics": "heat"})
         print(f"{group:<30} {Path(path).stem:<42} stage 1 {m1:6.2f} stage 2 {m2:6.2f} "
-              f"fallback {fallback:6.2f} (without tears {without_tears:6.2f}, "
+              f"fallback {fallback:6.2f} (with tears {with_tears:6.2f}, "
               f"everywhere {everywhere:6.2f}, oracle {oracle:6.2f}) "
-              f"flagged {rows[-1]['flagged']}", flush=True)
+              f"flagged {rows[-1]['flagged']} torn {rows[-1]['torn']}", flush=True)
     print_table([{k: r[k] for k in ("dataset", "run", "stage1_error", "stage2_error",
-                                    "value", "fallback_error", "fallback_error_without_tears",
+                                    "value", "fallback_error", "fallback_error_with_tears",
                                     "choice_everywhere_error")}
                  for r in rows])
     caught = sum(r["value"] > 0 for r in rows if r["stage2_worse"])

@@ -28,9 +28,9 @@ map. ``n_rounds > 1`` repeats it on the previous round's maps of every ordered p
 :func:`less_distorted` keeps, pair by pair, whichever of several candidate maps (stage 2's
 and its input's, or several runs') has the lowest :func:`~ncpkit.metrics.geodesic_distortion`;
 :func:`fallback_maps` makes that choice only on the pairs of the shapes where two sets of
-maps disagree far more than elsewhere (:func:`~ncpkit.metrics.disagreeing_shapes`), or where
-the first set tears the surface far more than elsewhere (:func:`~ncpkit.metrics.torn_shapes`),
-as ``NCPRefiner(fallback="distortion")`` does with stage 2's maps and its input's.
+maps disagree far more than elsewhere (:func:`~ncpkit.metrics.disagreeing_shapes`), as
+``NCPRefiner(fallback="distortion")`` does with stage 2's maps and its input's (optionally
+also where the first set tears the surface far more: :func:`~ncpkit.metrics.torn_shapes`).
 
 Conventions (``DEVELOPERS.md``): ``maps[(s, t)]`` is ``p2p_st``, sending each vertex of
 ``s`` to a vertex of ``t``.
@@ -238,7 +238,7 @@ def less_distorted(candidates: Sequence[Mapping], shapes: Sequence[Shape], pairs
 
 def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
                   pairs: Any = None, *, per_shape: Optional[int] = DISAGREEMENT_PAIRS_PER_SHAPE,
-                  factor: float = 3.0, floor: float = 2.0, tears: bool = True,
+                  factor: float = 3.0, floor: float = 2.0, tears: bool = False,
                   n_samples: int = 50, cache: Optional[GeodesicCache] = None
                   ) -> tuple[dict[tuple[int, int], np.ndarray], dict[int, float]]:
     """``maps``, with the less distorted of the two maps on the pairs of the shapes where
@@ -263,10 +263,13 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
         cost of comparing every map).
     factor, floor
         See :func:`~ncpkit.metrics.disagreeing_shapes`.
-    tears : bool, default=True
+    tears : bool, default=False
         Also choose on the shapes where ``maps`` tear the surface far more than elsewhere
-        (:func:`~ncpkit.metrics.torn_shapes` over the same pairs, its defaults), as
-        ``NCPRefiner.match`` does: a part swapped by both sets of maps leaves them agreeing.
+        (:func:`~ncpkit.metrics.torn_shapes` over the same pairs, its defaults): a part
+        swapped by both sets of maps leaves them agreeing. Off by default: on one SCAPE_a
+        run it lowered the result (7.59 -> 7.23), on one SMAL_r run, where stage 2 is the
+        better, it raised it (4.04 -> 4.16); ``NCPRefiner.match`` only warns about such
+        shapes (:class:`~ncpkit.estimators.TornMapWarning`).
     n_samples, cache
         See :func:`~ncpkit.metrics.geodesic_distortion`.
 

@@ -152,7 +152,7 @@ def test_torn_shapes_and_the_fallback_see_a_swap_both_sets_make():
     assert list(torn_shapes(wrong, shapes)) == [3]
     # both sets of maps make the same mistake: they agree, the tears still see it
     assert disagreeing_shapes(wrong, dict(wrong), shapes) == {}
-    assert list(fallback_maps(wrong, dict(wrong), shapes)[1]) == [3]
-    assert fallback_maps(wrong, dict(wrong), shapes, tears=False)[1] == {}
+    assert list(fallback_maps(wrong, dict(wrong), shapes, tears=True)[1]) == [3]
+    assert fallback_maps(wrong, dict(wrong), shapes)[1] == {}  # tears=False
     with pytest.raises(ValueError, match="factor"):
         torn_shapes(true, shapes, factor=0)

@@ -153,9 +153,9 @@ class NCPRefiner(NetworkMatcher):
         the shapes where the fitted maps tear the surface far more than on the others
         (:class:`TornMapWarning`, :func:`~ncpkit.metrics.torn_shapes`: neighbours sent
         far apart, the seam of a swapped part, seen even where the input maps make the
-        same swap). ``0`` skips every check (and ``fallback``).
+        same swap; a warning only). ``0`` skips every check (and ``fallback``).
     fallback : {"distortion"} or None, default="distortion"
-        What :meth:`match` does on the shapes either shape-by-shape check flags: with
+        What :meth:`match` does on the shapes the disagreement check flags: with
         ``"distortion"``, each asked pair that touches one of them gets the less distorted
         of the fitted map and the input map (:func:`~ncpkit.consensus.less_distorted`:
         the change of geodesic distances between 50 sample points, label-free), every
@@ -166,9 +166,9 @@ class NCPRefiner(NetworkMatcher):
         FAUST_r trained on SCAPE_r 5.27 / 5.64 / 5.05, SCAPE_r trained on FAUST_r 13.93 /
         13.95 / 13.49; then 12.63 / 13.70 / 13.47, and SCAPE_a with another seed 6.30 /
         7.72 / 6.90, where both stages swap ``mesh059``'s legs). The shapes whose fitted
-        maps tear (:class:`TornMapWarning`) joined later: on a rerun of that seed (7.70 /
-        7.66) the fallback gives 7.59 on the disagreement alone and 7.23 with the tears,
-        and changes nothing on its FAUST_r test set (``doc/estimators.md``).
+        maps tear (:class:`TornMapWarning`) are only named: falling back on them too
+        lowered a rerun of that seed (7.59 -> 7.23) but raised a SMAL_r run where stage 2
+        is the better (4.04 -> 4.16; ``doc/estimators.md``).
         ``None``: the fitted maps everywhere (the paper's stage 2).
     select_every : int, optional
         Label-free checkpoint selection: every this many steps, the cycle error of the
@@ -521,8 +521,9 @@ class NCPRefiner(NetworkMatcher):
         training shapes') keeps the cycle error low, so the cycle check misses it; the maps
         move, or, where the input maps swap it too, tear along its seam. The fitted maps
         are read raw (a refinement of the input adds about the same to every shape, which
-        only makes the test stricter). Returns the flagged shapes of both checks
-        (:func:`~ncpkit.metrics.disagreeing_shapes`, :func:`~ncpkit.metrics.torn_shapes`)."""
+        only makes the test stricter). Returns the shapes the disagreement check flagged
+        (:func:`~ncpkit.metrics.disagreeing_shapes`), the ones :meth:`match` falls back on;
+        torn shapes are only named."""
         given = [(int(s), int(t)) for s, t in pairs if (s, t) in shapes.maps]
         chosen = covering_pairs(given, DISAGREEMENT_PAIRS_PER_SHAPE)
         n_read = len({i for p in chosen for i in p})
@@ -554,9 +555,10 @@ class NCPRefiner(NetworkMatcher):
                 f"far more than on the others: {named} (median share of neighbouring "
                 "vertices sent far apart over the shape's pairs; see "
                 "ncpkit.metrics.torn_shapes): a part sent to its twin there, perhaps by "
-                f"the input maps ({source}) too; " + then,
+                f"the input maps ({source}) too; compare those shapes' maps with the "
+                "previous stage's, or with another matcher's",
                 TornMapWarning, stacklevel=4)
-        return {**torn, **flagged}
+        return flagged
 
     def _trusted_vertices(self, shapes: list[Shape], shapes_in: Any, maps: dict,
                           given: Any) -> dict:
