@@ -12,7 +12,6 @@ from __future__ import annotations
 from typing import Any, Optional, Union
 
 import numpy as np
-
 from scipy.spatial import cKDTree
 
 from ..geometry.geodesics import GeodesicCache
