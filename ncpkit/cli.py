@@ -100,7 +100,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     gain = 100 * (rows[1][1] - rows[-1][1]) / rows[1][1]
     if args.stage2_rounds > 1:  # the rounds' features read together: no training added
         report("rounds read together", rounds_ensemble(pipe), 0.0)
-    _print(f"\nstage 2 vs stage 1: {gain:+.0f}% (lower error is better)")
+    _print(f"\nstage 2 vs stage 1: {abs(gain):.0f}% {'lower' if gain >= 0 else 'higher'} "
+           "error")
     return 0
 
 

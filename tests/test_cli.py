@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -54,6 +56,8 @@ def test_demo_runs_small(capsys):
     out = capsys.readouterr().out
     assert "stage 1" in out and "stage 2" in out and "geodesic error" in out
     assert "round 2" not in out and "read together" not in out
+    # the comparison says which way it goes, not a signed percentage
+    assert re.search(r"stage 2 vs stage 1: \d+% (lower|higher) error", out)
 
 
 def test_input_option_reaches_both_stages(mesh_dir, tmp_path, capsys):
