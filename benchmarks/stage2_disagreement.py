@@ -9,7 +9,9 @@ mean error over its pairs in both stages (a diagnosis: the check itself reads no
 The shapes where stage 2's maps tear the surface far more than elsewhere
 (:func:`ncpkit.metrics.torn_shapes`, what ``TornMapWarning`` names) are listed in
 ``torn``; ``fallback_error_with_tears`` is the fallback on those shapes too
-(``fallback_maps(tears=True)``), ``fallback_error`` the estimator's rule.
+(``fallback_maps(tears=True)``), ``fallback_error`` the estimator's rule, and
+``fallback_error_by_tears`` the same suspect shapes with each of their pairs given the map
+that tears less (:func:`ncpkit.metrics.map_tears`) instead of the less distorted one.
 One row per run and test set.
 
 Usage::
@@ -70,7 +72,7 @@ def main(argv=None) -> int:
     from ncpkit.consensus import DISAGREEMENT_PAIRS_PER_SHAPE, fallback_maps, less_distorted
     from ncpkit.geometry import GeodesicCache
     from ncpkit.maps import covering_pairs
-    from ncpkit.metrics import pair_errors, torn_shapes
+    from ncpkit.metrics import map_tears, pair_errors, torn_shapes
 
     if not start_run(args):
         return 2
@@ -112,6 +114,12 @@ def main(argv=None) -> int:
         fallback = np.mean([e1[p] if p in took else e2[p] for p in second])
         torn_too = kept_input(runs_of[True][0])
         with_tears = np.mean([e1[p] if p in torn_too else e2[p] for p in second])
+        # the same suspect shapes, each of their pairs given the map that tears less
+        suspects = set(runs_of[True][1])
+        fewer_tears = {p for p in second if (p[0] in suspects or p[1] in suspects)
+                       and map_tears(first[p], shapes[p[0]], shapes[p[1]])
+                       < map_tears(second[p], shapes[p[0]], shapes[p[1]])}
+        by_tears = np.mean([e1[p] if p in fewer_tears else e2[p] for p in second])
         _, chosen = less_distorted([second, first], shapes, list(second),
                                    n_samples=args.n_samples, cache=rows_cache)
         everywhere = np.mean([e1[p] if chosen[p] else e2[p] for p in second])
@@ -127,6 +135,7 @@ def main(argv=None) -> int:
             "fallback_error": round(float(fallback), 3),
             "fallback_pairs": len(took),
             "fallback_error_with_tears": round(float(with_tears), 3),
+            "fallback_error_by_tears": round(float(by_tears), 3),
             "torn": {names[i]: {"tears_percent": round(v, 3),
                                 "stage1_error": round(on1[i], 2),
                                 "stage2_error": round(on2[i], 2)} for i, v in torn.items()},
@@ -140,11 +149,12 @@ def main(argv=None) -> int:
             "geodesics": "heat"})
         print(f"{group:<30} {Path(path).stem:<42} stage 1 {m1:6.2f} stage 2 {m2:6.2f} "
               f"fallback {fallback:6.2f} (with tears {with_tears:6.2f}, "
+              f"chosen by tears {by_tears:6.2f}, "
               f"everywhere {everywhere:6.2f}, oracle {oracle:6.2f}) "
               f"flagged {rows[-1]['flagged']} torn {rows[-1]['torn']}", flush=True)
     print_table([{k: r[k] for k in ("dataset", "run", "stage1_error", "stage2_error",
                                     "value", "fallback_error", "fallback_error_with_tears",
-                                    "choice_everywhere_error")}
+                                    "fallback_error_by_tears", "choice_everywhere_error")}
                  for r in rows])
     caught = sum(r["value"] > 0 for r in rows if r["stage2_worse"])
     false = sum(r["value"] > 0 for r in rows if not r["stage2_worse"])
