@@ -312,46 +312,61 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="NCP-UN on the generated default data")
-    d.add_argument("--n-train", type=int, default=8)
-    d.add_argument("--n-test", type=int, default=4)
-    d.add_argument("--n-vertices", type=int, default=1000)
-    d.add_argument("--n-iter", type=int, default=300, help="training steps per stage")
-    d.add_argument("--k", type=int, default=64, help="eigenpairs per shape")
-    d.add_argument("--width", type=int, default=64)
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--n-train", type=int, default=8,
+                   help="generated shapes both stages train on (default: %(default)s)")
+    d.add_argument("--n-test", type=int, default=4,
+                   help="held-out shapes matched and scored (default: %(default)s)")
+    d.add_argument("--n-vertices", type=int, default=1000,
+                   help="vertices per generated shape (default: %(default)s)")
+    d.add_argument("--n-iter", type=int, default=300,
+                   help="training steps per stage (default: %(default)s)")
+    d.add_argument("--k", type=int, default=64,
+                   help="eigenpairs per shape (default: %(default)s)")
+    d.add_argument("--width", type=int, default=64,
+                   help="network width (default: %(default)s)")
+    d.add_argument("--seed", type=int, default=0,
+                   help="seed of the generated shapes and of training (default: %(default)s)")
     d.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's; 1 on a busy machine)")
     d.add_argument("--input", choices=INPUT_CHOICES, default="xyz", help=_INPUT_HELP)
     d.add_argument("--stage2-rounds", type=_positive_int, default=1,
-                   help="rounds of stage 2, each trained on the previous round's maps")
-    d.add_argument("--verbose", action="store_true")
+                   help="rounds of stage 2, each trained on the previous round's maps "
+                        "(default: %(default)s)")
+    d.add_argument("--verbose", action="store_true", help="show training progress")
     d.set_defaults(func=cmd_demo)
 
     i = sub.add_parser("info", help="facts and problems of shape files")
-    i.add_argument("files", nargs="+")
+    i.add_argument("files", nargs="+", help="mesh or point-cloud files")
     i.set_defaults(func=cmd_info)
 
     f = sub.add_parser("fit", help="train NCP-UN on meshes or point clouds and save the model")
     f.add_argument("inputs", nargs="+", help="a folder of shape files, or shape files")
     f.add_argument("--out", required=True, help="model file to write")
     f.add_argument("--force", action="store_true", help="overwrite an existing --out")
-    f.add_argument("--n-iter", type=int, default=1000, help="training steps of each stage")
+    f.add_argument("--n-iter", type=int, default=1000,
+                   help="training steps of each stage (default: %(default)s)")
     f.add_argument("--n-iter-stage1", type=int, default=None,
                    help="stage-1 steps (default: --n-iter)")
     f.add_argument("--n-iter-stage2", type=int, default=None,
                    help="stage-2 steps (default: --n-iter)")
-    f.add_argument("--k", type=int, default=128, help="eigenpairs per shape")
-    f.add_argument("--width", type=int, default=128, help="network width")
+    f.add_argument("--k", type=int, default=128,
+                   help="eigenpairs per shape (default: %(default)s)")
+    f.add_argument("--width", type=int, default=128, help="network width (default: %(default)s)")
     f.add_argument("--backbone", choices=BACKBONE_CHOICES, default="diffusionnet",
-                   help="feature network (pointmlp: the paper's for point clouds)")
+                   help="feature network (pointmlp: the paper's for point clouds; default: "
+                        "%(default)s)")
     f.add_argument("--input", choices=INPUT_CHOICES, default="xyz", help=_INPUT_HELP)
     f.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's; 1 on a busy machine)")
-    f.add_argument("--train-vertices", type=int, default=2000)
-    f.add_argument("--map-method", choices=("nn", "fmap"), default="nn")
+    f.add_argument("--train-vertices", type=int, default=2000,
+                   help="train on simplified copies of about this many vertices; maps are "
+                        "made on the full shapes (default: %(default)s)")
+    f.add_argument("--map-method", choices=("nn", "fmap"), default="nn",
+                   help="how stage 2 reads maps off its features: nearest neighbours or "
+                        "the fmap pipeline (default: %(default)s)")
     f.add_argument("--stage2-rounds", type=_positive_int, default=1,
                    help="rounds of stage 2, each trained on the previous round's maps "
-                        "(the last one is saved)")
+                        "(the last one is saved; default: %(default)s)")
     f.add_argument("--refine-supervision", type=parse_projections, default=None,
                    metavar="K:N[:b]",
                    help="refine the maps every round of stage 2 learns from: N projections "
@@ -360,12 +375,13 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--refine", type=parse_projections, default=None, metavar="K:N[:b]",
                    help="the saved model refines its maps this way when it matches "
                         "(FAUST_r: 128:4:b,256:2:b)")
-    f.add_argument("--max-time", type=float, default=None, help="seconds per stage")
-    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--max-time", type=float, default=None,
+                   help="seconds per stage, if it ends before --n-iter steps (default: none)")
+    f.add_argument("--seed", type=int, default=0, help="seed of training (default: %(default)s)")
     f.set_defaults(func=cmd_fit)
 
     m = sub.add_parser("match", help="map shape A to shape B with a saved model")
-    m.add_argument("model")
+    m.add_argument("model", help="model file written by 'ncpkit fit'")
     m.add_argument("a", help="mesh or point cloud (.off .ply .obj .stl .xyz, or .txt/.pts "
                              "with 'x y z' a line)")
     m.add_argument("b", help="mesh or point cloud")

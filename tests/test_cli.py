@@ -3,7 +3,7 @@ import re
 import numpy as np
 import pytest
 
-from ncpkit.cli import main
+from ncpkit.cli import build_parser, main
 from ncpkit.datasets import make_creatures
 from ncpkit.io import load_map, load_model
 
@@ -115,3 +115,12 @@ def test_fit_refines_the_supervision_and_the_saved_maps(mesh_dir, tmp_path, caps
     with pytest.raises(SystemExit):
         main(fit + ["--out", str(tmp_path / "x.ncp"), "--refine", "20:2:b,30:1"])
     assert "all end in ':b'" in capsys.readouterr().err
+
+
+def test_every_option_says_what_it_does():
+    parser = build_parser()
+    commands = next(a for a in parser._actions if a.dest == "command").choices
+    for name, sub in commands.items():
+        for action in sub._actions:
+            if action.dest != "help":
+                assert action.help, f"ncpkit {name}: {action.option_strings or action.dest}"
