@@ -11,7 +11,10 @@ The shapes where stage 2's maps tear the surface far more than elsewhere
 ``torn``; ``fallback_error_with_tears`` is the fallback on those shapes too
 (``fallback_maps(tears=True)``), ``fallback_error`` the estimator's rule, and
 ``fallback_error_by_tears`` the same suspect shapes with each of their pairs given the map
-that tears less (:func:`ncpkit.metrics.map_tears`) instead of the less distorted one.
+that tears less (:func:`ncpkit.metrics.map_tears`) instead of the less distorted one. The
+torn shapes are read at ``--tears-threshold`` (default 0.1, the estimator's), each with
+stage 1's median tears beside stage 2's (both stages tearing: a swap both make, or a
+shape whose maps stretch everywhere), and ``median_tears_percent`` gives the median shape's.
 One row per run and test set.
 
 Usage::
@@ -65,6 +68,9 @@ def main(argv=None) -> int:
                         "ncpkit.consensus.DISAGREEMENT_PAIRS_PER_SHAPE; 0: every pair)")
     p.add_argument("--n-samples", type=int, default=50,
                    help="sample points of the geodesic distortion (default 50)")
+    p.add_argument("--tears-threshold", type=float, default=0.1,
+                   help="map_tears' threshold for the torn shapes (default 0.1, "
+                        "TornMapWarning's)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--name", default="stage2_disagreement")
     args = p.parse_args(argv)
@@ -97,28 +103,36 @@ def main(argv=None) -> int:
         shapes = [loaded[key][n] for n in names]
         # distortion rows of arbitrary image vertices: in memory, not in the disk cache
         rows_cache = GeodesicCache(max_bytes=2**30)
-        runs_of = {tears: fallback_maps(second, first, shapes, per_shape=per_shape,
-                                        factor=args.factor, floor=args.floor, tears=tears,
+        fallen, flagged = fallback_maps(second, first, shapes, per_shape=per_shape,
+                                        factor=args.factor, floor=args.floor,
                                         n_samples=args.n_samples, cache=rows_cache)
-                   for tears in (True, False)}
-        fallen, flagged = runs_of[False]  # NCPRefiner's rule
         read = covering_pairs(list(second), per_shape) if per_shape else list(second)
-        torn = torn_shapes(second, shapes, read)
+        torn = torn_shapes(second, shapes, read, threshold=args.tears_threshold)
+        # both stages' tears over the pairs the check reads: does stage 2 tear, or both?
+        tears_of = {stage: {p: map_tears(maps_[p], shapes[p[0]], shapes[p[1]],
+                                         threshold=args.tears_threshold) for p in read}
+                    for stage, maps_ in (("stage1", first), ("stage2", second))}
+        median_tears = {stage: {i: float(np.median([v for p, v in t.items() if i in p]))
+                                for i in {i for p in read for i in p}}
+                        for stage, t in tears_of.items()}
         e1 = pair_errors(first, shapes, pairs=list(first), cache=cache)
         e2 = pair_errors(second, shapes, pairs=list(second), cache=cache)
-
-        def kept_input(maps):
-            return {p for p in second if not np.array_equal(maps[p], second[p])}
-
-        took = kept_input(fallen)
+        took = {p for p in second if not np.array_equal(fallen[p], second[p])}  # input's kept
         fallback = np.mean([e1[p] if p in took else e2[p] for p in second])
-        torn_too = kept_input(runs_of[True][0])
-        with_tears = np.mean([e1[p] if p in torn_too else e2[p] for p in second])
-        # the same suspect shapes, each of their pairs given the map that tears less
-        suspects = set(runs_of[True][1])
-        fewer_tears = {p for p in second if (p[0] in suspects or p[1] in suspects)
-                       and map_tears(first[p], shapes[p[0]], shapes[p[1]])
-                       < map_tears(second[p], shapes[p[0]], shapes[p[1]])}
+        # the rule of fallback_maps(tears=True) at --tears-threshold: the less distorted
+        # map on the pairs of the flagged and the torn shapes
+        suspects = set(flagged) | set(torn)
+        on_suspects = [p for p in second if p[0] in suspects or p[1] in suspects]
+        chose_input = (less_distorted([second, first], shapes, on_suspects,
+                                      n_samples=args.n_samples, cache=rows_cache)[1]
+                       if on_suspects else {})
+        with_tears = np.mean([e1[p] if chose_input.get(p) else e2[p] for p in second])
+        # the same pairs, each given the map that tears less
+        fewer_tears = {p for p in on_suspects
+                       if map_tears(first[p], shapes[p[0]], shapes[p[1]],
+                                    threshold=args.tears_threshold)
+                       < map_tears(second[p], shapes[p[0]], shapes[p[1]],
+                                   threshold=args.tears_threshold)}
         by_tears = np.mean([e1[p] if p in fewer_tears else e2[p] for p in second])
         _, chosen = less_distorted([second, first], shapes, list(second),
                                    n_samples=args.n_samples, cache=rows_cache)
@@ -136,9 +150,14 @@ def main(argv=None) -> int:
             "fallback_pairs": len(took),
             "fallback_error_with_tears": round(float(with_tears), 3),
             "fallback_error_by_tears": round(float(by_tears), 3),
+            "tears_threshold": args.tears_threshold,
             "torn": {names[i]: {"tears_percent": round(v, 3),
+                                "stage1_tears_percent": round(median_tears["stage1"][i], 3),
                                 "stage1_error": round(on1[i], 2),
                                 "stage2_error": round(on2[i], 2)} for i, v in torn.items()},
+            "median_tears_percent": {
+                stage: round(float(np.median(list(m.values()))), 3)
+                for stage, m in median_tears.items()},
             "choice_everywhere_error": round(float(everywhere), 3),
             "oracle_error": round(float(oracle), 3), "n_samples": args.n_samples,
             "flagged": {names[i]: {"disagreement": round(v, 1),
