@@ -45,7 +45,8 @@ sys.path.insert(0, str(HERE))
 from _common import DEFAULT_DATA, print_table, start_run, write_results  # noqa: E402
 
 from ncpkit.datasets.loaders import load_faust_r  # noqa: E402
-from ncpkit.geometry.laplacian import eigendecomposition, laplacian_and_mass  # noqa: E402
+from ncpkit.geometry import (eigendecomposition, laplacian_and_mass,  # noqa: E402
+                             shift_invert_factor)
 
 K = 128
 
@@ -58,13 +59,6 @@ def fastest(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
         out = fn()
         best = min(best, time.perf_counter() - t0)
     return best, out
-
-
-def shift_invert_factor(L, mass, sigma):
-    """The factorisation ``eigendecomposition`` uses (same ordering and options)."""
-    M = sp.diags(mass, format="csc")
-    return sla.splu((L - sigma * M).tocsc(), permc_spec="MMD_AT_PLUS_A",
-                    options={"SymmetricMode": True})
 
 
 def arpack(L, mass, sigma, *, ncv=None, tol=0.0, vectors=True, counter=None):

@@ -22,7 +22,7 @@ from .geodesics import (GEODESIC_METHODS, GeodesicCache, GeodesicSolver, geodesi
                         paired_distances)
 from .gradients import gradient_operators, tangent_frames, vertex_normals
 from .laplacian import (clear_laplacian_cache, eigendecomposition, laplacian_and_mass,
-                        spectral_projection)
+                        shift_invert_factor, spectral_projection)
 from .simplify import farthest_point_sampling, simplify, subsample_shape
 from .operators import (
     ShapeOperators,
@@ -46,6 +46,7 @@ __all__ = [
     "laplacian_and_mass",
     "clear_laplacian_cache",
     "eigendecomposition",
+    "shift_invert_factor",
     "spectral_projection",
     "vertex_normals",
     "tangent_frames",

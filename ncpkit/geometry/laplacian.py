@@ -20,8 +20,8 @@ import scipy.sparse.linalg as sla
 from .._laplacian import cached_laplacian_and_mass, clear_laplacian_cache
 from ..shape import Shape
 
-__all__ = ["laplacian_and_mass", "eigendecomposition", "spectral_projection",
-           "clear_laplacian_cache"]
+__all__ = ["laplacian_and_mass", "eigendecomposition", "shift_invert_factor",
+           "spectral_projection", "clear_laplacian_cache"]
 
 # ---------------------------------------------------------------------- Laplacian
 def laplacian_and_mass(
@@ -156,15 +156,47 @@ def eigendecomposition(
     return _finalize(evals, evecs, mass)
 
 
+def shift_invert_factor(L: sp.spmatrix, mass: np.ndarray, sigma: float) -> sla.SuperLU:
+    """The sparse LU factorisation of ``L - sigma M`` whose solve :func:`eigendecomposition`
+    hands ARPACK (``M = diag(mass)``).
+
+    ``L - sigma M`` is symmetric positive definite for ``sigma < 0``: a symmetric
+    fill-reducing ordering (minimum degree on ``A + A^T``, diagonal pivots) gives sparser
+    factors than the COLAMD that ``eigsh``'s own factorisation uses (a quarter fewer
+    nonzeros on a 5k FAUST_r mesh, about 20 % less time for the whole solve; eigenpairs
+    equal to 1e-11).
+
+    Parameters
+    ----------
+    L : sparse matrix of shape (n, n)
+    mass : ndarray of shape (n,)
+    sigma : float
+        The shift (negative: ``L`` itself is singular).
+
+    Returns
+    -------
+    scipy.sparse.linalg.SuperLU
+        Its ``solve`` applies ``(L - sigma M)^-1``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ncpkit.datasets import make_creatures
+    >>> L, mass = laplacian_and_mass(make_creatures(1, 300, random_state=0)[0])
+    >>> lu = shift_invert_factor(L, mass, -1e-3)
+    >>> b = np.ones(300)
+    >>> bool(np.allclose((L + 1e-3 * np.diag(mass)) @ lu.solve(b), b))
+    True
+    """
+    M = sp.diags(np.asarray(mass, dtype=np.float64), format="csc")
+    return sla.splu((L - sigma * M).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                    options={"SymmetricMode": True})
+
+
 def _shift_invert(L, mass, k, sigma, tol):
     n = L.shape[0]
     M = sp.diags(mass, format="csc")
-    # L - sigma M is symmetric positive definite: a symmetric fill-reducing ordering
-    # (minimum degree on A + A^T, diagonal pivots) gives sparser factors than the COLAMD
-    # that eigsh's own factorisation uses (a quarter fewer nonzeros on a 5k FAUST_r mesh,
-    # about 20 % less time for the whole solve; eigenpairs equal to 1e-11).
-    lu = sla.splu((L - sigma * M).tocsc(), permc_spec="MMD_AT_PLUS_A",
-                  options={"SymmetricMode": True})
+    lu = shift_invert_factor(L, mass, sigma)
     op_inv = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
     # A fixed start vector makes ARPACK (and so every result downstream) reproducible.
     v0 = np.random.default_rng(0).uniform(0.5, 1.5, size=n)
