@@ -106,33 +106,37 @@ def main(argv=None) -> int:
         fallen, flagged = fallback_maps(second, first, shapes, per_shape=per_shape,
                                         factor=args.factor, floor=args.floor,
                                         n_samples=args.n_samples, cache=rows_cache)
+        # the same rule on the torn shapes too, at --tears-threshold
+        fallen_torn, suspects = fallback_maps(second, first, shapes, per_shape=per_shape,
+                                              factor=args.factor, floor=args.floor,
+                                              tears=True, tears_threshold=args.tears_threshold,
+                                              n_samples=args.n_samples, cache=rows_cache)
         read = covering_pairs(list(second), per_shape) if per_shape else list(second)
         torn = torn_shapes(second, shapes, read, threshold=args.tears_threshold)
+
+        def tears(maps_, p):
+            return map_tears(maps_[p], shapes[p[0]], shapes[p[1]],
+                             threshold=args.tears_threshold)
+
         # both stages' tears over the pairs the check reads: does stage 2 tear, or both?
-        tears_of = {stage: {p: map_tears(maps_[p], shapes[p[0]], shapes[p[1]],
-                                         threshold=args.tears_threshold) for p in read}
+        tears_of = {stage: {p: tears(maps_, p) for p in read}
                     for stage, maps_ in (("stage1", first), ("stage2", second))}
         median_tears = {stage: {i: float(np.median([v for p, v in t.items() if i in p]))
                                 for i in {i for p in read for i in p}}
                         for stage, t in tears_of.items()}
         e1 = pair_errors(first, shapes, pairs=list(first), cache=cache)
         e2 = pair_errors(second, shapes, pairs=list(second), cache=cache)
-        took = {p for p in second if not np.array_equal(fallen[p], second[p])}  # input's kept
+
+        def kept_input(maps):
+            return {p for p in second if not np.array_equal(maps[p], second[p])}
+
+        took = kept_input(fallen)
         fallback = np.mean([e1[p] if p in took else e2[p] for p in second])
-        # the rule of fallback_maps(tears=True) at --tears-threshold: the less distorted
-        # map on the pairs of the flagged and the torn shapes
-        suspects = set(flagged) | set(torn)
-        on_suspects = [p for p in second if p[0] in suspects or p[1] in suspects]
-        chose_input = (less_distorted([second, first], shapes, on_suspects,
-                                      n_samples=args.n_samples, cache=rows_cache)[1]
-                       if on_suspects else {})
-        with_tears = np.mean([e1[p] if chose_input.get(p) else e2[p] for p in second])
-        # the same pairs, each given the map that tears less
-        fewer_tears = {p for p in on_suspects
-                       if map_tears(first[p], shapes[p[0]], shapes[p[1]],
-                                    threshold=args.tears_threshold)
-                       < map_tears(second[p], shapes[p[0]], shapes[p[1]],
-                                   threshold=args.tears_threshold)}
+        torn_too = kept_input(fallen_torn)
+        with_tears = np.mean([e1[p] if p in torn_too else e2[p] for p in second])
+        # the same suspect shapes' pairs, each given the map that tears less
+        fewer_tears = {p for p in second if (p[0] in suspects or p[1] in suspects)
+                       and tears(first, p) < tears(second, p)}
         by_tears = np.mean([e1[p] if p in fewer_tears else e2[p] for p in second])
         _, chosen = less_distorted([second, first], shapes, list(second),
                                    n_samples=args.n_samples, cache=rows_cache)

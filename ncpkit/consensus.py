@@ -239,7 +239,8 @@ def less_distorted(candidates: Sequence[Mapping], shapes: Sequence[Shape], pairs
 def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
                   pairs: Any = None, *, per_shape: Optional[int] = DISAGREEMENT_PAIRS_PER_SHAPE,
                   factor: float = 3.0, floor: float = 2.0, tears: bool = False,
-                  n_samples: int = 50, cache: Optional[GeodesicCache] = None
+                  tears_threshold: float = 0.1, n_samples: int = 50,
+                  cache: Optional[GeodesicCache] = None
                   ) -> tuple[dict[tuple[int, int], np.ndarray], dict[int, float]]:
     """``maps``, with the less distorted of the two maps on the pairs of the shapes where
     they disagree with ``input_maps`` far more than elsewhere (no labels).
@@ -270,6 +271,8 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
         run it lowered the result (7.59 -> 7.23), on one SMAL_r run, where stage 2 is the
         better, it raised it (4.04 -> 4.16); ``NCPRefiner.match`` only warns about such
         shapes (:class:`~ncpkit.estimators.TornMapWarning`).
+    tears_threshold : float, default=0.1
+        With ``tears``, the ``threshold`` of :func:`~ncpkit.metrics.map_tears`.
     n_samples, cache
         See :func:`~ncpkit.metrics.geodesic_distortion`.
 
@@ -296,7 +299,7 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
     read = wanted if per_shape is None else covering_pairs(wanted, per_shape)
     flagged = disagreeing_shapes(maps, input_maps, shapes, read, factor=factor, floor=floor)
     if tears:
-        flagged = {**torn_shapes(maps, shapes, read), **flagged}
+        flagged = {**torn_shapes(maps, shapes, read, threshold=tears_threshold), **flagged}
     touching = [p for p in wanted if p[0] in flagged or p[1] in flagged]
     out = {p: maps[p] for p in wanted}
     if touching:

@@ -154,5 +154,7 @@ def test_torn_shapes_and_the_fallback_see_a_swap_both_sets_make():
     assert disagreeing_shapes(wrong, dict(wrong), shapes) == {}
     assert list(fallback_maps(wrong, dict(wrong), shapes, tears=True)[1]) == [3]
     assert fallback_maps(wrong, dict(wrong), shapes)[1] == {}  # tears=False
+    # no image lies 10 (unit area) from its neighbour's: at that threshold nothing tears
+    assert fallback_maps(wrong, dict(wrong), shapes, tears=True, tears_threshold=10.0)[1] == {}
     with pytest.raises(ValueError, match="factor"):
         torn_shapes(true, shapes, factor=0)
