@@ -184,7 +184,7 @@ def test_time_ncp(shapes, maps, n_iter: int, up_axis: str = "y", seed: int = 0,
 
 
 def fallback_to(maps, names, saved, dataset: str, method: str, shapes,
-                tears: bool = False) -> dict:
+                tears: bool | str = False) -> dict:
     """``--fallback-to``: ``maps`` with the less distorted of theirs and the saved maps of
     ``method`` on the pairs of the shapes where the two disagree far more than elsewhere
     (and, with ``tears`` (``--fallback-tears``), where ``maps`` tear far more)."""
@@ -304,9 +304,11 @@ def main(argv=None) -> int:
     p.add_argument("--fallback-to", default=None,
                    help="saved method whose maps the source falls back to on the shapes where "
                         "the two disagree (ncpkit.consensus.fallback_maps)")
-    p.add_argument("--fallback-tears", action="store_true",
+    p.add_argument("--fallback-tears", nargs="?", const=True, default=False, choices=["more"],
                    help="--fallback-to also on the shapes where the source maps tear far "
-                        "more than elsewhere (fallback_maps(tears=True))")
+                        "more than elsewhere (fallback_maps(tears=True)); '--fallback-tears "
+                        "more': only where they also tear more than the --fallback-to maps "
+                        "(tears='more'); default off")
     p.add_argument("--all-pairs", action="store_true",
                    help="every ordered pair of the group's shapes, not the saved pairs alone")
     p.add_argument("--max-pairs", type=int, default=None,

@@ -9,7 +9,8 @@ mean error over its pairs in both stages (a diagnosis: the check itself reads no
 The shapes where stage 2's maps tear the surface far more than elsewhere
 (:func:`ncpkit.metrics.torn_shapes`, what ``TornMapWarning`` names) are listed in
 ``torn``; ``fallback_error_with_tears`` is the fallback on those shapes too
-(``fallback_maps(tears=True)``), ``fallback_error`` the estimator's rule, and
+(``fallback_maps(tears=True)``), ``fallback_error_with_more_tears`` on those of them that
+stage 2 tears more than stage 1 (``tears="more"``), ``fallback_error`` the estimator's rule, and
 ``fallback_error_by_tears`` the same suspect shapes with each of their pairs given the map
 that tears less (:func:`ncpkit.metrics.map_tears`) instead of the less distorted one. The
 torn shapes are read at ``--tears-threshold`` (default 0.1, the estimator's), each with
@@ -111,6 +112,11 @@ def main(argv=None) -> int:
                                               factor=args.factor, floor=args.floor,
                                               tears=True, tears_threshold=args.tears_threshold,
                                               n_samples=args.n_samples, cache=rows_cache)
+        # ... and on those of them that stage 2 tears more than stage 1 does
+        fallen_more, _ = fallback_maps(second, first, shapes, per_shape=per_shape,
+                                       factor=args.factor, floor=args.floor,
+                                       tears="more", tears_threshold=args.tears_threshold,
+                                       n_samples=args.n_samples, cache=rows_cache)
         read = covering_pairs(list(second), per_shape) if per_shape else list(second)
         torn = torn_shapes(second, shapes, read, threshold=args.tears_threshold)
 
@@ -134,6 +140,8 @@ def main(argv=None) -> int:
         fallback = np.mean([e1[p] if p in took else e2[p] for p in second])
         torn_too = kept_input(fallen_torn)
         with_tears = np.mean([e1[p] if p in torn_too else e2[p] for p in second])
+        more_too = kept_input(fallen_more)
+        with_more_tears = np.mean([e1[p] if p in more_too else e2[p] for p in second])
         # the same suspect shapes' pairs, each given the map that tears less
         fewer_tears = {p for p in second if (p[0] in suspects or p[1] in suspects)
                        and tears(first, p) < tears(second, p)}
@@ -153,6 +161,7 @@ def main(argv=None) -> int:
             "fallback_error": round(float(fallback), 3),
             "fallback_pairs": len(took),
             "fallback_error_with_tears": round(float(with_tears), 3),
+            "fallback_error_with_more_tears": round(float(with_more_tears), 3),
             "fallback_error_by_tears": round(float(by_tears), 3),
             "tears_threshold": args.tears_threshold,
             "torn": {names[i]: {"tears_percent": round(v, 3),
@@ -172,12 +181,14 @@ def main(argv=None) -> int:
             "geodesics": "heat"})
         print(f"{group:<30} {Path(path).stem:<42} stage 1 {m1:6.2f} stage 2 {m2:6.2f} "
               f"fallback {fallback:6.2f} (with tears {with_tears:6.2f}, "
+              f"with more tears {with_more_tears:6.2f}, "
               f"chosen by tears {by_tears:6.2f}, "
               f"everywhere {everywhere:6.2f}, oracle {oracle:6.2f}) "
               f"flagged {rows[-1]['flagged']} torn {rows[-1]['torn']}", flush=True)
     print_table([{k: r[k] for k in ("dataset", "run", "stage1_error", "stage2_error",
                                     "value", "fallback_error", "fallback_error_with_tears",
-                                    "fallback_error_by_tears", "choice_everywhere_error")}
+                                    "fallback_error_with_more_tears", "fallback_error_by_tears",
+                                    "choice_everywhere_error")}
                  for r in rows])
     caught = sum(r["value"] > 0 for r in rows if r["stage2_worse"])
     false = sum(r["value"] > 0 for r in rows if not r["stage2_worse"])

@@ -39,7 +39,7 @@ Conventions (``DEVELOPERS.md``): ``maps[(s, t)]`` is ``p2p_st``, sending each ve
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, Optional
+from typing import Any, Optional, Union
 
 import numpy as np
 
@@ -238,7 +238,7 @@ def less_distorted(candidates: Sequence[Mapping], shapes: Sequence[Shape], pairs
 
 def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
                   pairs: Any = None, *, per_shape: Optional[int] = DISAGREEMENT_PAIRS_PER_SHAPE,
-                  factor: float = 3.0, floor: float = 2.0, tears: bool = False,
+                  factor: float = 3.0, floor: float = 2.0, tears: Union[bool, str] = False,
                   tears_threshold: float = 0.1, n_samples: int = 50,
                   cache: Optional[GeodesicCache] = None
                   ) -> tuple[dict[tuple[int, int], np.ndarray], dict[int, float]]:
@@ -264,13 +264,16 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
         cost of comparing every map).
     factor, floor
         See :func:`~ncpkit.metrics.disagreeing_shapes`.
-    tears : bool, default=False
+    tears : {False, True, "more"}, default=False
         Also choose on the shapes where ``maps`` tear the surface far more than elsewhere
         (:func:`~ncpkit.metrics.torn_shapes` over the same pairs, its defaults): a part
-        swapped by both sets of maps leaves them agreeing. Off by default: on one SCAPE_a
-        run it lowered the result (7.59 -> 7.23), on one SMAL_r run, where stage 2 is the
-        better, it raised it (4.04 -> 4.16); ``NCPRefiner.match`` only warns about such
-        shapes (:class:`~ncpkit.estimators.TornMapWarning`).
+        swapped by both sets of maps leaves them agreeing. ``"more"``: only those torn
+        shapes that ``maps`` tear more than ``input_maps`` do (``torn_shapes(...,
+        input_maps=input_maps)``). Off by default: over three human runs ``True`` lowered
+        the result (7.59 -> 7.23, 7.06 -> 6.52, 5.33 -> 5.31), over two SMAL_r runs, where
+        stage 2 is the better, it raised it (4.04 -> 4.16, 4.02 -> 4.10);
+        ``NCPRefiner.match`` only warns about such shapes
+        (:class:`~ncpkit.estimators.TornMapWarning`).
     tears_threshold : float, default=0.1
         With ``tears``, the ``threshold`` of :func:`~ncpkit.metrics.map_tears`.
     n_samples, cache
@@ -295,11 +298,15 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
     >>> list(flagged), bool((out[(2, 0)] == true[(2, 0)]).all())
     ([2], True)
     """
+    if not (isinstance(tears, (bool, np.bool_)) or tears == "more"):
+        raise ValueError(f"tears must be False, True or 'more', got {tears!r}")
     wanted = list(maps) if pairs is None else check_pairs(pairs, len(shapes))
     read = wanted if per_shape is None else covering_pairs(wanted, per_shape)
     flagged = disagreeing_shapes(maps, input_maps, shapes, read, factor=factor, floor=floor)
     if tears:
-        flagged = {**torn_shapes(maps, shapes, read, threshold=tears_threshold), **flagged}
+        torn = torn_shapes(maps, shapes, read, threshold=tears_threshold,
+                           input_maps=input_maps if tears == "more" else None)
+        flagged = {**torn, **flagged}
     touching = [p for p in wanted if p[0] in flagged or p[1] in flagged]
     out = {p: maps[p] for p in wanted}
     if touching:

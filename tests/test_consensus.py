@@ -156,5 +156,11 @@ def test_torn_shapes_and_the_fallback_see_a_swap_both_sets_make():
     assert fallback_maps(wrong, dict(wrong), shapes)[1] == {}  # tears=False
     # no image lies 10 (unit area) from its neighbour's: at that threshold nothing tears
     assert fallback_maps(wrong, dict(wrong), shapes, tears=True, tears_threshold=10.0)[1] == {}
+    # "more": torn, and tearing more than the input does; not where both tear alike
+    assert list(torn_shapes(wrong, shapes, input_maps=true)) == [3]
+    assert torn_shapes(wrong, shapes, input_maps=dict(wrong)) == {}
+    assert fallback_maps(wrong, dict(wrong), shapes, tears="more")[1] == {}
+    with pytest.raises(ValueError, match="tears must be"):
+        fallback_maps(wrong, true, shapes, tears="yes")
     with pytest.raises(ValueError, match="factor"):
         torn_shapes(true, shapes, factor=0)

@@ -387,7 +387,7 @@ def map_tears(p2p_st: Any, shape_s: Shape, shape_t: Shape, *, threshold: float =
 
 
 def torn_shapes(maps: Any, shapes: Any, pairs: Any = None, *, factor: float = 3.0,
-                floor: float = 0.5, threshold: float = 0.1) -> dict:
+                floor: float = 0.5, threshold: float = 0.1, input_maps: Any = None) -> dict:
     """The shapes whose maps tear the surface far more than the other shapes' do.
 
     Each shape's tears are the median of :func:`map_tears` over the pairs it is in (as
@@ -409,6 +409,11 @@ def torn_shapes(maps: Any, shapes: Any, pairs: Any = None, *, factor: float = 3.
         anywhere flag nothing.
     threshold : float, default=0.1
         See :func:`map_tears`.
+    input_maps : mapping (s, t) -> p2p_st, optional
+        Another set of maps of the same pairs (a stage's input): keep only the shapes
+        whose median tears under ``maps`` exceed their median under ``input_maps``, over
+        the same pairs. A shape both sets tear (a part both swap, a shape whose maps
+        stretch everywhere) is then not blamed on ``maps``.
 
     Returns
     -------
@@ -425,14 +430,24 @@ def torn_shapes(maps: Any, shapes: Any, pairs: Any = None, *, factor: float = 3.
     ...         for s in range(4) for t in range(4) if s != t}
     >>> rng = np.random.default_rng(0)
     >>> maps = {(s, t): m if s != 1 else rng.permutation(m) for (s, t), m in maps.items()}
-    >>> list(torn_shapes(maps, shapes, [(1, 0), (1, 2), (1, 3), (0, 2), (2, 3), (3, 0)]))
+    >>> read = [(1, 0), (1, 2), (1, 3), (0, 2), (2, 3), (3, 0)]
+    >>> list(torn_shapes(maps, shapes, read))
     [1]
+    >>> torn_shapes(maps, shapes, read, input_maps=maps)  # as torn under its input
+    {}
     """
     _check_outlier_rule(factor, floor)
     pairs = list(maps) if pairs is None else [tuple(int(i) for i in p) for p in pairs]
-    return _outlier_shapes({(s, t): map_tears(maps[(s, t)], shapes[s], shapes[t],
-                                              threshold=threshold) for s, t in pairs},
-                           factor, floor)
+
+    def tears(maps_: Any, s: int, t: int) -> float:
+        return map_tears(maps_[(s, t)], shapes[s], shapes[t], threshold=threshold)
+
+    out = _outlier_shapes({(s, t): tears(maps, s, t) for s, t in pairs}, factor, floor)
+    if input_maps is not None and out:
+        before = {(s, t): tears(input_maps, s, t) for s, t in pairs if s in out or t in out}
+        out = {i: v for i, v in out.items()
+               if v > np.median([b for p, b in before.items() if i in p])}
+    return out
 
 
 def _check_embedding(G: Any, n: int, name: str) -> np.ndarray:
