@@ -8,7 +8,7 @@ twin, a left-right flip), not the same ones. For saved runs of ``ncp_meshes.py
 labels, the map of the least geodesic distortion
 (:func:`ncpkit.consensus.less_distorted`) among
 
-* ``stage 2 of the runs``: every run's ``stage 2 (NN)`` maps;
+* ``stage 2 of the runs``: every run's ``stage 2 (NN)`` maps (``--stage2``);
 * ``fallback of the runs``: every run's maps after the estimator's fallback
   (:func:`ncpkit.consensus.fallback_maps` against its own stage 1, the rule of
   ``NCPRefiner(fallback="distortion")``);
@@ -49,6 +49,9 @@ def main(argv=None) -> int:
                    help="two or more maps files of ncp_meshes.py --save-maps")
     p.add_argument("--group", required=True,
                    help="the test set, as the files name it (e.g. 'SCAPE_a (trained on FAUST_r)')")
+    p.add_argument("--stage2", default="stage 2 (NN)",
+                   help="the saved method read as stage 2 (default 'stage 2 (NN)'; "
+                        "'stage 2 repeated (NN)' for a second round)")
     p.add_argument("--n-samples", type=int, default=50,
                    help="farthest-point samples of the distortion (default 50)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
@@ -70,11 +73,11 @@ def main(argv=None) -> int:
     stages, names = [], None
     for path in args.runs:
         maps, _ = load_maps(Path(path))
-        if (args.group, "stage 2 (NN)") not in maps:
-            print(f"{path} holds no 'stage 2 (NN)' maps of {args.group!r}")
+        if (args.group, args.stage2) not in maps:
+            print(f"{path} holds no {args.stage2!r} maps of {args.group!r}")
             return 2
         run_names, first = maps[(args.group, "stage 1")]
-        _, second = maps[(args.group, "stage 2 (NN)")]
+        _, second = maps[(args.group, args.stage2)]
         if names is not None and (run_names != names or set(second) != set(stages[0][1])):
             print(f"{path}: not the shapes and pairs of {args.runs[0]}")
             return 2
@@ -112,13 +115,14 @@ def main(argv=None) -> int:
         rows.append({"dataset": args.group, "method": method,
                      "metric": "geodesic_error_x100", "value": round(value, 3),
                      "seconds": seconds, "n_pairs": len(pairs), "geodesics": "heat",
-                     "runs": [Path(r).stem for r in args.runs], **extra})
+                     "runs": [Path(r).stem for r in args.runs], "stage2": args.stage2,
+                     **extra})
 
     for k, ((first, second), fell) in enumerate(zip(stages, fallen)):
         run = Path(args.runs[k]).stem
         row(f"run {k}: stage 1", mean_error(first), run=run)
-        row(f"run {k}: stage 2 (NN)", mean_error(second), run=run)
-        row(f"run {k}: stage 2 (NN, fallback)", mean_error(fell), run=run)
+        row(f"run {k}: {args.stage2}", mean_error(second), run=run)
+        row(f"run {k}: {args.stage2[:-1]}, fallback)", mean_error(fell), run=run)
     for rule, (maps, which) in chosen.items():
         counts = np.bincount(list(which.values()), minlength=len(candidates[rule]))
         row(f"{rule}, least distorted", mean_error(maps), chosen_from=counts.tolist())

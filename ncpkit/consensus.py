@@ -271,8 +271,9 @@ def fallback_maps(maps: Mapping, input_maps: Mapping, shapes: Sequence[Shape],
         shapes that ``maps`` tear more than ``input_maps`` do (``torn_shapes(...,
         input_maps=input_maps)``). Off by default: over three human runs ``True`` lowered
         the result (7.59 -> 7.23, 7.06 -> 6.52, 5.33 -> 5.31), over two SMAL_r runs, where
-        stage 2 is the better, it raised it (4.04 -> 4.16, 4.02 -> 4.10);
-        ``NCPRefiner.match`` only warns about such shapes
+        stage 2 is the better, it raised it (4.04 -> 4.16, 4.02 -> 4.10). ``"more"`` was
+        never worse than ``False`` on five runs, two of them read after it was set
+        (``doc/estimators.md``). ``NCPRefiner.match`` only warns about such shapes
         (:class:`~ncpkit.estimators.TornMapWarning`).
     tears_threshold : float, default=0.1
         With ``tears``, the ``threshold`` of :func:`~ncpkit.metrics.map_tears`.
