@@ -13,8 +13,10 @@ Two settings, both label-free (the ground truth only scores the result):
 - ``mixed`` (``--datasets mixed``): :func:`ncpkit.datasets.load_mixed` (``--mixed-n``
   training shapes each of FAUST_r, SCAPE_r, SMAL_r, a share ``--mixed-turn`` turned about
   +y), fitted with
-  each of ``--mixed-variants`` (``check``: the default label-free check; ``clusters``:
-  ``clusters="auto"``; ``blind``: ``min_gain=None``, no check). Scored by the share of
+  each of ``--mixed-variants`` (``check``: the label-free check with the share margin
+  ``min_gain=0.05``, the default before the sign test; ``clusters``:
+  ``clusters="auto"``; ``blind``: ``min_gain=None``, no check; ``significant``:
+  ``min_gain="significant"``, the sign test). Scored by the share of
   within-dataset pairs whose ground-truth headings are within ``--tol`` degrees, as
   loaded (``as_loaded``) and after the aligner (``value``). The maps are computed once
   and shared by the variants (same pairs: same seed).
@@ -150,7 +152,8 @@ def scape(args, solver):
     return row
 
 
-MIXED_VARIANTS = {"check": {}, "clusters": {"clusters": "auto"}, "blind": {"min_gain": None}}
+MIXED_VARIANTS = {"check": {}, "clusters": {"clusters": "auto"}, "blind": {"min_gain": None},
+                  "significant": {"min_gain": "significant"}}
 
 
 def mixed(args, solver):

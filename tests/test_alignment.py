@@ -332,6 +332,30 @@ def test_axis_aligner_check_still_aligns_a_consistent_collection(creatures):
     np.testing.assert_allclose(al.angles_, 0.0, atol=1e-12)
 
 
+def test_axis_aligner_significant_gain_turns_a_few_shapes_facing_away(creatures, monkeypatch):
+    import ncpkit.estimators.align as align_module
+
+    # one shape of six turned away: only its pairs can gain, too few for a 60-point
+    # margin, enough for the sign test; an aligned collection is left as it is
+    angles = np.zeros(len(creatures))
+    angles[1] = 1.6
+    turned = _turn(creatures, angles)
+    kw = dict(matcher=OracleMatcher(), n_partners=None)
+    check = AxisAligner(min_gain=0.6, **kw).fit(turned)
+    assert not check.aligned_clusters_.any()
+    monkeypatch.setattr(align_module, "SIGNIFICANT_SHARE", 0.6)  # the sign test alone
+    sign = AxisAligner(min_gain="significant", **kw).fit(turned)
+    assert sign.aligned_clusters_.all()
+    np.testing.assert_allclose(_wrap_deg(sign.angles_ - sign.angles_[0]),
+                               _wrap_deg(-angles + angles[0]), atol=5.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        al = AxisAligner(min_gain="significant", **kw).fit(creatures)
+    np.testing.assert_allclose(al.angles_, 0.0, atol=1e-12)
+    with pytest.raises(ValueError, match="min_gain"):
+        AxisAligner(min_gain="sometimes", **kw).fit(creatures)
+
+
 def test_axis_aligner_references_do_not_depend_on_the_check(creatures, monkeypatch):
     # the check draws its folds from a copy of the generator, so the references (and the
     # turns of new shapes) are those an aligner without the check draws; drawing from the

@@ -17,7 +17,7 @@ from __future__ import annotations
 import copy
 import warnings
 from numbers import Integral, Real
-from typing import Any, Optional, Sequence
+from typing import Any, Optional, Sequence, Union
 
 import numpy as np
 from scipy.sparse.csgraph import laplacian
@@ -41,6 +41,14 @@ from ..validation import check_shapes
 from .baselines import DescriptorMatcher
 
 __all__ = ["AxisAligner"]
+
+#: ``min_gain="significant"`` turns a cluster when the share of agreeing held-out pairs
+#: rises by at least ``SIGNIFICANT_SHARE`` (enough on a handful of shapes, where no test
+#: can be significant), or by less when the pairs that agree only after the
+#: synchronisation outnumber those that agree only as loaded by more than ``SIGN_TEST_Z``
+#: standard deviations of a fair coin over the discordant pairs (one-sided, about 2.3 %).
+SIGNIFICANT_SHARE = 0.05
+SIGN_TEST_Z = 2.0
 
 
 # shared with RotationAligner
@@ -115,14 +123,23 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         over all their maps to the references. For a new collection that is easier to
         match within itself than to the fitted one (another dataset, another remeshing).
         The result then depends on which shapes are passed together.
-    min_gain : float or None, default=0.05
+    min_gain : "significant", float or None, default="significant"
         The label-free check (:func:`~ncpkit.geometry.alignment.check_synchronization`):
         shapes are turned only where the synchronised angles predict held-out pairs
-        better than leaving the shapes as loaded does, by at least this share of pairs.
-        The statistic is the share of pairs within ``agreement_angle``: of the held-out
-        residuals ``theta_st - (phi_s - phi_t)`` after, of ``|theta_st|`` before. Where it
-        fails, the shapes keep their heading (angle 0) and a warning says so. ``None``:
-        no check, always turn (the behaviour before the check existed).
+        better than leaving the shapes as loaded does. A pair agrees when its angle is
+        within ``agreement_angle``: the held-out residual ``theta_st - (phi_s - phi_t)``
+        after, ``|theta_st|`` before. ``"significant"``: where the share of agreeing pairs
+        rises by at least 0.05 (``SIGNIFICANT_SHARE``), or by less when the pairs that
+        agree only after outnumber those that agree only before by more than
+        ``SIGN_TEST_Z`` (2) standard deviations (a sign test on the held-out pairs). A
+        float: where the share rises by at least that much (0.05 was the default until
+        the sign test was added: a few shapes facing away, FAUST_r's
+        pose 8, a tenth of the shapes, can only gain a few points, and 0.05 refused
+        FAUST_r's training shapes on 2 of 6 seeds, 80 % -> 85 %, which sent a run's
+        stage 1 from 3 to 12.7; the sign test turns them on all 6 and refuses the mixed
+        collection as 0.05 does: ``doc/estimators.md``). Where the check fails, the
+        shapes keep their heading (angle 0) and a warning says so. ``None``: no check,
+        always turn (the behaviour before the check existed).
     agreement_angle : float, default=20
         Degrees: a pair agrees when its (residual) angle is within this.
     clusters : int, "auto" or None, default=None
@@ -193,7 +210,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
 
     def __init__(self, matcher: Any = None, axis: str = "y", n_partners: Optional[int] = 8,
                  n_references: int = 12, outlier_angle: float = 30.0,
-                 joint_transform: bool = False, min_gain: Optional[float] = 0.05,
+                 joint_transform: bool = False, min_gain: Union[float, str, None] = "significant",
                  agreement_angle: float = 20.0, clusters: Any = None,
                  random_state: Any = 0) -> None:
         self.matcher = matcher
@@ -214,7 +231,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         "n_references": [Interval(Integral, 1, None, closed="left")],
         "outlier_angle": [Interval(Real, 0, 180, closed="right")],
         "joint_transform": ["boolean"],
-        "min_gain": [Interval(Real, -1, 1, closed="both"), None],
+        "min_gain": [Interval(Real, -1, 1, closed="both"), StrOptions({"significant"}), None],
         "agreement_angle": [Interval(Real, 0, 180, closed="right")],
         "clusters": [Interval(Integral, 1, None, closed="left"), StrOptions({"auto"}), None],
         "random_state": ["random_state"],
@@ -279,6 +296,10 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         ok = check.n_checked > 0
         if self.min_gain is None:
             applied = np.bincount(check.labels, minlength=len(ok)) > 1
+        elif self.min_gain == "significant":
+            net = check.gained - check.lost
+            applied = ok & ((check.after >= check.before + SIGNIFICANT_SHARE)
+                            | (net > SIGN_TEST_Z * np.sqrt(check.gained + check.lost)))
         else:
             applied = ok & (check.after >= check.before + float(self.min_gain))
         phi = np.where(applied[check.labels], check.phi, 0.0)
@@ -292,8 +313,9 @@ class AxisAligner(TransformerMixin, BaseEstimator):
     def _warn(self, info: dict, what: str) -> None:
         t = info["table"]
         # refused clusters that had room to gain (not already agreeing as loaded)
+        margin = self.min_gain if isinstance(self.min_gain, Real) else 0.0
         refused = np.flatnonzero(~info["applied"] & (t[:, 2] > 0)
-                                 & (t[:, 0] < 1 - float(self.min_gain or 0)))
+                                 & (t[:, 0] < 1 - float(margin)))
         if self.min_gain is None or not len(refused):
             return
         rows = ", ".join(f"{int(np.sum(info['labels'] == c))} shapes: "

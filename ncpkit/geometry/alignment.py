@@ -341,6 +341,10 @@ class SynchronizationCheck(NamedTuple):
     ``theta_st - (phi_s - phi_t)``, ``phi`` synchronised without them."""
     n_checked: np.ndarray
     """(n_components,) how many pairs could be held out (their shapes stay connected)."""
+    gained: np.ndarray
+    """(n_components,) checked pairs that agree held out but not as loaded."""
+    lost: np.ndarray
+    """(n_components,) checked pairs that agree as loaded but not held out."""
 
 
 def check_synchronization(n: int, relative: Mapping[tuple[int, int], float], *,
@@ -381,6 +385,8 @@ def check_synchronization(n: int, relative: Mapping[tuple[int, int], float], *,
     >>> check = check_synchronization(8, rel)
     >>> float(check.before[0]) < 0.5, float(check.after[0])
     (True, 1.0)
+    >>> int(check.gained[0] - check.lost[0]) == round(28 * (check.after[0] - check.before[0]))
+    True
     """
     pairs = list(relative)
     theta = np.array([relative[p] for p in pairs], dtype=float)
@@ -403,7 +409,14 @@ def check_synchronization(n: int, relative: Mapping[tuple[int, int], float], *,
     before = np.array([agreement(theta[ok & (comp == c)], tol) for c in range(n_comp)])
     after = np.array([agreement(held[ok & (comp == c)], tol) for c in range(n_comp)])
     n_checked = np.array([int(np.sum(ok & (comp == c))) for c in range(n_comp)])
-    return SynchronizationCheck(phi, residual, labels, before, after, n_checked)
+    tol = float(tol)
+    agree_before = np.abs(wrap_angle(theta)) <= tol
+    agree_after = ok & (np.abs(wrap_angle(np.nan_to_num(held))) <= tol)
+    gained = np.array([int(np.sum(ok & (comp == c) & agree_after & ~agree_before))
+                       for c in range(n_comp)])
+    lost = np.array([int(np.sum(ok & (comp == c) & agree_before & ~agree_after))
+                     for c in range(n_comp)])
+    return SynchronizationCheck(phi, residual, labels, before, after, n_checked, gained, lost)
 
 
 def proper_pairs(relative: Mapping[tuple[int, int], float], mirrored: set, n: int
