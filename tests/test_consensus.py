@@ -159,6 +159,8 @@ def test_torn_shapes_and_the_fallback_see_a_swap_both_sets_make():
     # "more": torn, and tearing more than the input does; not where both tear alike
     assert list(torn_shapes(wrong, shapes, input_maps=true)) == [3]
     assert torn_shapes(wrong, shapes, input_maps=dict(wrong)) == {}
+    with pytest.raises(KeyError, match="input_maps holds no map"):
+        torn_shapes(wrong, shapes, input_maps={})
     assert fallback_maps(wrong, dict(wrong), shapes, tears="more")[1] == {}
     with pytest.raises(ValueError, match="tears must be"):
         fallback_maps(wrong, true, shapes, tears="yes")

@@ -313,7 +313,7 @@ class AxisAligner(TransformerMixin, BaseEstimator):
     def _warn(self, info: dict, what: str) -> None:
         t = info["table"]
         # refused clusters that had room to gain (not already agreeing as loaded)
-        margin = self.min_gain if isinstance(self.min_gain, Real) else 0.0
+        margin = self.min_gain if isinstance(self.min_gain, Real) else SIGNIFICANT_SHARE
         refused = np.flatnonzero(~info["applied"] & (t[:, 2] > 0)
                                  & (t[:, 0] < 1 - float(margin)))
         if self.min_gain is None or not len(refused):

@@ -442,6 +442,10 @@ def torn_shapes(maps: Any, shapes: Any, pairs: Any = None, *, factor: float = 3.
     def tears(maps_: Any, s: int, t: int) -> float:
         return map_tears(maps_[(s, t)], shapes[s], shapes[t], threshold=threshold)
 
+    if input_maps is not None:
+        missing = [p for p in pairs if p not in input_maps]
+        if missing:
+            raise KeyError(f"input_maps holds no map for pairs {missing[:3]}")
     out = _outlier_shapes({(s, t): tears(maps, s, t) for s, t in pairs}, factor, floor)
     if input_maps is not None and out:
         before = {(s, t): tears(input_maps, s, t) for s, t in pairs if s in out or t in out}
