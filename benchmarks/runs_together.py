@@ -83,7 +83,8 @@ def main(argv=None) -> int:
             return 2
         names = run_names
         stages.append((first, second))
-    shapes = [load_by_name(args.data, dataset_key(args.group))[n] for n in names]
+    by_name = load_by_name(args.data, dataset_key(args.group))  # once, not once per shape
+    shapes = [by_name[n] for n in names]
     pairs = list(stages[0][1])
     # distortion rows of arbitrary image vertices: in memory, shared by every rule
     rows_cache = GeodesicCache(max_bytes=2**30)
