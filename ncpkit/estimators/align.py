@@ -296,12 +296,11 @@ class AxisAligner(TransformerMixin, BaseEstimator):
         ok = check.n_checked > 0
         if self.min_gain is None:
             applied = np.bincount(check.labels, minlength=len(ok)) > 1
-        elif self.min_gain == "significant":
-            net = check.gained - check.lost
-            applied = ok & ((check.after >= check.before + SIGNIFICANT_SHARE)
-                            | (net > SIGN_TEST_Z * np.sqrt(check.gained + check.lost)))
         else:
-            applied = ok & (check.after >= check.before + float(self.min_gain))
+            applied = ok & (check.after >= check.before + self._share_margin())
+            if self.min_gain == "significant":
+                net = check.gained - check.lost
+                applied |= ok & (net > SIGN_TEST_Z * np.sqrt(check.gained + check.lost))
         phi = np.where(applied[check.labels], check.phi, 0.0)
         w = check.n_checked
         before = float(np.sum(np.nan_to_num(check.before) * w) / max(1, w.sum()))
@@ -310,13 +309,18 @@ class AxisAligner(TransformerMixin, BaseEstimator):
                     table=np.column_stack([check.before, check.after, w]),
                     before=before, after=after, n_mirrored=len(mirrored))
 
+    def _share_margin(self) -> float:
+        """The rise of the share of agreeing held-out pairs that suffices to turn."""
+        return SIGNIFICANT_SHARE if self.min_gain == "significant" else float(self.min_gain)
+
     def _warn(self, info: dict, what: str) -> None:
+        if self.min_gain is None:  # no check, nothing refused
+            return
         t = info["table"]
         # refused clusters that had room to gain (not already agreeing as loaded)
-        margin = self.min_gain if isinstance(self.min_gain, Real) else SIGNIFICANT_SHARE
         refused = np.flatnonzero(~info["applied"] & (t[:, 2] > 0)
-                                 & (t[:, 0] < 1 - float(margin)))
-        if self.min_gain is None or not len(refused):
+                                 & (t[:, 0] < 1 - self._share_margin()))
+        if not len(refused):
             return
         rows = ", ".join(f"{int(np.sum(info['labels'] == c))} shapes: "
                          f"{info['table'][c, 0]:.0%} -> {info['table'][c, 1]:.0%}"
